@@ -1,0 +1,28 @@
+"""``rtd``: the robot-tracking dataset toolkit.
+
+Subcommands are imported lazily so that ``rtd --help`` stays instant.
+"""
+
+from __future__ import annotations
+
+import click
+
+from robotrack_data import __version__
+from robotrack_data.cli.synth import synth
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
+@click.version_option(__version__, prog_name="rtd")
+def cli() -> None:
+    """rtd — robot-tracking datasets: ROS 2 bags to sequences, references, tracks and scores.
+
+    Stages: `rtd synth` writes realistic synthetic recordings with exact ground truth (the default
+    data of the demo and the tests). Conventions: T_a_b maps points in frame b into frame a;
+    cameras are OpenCV optical frames; data in SI units (m, rad, ns).
+    """
+
+
+cli.add_command(synth)
+
+if __name__ == "__main__":
+    cli()

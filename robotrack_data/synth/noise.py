@@ -1,0 +1,165 @@
+"""Image formation and the segmentation noise model of ``rtd synth``.
+
+Camera images: the shaded render (linear RGB in [0, 1]) is blurred with a Gaussian of
+``blur_sigma_px`` (optics and demosaicing), darkened towards the corners (cos⁴-like vignetting of
+``vignetting`` at the corners), given signal-dependent sensor noise (σ² = read² + gain · signal, in
+8-bit units) and quantised to 8 bits.
+
+Segmentation probabilities (what a segmentation network would output for the robot), made from the
+clean visible-robot silhouette in five documented steps, each with its parameter in
+:class:`MaskNoise`:
+
+1. edge jitter: the silhouette is warped by a smooth random displacement field of amplitude
+   ``edge_jitter_px`` (boundaries wander by about a pixel, differently along the outline);
+2. soft edges: Gaussian blur of ``edge_softness_px`` turns the hard edge into a probability ramp;
+3. false-positive blobs: Poisson(``fp_blobs``) ellipses near the robot's bounding box, radius
+   ``fp_radius`` (fraction of the image diagonal), peak probability drawn from ``fp_prob``;
+4. holes: Poisson(``holes``) ellipses centred on robot pixels whose probability is multiplied by
+   (1 − depth), depth drawn from ``hole_depth``;
+5. probability noise: Gaussian of ``prob_noise`` on the probabilities, then clipping to [0, 1] and
+   8-bit quantisation (255 = certainly robot).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from functools import lru_cache
+
+import cv2
+import numpy as np
+
+
+@dataclass(frozen=True)
+class SensorNoise:
+    """Camera image formation parameters (at the rendered resolution)."""
+
+    blur_sigma_px: float = 0.6
+    read_noise: float = 1.5
+    shot_gain: float = 0.02
+    vignetting: float = 0.15
+
+    def to_dict(self) -> dict[str, float]:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class MaskNoise:
+    """Segmentation noise model parameters (see module docstring)."""
+
+    edge_jitter_px: float = 1.2
+    edge_jitter_scale_px: float = 24.0
+    edge_softness_px: float = 1.0
+    fp_blobs: float = 1.5
+    fp_radius: tuple[float, float] = (0.005, 0.02)
+    fp_prob: tuple[float, float] = (0.3, 0.8)
+    holes: float = 1.0
+    hole_radius: tuple[float, float] = (0.003, 0.012)
+    hole_depth: tuple[float, float] = (0.4, 0.9)
+    prob_noise: float = 0.02
+
+    def to_dict(self) -> dict[str, object]:
+        return asdict(self)
+
+
+def _smooth_field(shape: tuple[int, int], scale_px: float, rng: np.random.Generator) -> np.ndarray:
+    """Zero-mean, unit-std smooth random field ``(H, W)`` with correlation length ``scale_px``."""
+    h, w = shape
+    gh, gw = max(2, int(np.ceil(h / scale_px)) + 2), max(2, int(np.ceil(w / scale_px)) + 2)
+    coarse = rng.standard_normal((gh, gw)).astype(np.float32)
+    field = cv2.resize(coarse, (w, h), interpolation=cv2.INTER_CUBIC)
+    std = float(field.std())
+    return field / std if std > 0 else field
+
+
+@lru_cache(maxsize=4)
+def _vignette(h: int, w: int, strength: float) -> np.ndarray:
+    """Gain ``(H, W)``: 1 at the centre, 1 - strength at the corners (quadratic in the radius)."""
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    r2 = ((xx - (w - 1) / 2) ** 2 + (yy - (h - 1) / 2) ** 2) / (((w - 1) / 2) ** 2 + ((h - 1) / 2) ** 2)
+    gain = 1.0 - strength * r2
+    gain.setflags(write=False)
+    return gain
+
+
+@lru_cache(maxsize=4)
+def _pixel_grid(h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    xx.setflags(write=False)
+    yy.setflags(write=False)
+    return xx, yy
+
+
+def sensor_image(rgb: np.ndarray, rng: np.random.Generator, params: SensorNoise) -> np.ndarray:
+    """Turn a linear render ``(H, W, 3)`` RGB in [0, 1] into a camera image ``(H, W, 4)`` uint8 BGRA."""
+    h, w, _ = rgb.shape
+    img = rgb.astype(np.float32) * 255.0
+    if params.blur_sigma_px > 0:
+        img = cv2.GaussianBlur(img, (0, 0), params.blur_sigma_px)
+    if params.vignetting > 0:
+        img *= _vignette(h, w, params.vignetting)[..., None]
+    sigma = np.sqrt(params.read_noise**2 + params.shot_gain * np.maximum(img, 0.0))
+    img += sigma * rng.standard_normal(img.shape, dtype=np.float32)
+    rgb8 = np.clip(np.rint(img), 0, 255).astype(np.uint8)
+    bgra = np.empty((h, w, 4), dtype=np.uint8)
+    bgra[..., 0] = rgb8[..., 2]
+    bgra[..., 1] = rgb8[..., 1]
+    bgra[..., 2] = rgb8[..., 0]
+    bgra[..., 3] = 255
+    return bgra
+
+
+def _ellipse(
+    mask: np.ndarray, centre: tuple[float, float], radius: float, rng: np.random.Generator, value: float
+) -> None:
+    axes = (max(1, round(radius * rng.uniform(0.6, 1.4))), max(1, round(radius * rng.uniform(0.6, 1.4))))
+    cv2.ellipse(
+        mask,
+        (round(centre[0]), round(centre[1])),
+        axes,
+        float(rng.uniform(0, 180)),
+        0,
+        360,
+        float(value),
+        thickness=-1,
+        lineType=cv2.LINE_AA,
+    )
+
+
+def segmentation_probabilities(silhouette: np.ndarray, rng: np.random.Generator, params: MaskNoise) -> np.ndarray:
+    """Noisy robot probabilities ``(H, W)`` uint8 from a clean boolean silhouette ``(H, W)``."""
+    h, w = silhouette.shape
+    diag = float(np.hypot(h, w))
+    prob = silhouette.astype(np.float32)
+    if params.edge_jitter_px > 0:
+        dx = _smooth_field((h, w), params.edge_jitter_scale_px, rng) * params.edge_jitter_px
+        dy = _smooth_field((h, w), params.edge_jitter_scale_px, rng) * params.edge_jitter_px
+        xx, yy = _pixel_grid(h, w)
+        prob = cv2.remap(
+            prob, xx + dx, yy + dy, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0.0
+        )
+    if params.edge_softness_px > 0:
+        prob = cv2.GaussianBlur(prob, (0, 0), params.edge_softness_px)
+
+    ys, xs = np.nonzero(silhouette)
+    if len(xs):
+        x0, x1, y0, y1 = xs.min(), xs.max(), ys.min(), ys.max()
+        cx, cy, half_w, half_h = (x0 + x1) / 2, (y0 + y1) / 2, (x1 - x0) * 0.75 + 5, (y1 - y0) * 0.75 + 5
+        blobs = np.zeros((h, w), dtype=np.float32)
+        for _ in range(rng.poisson(params.fp_blobs)):
+            centre = (cx + rng.uniform(-half_w, half_w), cy + rng.uniform(-half_h, half_h))
+            _ellipse(blobs, centre, rng.uniform(*params.fp_radius) * diag, rng, rng.uniform(*params.fp_prob))
+        if blobs.any():
+            blobs = cv2.GaussianBlur(blobs, (0, 0), max(1.0, params.edge_softness_px * 2))
+            prob = np.maximum(prob, blobs)
+        holes = np.zeros((h, w), dtype=np.float32)
+        for _ in range(rng.poisson(params.holes)):
+            k = int(rng.integers(len(xs)))
+            _ellipse(
+                holes, (xs[k], ys[k]), rng.uniform(*params.hole_radius) * diag, rng, rng.uniform(*params.hole_depth)
+            )
+        if holes.any():
+            holes = cv2.GaussianBlur(holes, (0, 0), max(1.0, params.edge_softness_px))
+            prob *= 1.0 - holes
+    if params.prob_noise > 0:
+        prob += params.prob_noise * rng.standard_normal(prob.shape, dtype=np.float32)
+    return np.clip(np.rint(prob * 255.0), 0, 255).astype(np.uint8)

@@ -1,0 +1,28 @@
+"""Shared fixtures: small synthetic recordings written once per test session."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+MED7_DIR = Path(os.environ.get("RTD_MED7_DIR", Path(__file__).resolve().parents[2] / "shared/robots/lbr_med7"))
+
+
+@pytest.fixture(scope="session")
+def med7_dir() -> Path:
+    """The real LBR Med 7 description (tests that need it skip cleanly without it)."""
+    if not (MED7_DIR / "lbr_med7.urdf").is_file():
+        pytest.skip(f"real LBR Med 7 description not found at {MED7_DIR} (set RTD_MED7_DIR)")
+    return MED7_DIR
+
+
+@pytest.fixture(scope="session")
+def synth_small(tmp_path_factory: pytest.TempPathFactory):
+    """A 12-frame 320x180 robot-motion sequence with depth (MCAP)."""
+    from robotrack_data.synth import SynthConfig, synthesize
+
+    out = tmp_path_factory.mktemp("synth") / "small_seq"
+    config = SynthConfig(frames=12, width=320, height=180, seed=3, depth=True, storage="mcap")
+    return synthesize(out, config), config
