@@ -79,12 +79,22 @@ def _times_ms(fn, repeats: int) -> np.ndarray:
 
 
 def _stats(samples: np.ndarray) -> dict[str, float]:
-    return {"median": round(float(np.median(samples)), 3), "p90": round(float(np.percentile(samples, 90)), 3),
-            "min": round(float(samples.min()), 3)}
+    return {
+        "median": round(float(np.median(samples)), 3),
+        "p90": round(float(np.percentile(samples, 90)), 3),
+        "min": round(float(samples.min()), 3),
+    }
 
 
-def bench_resolution(render: ModuleType, verts_cam: np.ndarray, faces: np.ndarray, labels: np.ndarray,
-                     width: int, height: int, repeats: int) -> dict:
+def bench_resolution(
+    render: ModuleType,
+    verts_cam: np.ndarray,
+    faces: np.ndarray,
+    labels: np.ndarray,
+    width: int,
+    height: int,
+    repeats: int,
+) -> dict:
     """Time rasterisation (serial and parallel), shading and label maps at one resolution."""
     K = intrinsics(width, height)
     normals = render.face_normals(verts_cam, faces)
@@ -118,10 +128,12 @@ def bench_resolution(render: ModuleType, verts_cam: np.ndarray, faces: np.ndarra
 
 def _summary_line(r: dict, triangles: int) -> str:
     ras, par, shade = r["rasterize_ms"], r["rasterize_parallel_ms"], r["shading_ms"]
-    return (f"{r['width']}x{r['height']}: {triangles} tris, rasterize {ras['median']:.2f} ms "
-            f"(p90 {ras['p90']:.2f}; {par['n_threads']} threads {par['median']:.2f}), "
-            f"shade {shade['median']:.2f} ms, {r['frames_per_s']:.1f} frames/s, "
-            f"{r['covered_pixels']} px covered")
+    return (
+        f"{r['width']}x{r['height']}: {triangles} tris, rasterize {ras['median']:.2f} ms "
+        f"(p90 {ras['p90']:.2f}; {par['n_threads']} threads {par['median']:.2f}), "
+        f"shade {shade['median']:.2f} ms, {r['frames_per_s']:.1f} frames/s, "
+        f"{r['covered_pixels']} px covered"
+    )
 
 
 def write_json(path: Path, payload: dict) -> None:

@@ -274,9 +274,7 @@ def test_se3_exp_log_roundtrip(v: np.ndarray, w: np.ndarray) -> None:
 
 
 def test_se3_exp_pure_translation() -> None:
-    np.testing.assert_array_equal(
-        geo.se3_exp(np.r_[1.0, 2.0, 3.0, 0, 0, 0]), geo.make_T(np.eye(3), [1, 2, 3])
-    )
+    np.testing.assert_array_equal(geo.se3_exp(np.r_[1.0, 2.0, 3.0, 0, 0, 0]), geo.make_T(np.eye(3), [1, 2, 3]))
 
 
 COEFF_ANGLES = [0.0, 1e-8, 1e-4, 1e-2, 0.1, SERIES_ANGLE_RAD * (1 - 1e-9), SERIES_ANGLE_RAD * (1 + 1e-9)]
@@ -334,9 +332,7 @@ def _bad_transforms() -> list[tuple[str, np.ndarray, str]]:
     ]
 
 
-@pytest.mark.parametrize(
-    ("case", "T", "pattern"), _bad_transforms(), ids=lambda x: x if isinstance(x, str) else ""
-)
+@pytest.mark.parametrize(("case", "T", "pattern"), _bad_transforms(), ids=lambda x: x if isinstance(x, str) else "")
 def test_check_transform_rejects(case: str, T: np.ndarray, pattern: str) -> None:
     for check in (geo.check_transform, lambda M, name: tgeo.check_transform(torch.from_numpy(M), name)):
         with pytest.raises(TransformError, match=pattern) as info:
@@ -387,12 +383,8 @@ def test_transform_composition_checks_frames() -> None:
 
 
 def test_transform_points_rotation_translation_repr() -> None:
-    T = Transform.from_rt(
-        geo.axis_angle_to_matrix([0, 0, np.pi / 2]), [1.0, 0, 0], to_frame="world", from_frame="cam"
-    )
-    np.testing.assert_allclose(
-        T @ np.array([[1.0, 0, 0], [0, 0, 2.0]]), [[1.0, 1.0, 0], [1.0, 0, 2.0]], atol=1e-15
-    )
+    T = Transform.from_rt(geo.axis_angle_to_matrix([0, 0, np.pi / 2]), [1.0, 0, 0], to_frame="world", from_frame="cam")
+    np.testing.assert_allclose(T @ np.array([[1.0, 0, 0], [0, 0, 2.0]]), [[1.0, 1.0, 0], [1.0, 0, 2.0]], atol=1e-15)
     np.testing.assert_allclose(T.translation, [1.0, 0, 0])
     np.testing.assert_allclose(T.rotation, geo.axis_angle_to_matrix([0, 0, np.pi / 2]))
     assert repr(T).startswith("T_world_cam(")
@@ -492,9 +484,7 @@ def test_gradcheck_axis_angle_and_exp(w: tuple[float, float, float]) -> None:
     assert torch.autograd.gradcheck(tgeo.se3_exp, (_double(0.4, -0.1, 2.0, *w),))
 
 
-@pytest.mark.parametrize(
-    "r6", [(1.0, 0, 0, 0, 1.0, 0), (0.3, -1.2, 0.7, 2.0, 0.1, -0.4), (1e-3, 0, 0, 0, 5.0, 0)]
-)
+@pytest.mark.parametrize("r6", [(1.0, 0, 0, 0, 1.0, 0), (0.3, -1.2, 0.7, 2.0, 0.1, -0.4), (1e-3, 0, 0, 0, 5.0, 0)])
 def test_gradcheck_rot6d(r6: tuple[float, ...]) -> None:
     assert torch.autograd.gradcheck(tgeo.rot6d_to_matrix, (_double(*r6),))
 

@@ -31,8 +31,9 @@ def pinhole(f: float, width: int, height: int) -> np.ndarray:
 IDENTITY_K = np.eye(3)  # with z = 1 a vertex (x, y, 1) lands exactly on pixel (u, v) = (x, y)
 
 
-def reference_raster(verts: np.ndarray, faces: np.ndarray, K: np.ndarray, width: int, height: int
-                     ) -> tuple[np.ndarray, np.ndarray]:
+def reference_raster(
+    verts: np.ndarray, faces: np.ndarray, K: np.ndarray, width: int, height: int
+) -> tuple[np.ndarray, np.ndarray]:
     """Brute force: every pixel centre against every triangle (all vertices in front), z-buffer."""
     depth = np.full((height, width), np.inf)
     face_id = np.full((height, width), -1)
@@ -54,8 +55,7 @@ def reference_raster(verts: np.ndarray, faces: np.ndarray, K: np.ndarray, width:
     return depth, face_id
 
 
-def assert_matches_reference(verts: np.ndarray, faces: np.ndarray, K: np.ndarray, width: int,
-                             height: int) -> None:
+def assert_matches_reference(verts: np.ndarray, faces: np.ndarray, K: np.ndarray, width: int, height: int) -> None:
     raster = rasterize(verts, faces, K, width, height)
     ref_depth, ref_face = reference_raster(verts, faces, K, width, height)
     mask, ref_mask = raster.face_id >= 0, ref_face >= 0
@@ -67,8 +67,7 @@ def assert_matches_reference(verts: np.ndarray, faces: np.ndarray, K: np.ndarray
     assert np.all(np.isinf(raster.depth[~mask]))
 
 
-def coverage_count(verts: np.ndarray, faces: np.ndarray, K: np.ndarray, width: int, height: int
-                   ) -> np.ndarray:
+def coverage_count(verts: np.ndarray, faces: np.ndarray, K: np.ndarray, width: int, height: int) -> np.ndarray:
     """``(H, W)`` number of faces covering each pixel centre (one rasterisation per face)."""
     count = np.zeros((height, width), dtype=int)
     for face in faces:
@@ -91,8 +90,9 @@ def test_random_triangle_soup_matches_reference(seed: int) -> None:
     rng = np.random.default_rng(seed)
     width, height, n_tri = 64, 48, 150
     K = pinhole(50.0, width, height)
-    centres = np.column_stack([rng.uniform(-1.0, 1.0, n_tri), rng.uniform(-0.8, 0.8, n_tri),
-                               rng.uniform(1.5, 4.0, n_tri)])
+    centres = np.column_stack(
+        [rng.uniform(-1.0, 1.0, n_tri), rng.uniform(-0.8, 0.8, n_tri), rng.uniform(1.5, 4.0, n_tri)]
+    )
     verts = (centres[:, None, :] + rng.normal(scale=0.25, size=(n_tri, 3, 3))).reshape(-1, 3)
     verts[:, 2] = np.maximum(verts[:, 2], 0.5)
     faces = np.arange(3 * n_tri).reshape(-1, 3)
@@ -106,8 +106,9 @@ def test_sphere_and_box_match_reference() -> None:
     box.apply_translation([-0.3, 0.1, 1.7])
     mesh = trimesh.util.concatenate([sphere, box])
     width, height = 80, 60
-    assert_matches_reference(np.asarray(mesh.vertices), np.asarray(mesh.faces), pinhole(70.0, width, height),
-                             width, height)
+    assert_matches_reference(
+        np.asarray(mesh.vertices), np.asarray(mesh.faces), pinhole(70.0, width, height), width, height
+    )
 
 
 # ----------------------------------------------------------------------------------------------
@@ -118,8 +119,7 @@ def test_square_of_two_triangles_is_watertight_with_top_left_rule() -> None:
     # corners on pixel centres: the diagonal and all four sides pass exactly through centres
     corners = np.array([[2.0, 3.0, 1.0], [40.0, 3.0, 1.0], [40.0, 29.0, 1.0], [2.0, 29.0, 1.0]])
     width, height = 48, 36
-    for faces in (np.array([[0, 1, 2], [0, 2, 3]]), np.array([[0, 1, 3], [1, 2, 3]]),
-                  np.array([[0, 2, 1], [0, 3, 2]])):
+    for faces in (np.array([[0, 1, 2], [0, 2, 3]]), np.array([[0, 1, 3], [1, 2, 3]]), np.array([[0, 2, 1], [0, 3, 2]])):
         count = coverage_count(corners, faces, IDENTITY_K, width, height)
         assert count.max() == 1
         expected = np.zeros((height, width), dtype=int)
@@ -162,7 +162,7 @@ def test_projected_point_lands_on_the_marked_pixel() -> None:
     ring = np.column_stack([np.cos(angles), np.sin(angles)])
     for _ in range(20):
         p = np.array([rng.uniform(-0.5, 0.5), rng.uniform(-0.3, 0.3), rng.uniform(1.0, 3.0)])
-        (u, v), = project_points(p[None], K)
+        ((u, v),) = project_points(p[None], K)
         np.testing.assert_allclose([u, v], [K[0, 0] * p[0] / p[2] + K[0, 2], K[1, 1] * p[1] / p[2] + K[1, 2]])
         # fronto-parallel triangle whose image contains the disc of radius 0.75 px around (u, v)
         offsets = 1.5 * ring * p[2] / np.array([K[0, 0], K[1, 1]])
@@ -261,8 +261,9 @@ def test_backface_culling() -> None:
     for faces in (back, front):
         assert (rasterize(verts, faces, K, 40, 30).face_id >= 0).sum() > 20
     assert not (rasterize(verts, back, K, 40, 30, cull_backfaces=True).face_id >= 0).any()
-    np.testing.assert_array_equal(rasterize(verts, front, K, 40, 30, cull_backfaces=True).face_id,
-                                  rasterize(verts, front, K, 40, 30).face_id)
+    np.testing.assert_array_equal(
+        rasterize(verts, front, K, 40, 30, cull_backfaces=True).face_id, rasterize(verts, front, K, 40, 30).face_id
+    )
     # closed convex mesh with outward normals: culling changes nothing; flipped, we see the far side
     mesh = sphere_in_front(subdivisions=1)
     v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
@@ -352,8 +353,9 @@ def test_face_and_vertex_normals() -> None:
     centroids = verts[faces].mean(axis=1)
     assert np.all(np.einsum("ij,ij->i", fn, centroids / np.linalg.norm(centroids, axis=1)[:, None]) > 0.98)
     vn = vertex_normals(verts, faces)
-    np.testing.assert_allclose(np.einsum("ij,ij->i", vn, verts / np.linalg.norm(verts, axis=1)[:, None]),
-                               1.0, atol=1e-3)
+    np.testing.assert_allclose(
+        np.einsum("ij,ij->i", vn, verts / np.linalg.norm(verts, axis=1)[:, None]), 1.0, atol=1e-3
+    )
     degenerate = face_normals(np.zeros((3, 3)), [[0, 1, 2]])
     np.testing.assert_array_equal(degenerate, 0.0)
     with pytest.raises(RenderError):
@@ -397,8 +399,9 @@ def test_shading_of_a_mesh_stays_in_unit_range() -> None:
     albedo = rng.uniform(0.0, 1.0, size=(len(faces), 3))
     light = np.array([0.3, -0.5, -1.0])
     flat = shade_lambert(raster, face_normals(verts, faces), albedo, light, background=(1.0, 1.0, 1.0))
-    smooth = shade_lambert_smooth(raster, faces, vertex_normals(verts, faces), albedo, light,
-                                  background=(1.0, 1.0, 1.0))
+    smooth = shade_lambert_smooth(
+        raster, faces, vertex_normals(verts, faces), albedo, light, background=(1.0, 1.0, 1.0)
+    )
     mask = raster.face_id >= 0
     for image in (flat, smooth):
         assert image.dtype == np.float32 and image.shape == (height, width, 3)
@@ -406,8 +409,13 @@ def test_shading_of_a_mesh_stays_in_unit_range() -> None:
         np.testing.assert_array_equal(image[~mask], 1.0)
     assert np.abs(flat[mask] - smooth[mask]).mean() < 0.1
     with pytest.raises(RenderError, match="barycentric"):
-        shade_lambert_smooth(rasterize(verts, faces, pinhole(60.0, width, height), width, height), faces,
-                             vertex_normals(verts, faces), albedo, light)
+        shade_lambert_smooth(
+            rasterize(verts, faces, pinhole(60.0, width, height), width, height),
+            faces,
+            vertex_normals(verts, faces),
+            albedo,
+            light,
+        )
 
 
 def test_label_map_gives_exact_per_link_silhouettes() -> None:

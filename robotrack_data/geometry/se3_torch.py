@@ -203,14 +203,12 @@ def check_transform(T: Tensor, name: str = "T", atol: float | None = None) -> Te
     bad = row_err > atol
     if bool(bad.any()):
         raise TransformError(
-            f"{where} has a bottom row != [0, 0, 0, 1] (max deviation {float(row_err.max()):.3g})"
-            f"{_first_index(bad)}"
+            f"{where} has a bottom row != [0, 0, 0, 1] (max deviation {float(row_err.max()):.3g}){_first_index(bad)}"
         )
     bad = ~is_rotation(M[..., :3, :3], atol=atol)
     if bool(bad.any()):
         raise TransformError(
-            f"{where} has a rotation block that is not orthonormal with det +1 (atol {atol:g})"
-            f"{_first_index(bad)}"
+            f"{where} has a rotation block that is not orthonormal with det +1 (atol {atol:g}){_first_index(bad)}"
         )
     return T
 

@@ -92,9 +92,7 @@ def _as_faces(faces: object, n_verts: int) -> np.ndarray:
         raise RenderError(f"too many faces for int32 face ids: {arr.shape[0]}")
     arr = np.ascontiguousarray(arr, dtype=np.int64)
     if arr.size and (arr.min() < 0 or arr.max() >= n_verts):
-        raise RenderError(
-            f"face indices must lie in [0, {n_verts}), got range [{arr.min()}, {arr.max()}]"
-        )
+        raise RenderError(f"face indices must lie in [0, {n_verts}), got range [{arr.min()}, {arr.max()}]")
     return arr
 
 
@@ -138,8 +136,9 @@ def _near_plane(near: object) -> float:
 
 
 @numba.njit(cache=True)
-def _project_kernel(verts: np.ndarray, fx: float, skew: float, cx: float, fy: float, cy: float,
-                    z_min: float) -> np.ndarray:
+def _project_kernel(
+    verts: np.ndarray, fx: float, skew: float, cx: float, fy: float, cy: float, z_min: float
+) -> np.ndarray:
     """Project ``(N, 3)`` camera points to ``(N, 2)`` pixels; NaN where ``z < z_min``."""
     n = verts.shape[0]
     out = np.empty((n, 2), dtype=np.float64)
@@ -178,8 +177,7 @@ def _edge_setup(ax: float, ay: float, bx: float, by: float) -> tuple[float, floa
 
 
 @numba.njit(cache=True)
-def _span_bound(row_term: float, sign: float, dyc: float, px: float, lo: float, hi: float
-                ) -> tuple[float, float]:
+def _span_bound(row_term: float, sign: float, dyc: float, px: float, lo: float, hi: float) -> tuple[float, float]:
     """Narrow the column interval ``[lo, hi]`` to where one edge function is >= 0 on a row."""
     b = sign * dyc
     a = sign * row_term
@@ -193,8 +191,9 @@ def _span_bound(row_term: float, sign: float, dyc: float, px: float, lo: float, 
 
 
 @numba.njit(cache=True)
-def _pixel_box(ax: float, ay: float, bx: float, by: float, cx: float, cy: float, width: int,
-               height: int) -> tuple[int, int, int, int]:
+def _pixel_box(
+    ax: float, ay: float, bx: float, by: float, cx: float, cy: float, width: int, height: int
+) -> tuple[int, int, int, int]:
     """Inclusive pixel-centre bounding box ``(u0, u1, v0, v1)`` of a screen triangle, clamped."""
     xmin = max(min(ax, bx, cx), -1.0)
     xmax = min(max(ax, bx, cx), float(width))
@@ -215,10 +214,21 @@ def _signed_area(ax: float, ay: float, bx: float, by: float, cx: float, cy: floa
 
 
 @numba.njit(cache=True)
-def _setup_triangles(verts: np.ndarray, uv: np.ndarray, faces: np.ndarray, fx: float, skew: float,
-                     cx: float, fy: float, cy: float, near: float, width: int, height: int,
-                     cull: bool, want_bary: bool
-                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
+def _setup_triangles(
+    verts: np.ndarray,
+    uv: np.ndarray,
+    faces: np.ndarray,
+    fx: float,
+    skew: float,
+    cx: float,
+    fy: float,
+    cy: float,
+    near: float,
+    width: int,
+    height: int,
+    cull: bool,
+    want_bary: bool,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
     """Cull, near-clip, project and orient every face into screen triangles, in face order.
 
     Returns ``(txy, tbox, tface, tbary, n)``: the first ``n`` rows are live. ``txy[t]`` holds
@@ -325,9 +335,19 @@ def _setup_triangles(verts: np.ndarray, uv: np.ndarray, faces: np.ndarray, fx: f
 
 
 @numba.njit(cache=True)
-def _raster_band(txy: np.ndarray, tbox: np.ndarray, tface: np.ndarray, tbary: np.ndarray, n: int,
-                 row0: int, rstep: int, want_bary: bool, depth: np.ndarray, face_id: np.ndarray,
-                 bary: np.ndarray) -> None:
+def _raster_band(
+    txy: np.ndarray,
+    tbox: np.ndarray,
+    tface: np.ndarray,
+    tbary: np.ndarray,
+    n: int,
+    row0: int,
+    rstep: int,
+    want_bary: bool,
+    depth: np.ndarray,
+    face_id: np.ndarray,
+    bary: np.ndarray,
+) -> None:
     """Z-buffer the first ``n`` screen triangles, in order, into image rows ``row0 (mod rstep)``."""
     for t in range(n):
         v0 = tbox[t, 2]
@@ -367,8 +387,11 @@ def _raster_band(txy: np.ndarray, tbox: np.ndarray, tface: np.ndarray, tbary: np
                 w0 = s0 * (r0 - d0y * (x - p0x))
                 w1 = s1 * (r1 - d1y * (x - p1x))
                 w2 = s2 * (r2 - d2y * (x - p2x))
-                inside = (((w0 > 0.0) | ((w0 == 0.0) & o0)) & ((w1 > 0.0) | ((w1 == 0.0) & o1))
-                          & ((w2 > 0.0) | ((w2 == 0.0) & o2)))
+                inside = (
+                    ((w0 > 0.0) | ((w0 == 0.0) & o0))
+                    & ((w1 > 0.0) | ((w1 == 0.0) & o1))
+                    & ((w2 > 0.0) | ((w2 == 0.0) & o2))
+                )
                 if not inside:
                     continue
                 q0 = w0 * za
@@ -381,14 +404,22 @@ def _raster_band(txy: np.ndarray, tbox: np.ndarray, tface: np.ndarray, tbary: np
                     face_id[v, u] = face
                     if want_bary:
                         for k in range(3):
-                            bary[v, u, k] = (q0 * tbary[t, 0, k] + q1 * tbary[t, 1, k]
-                                             + q2 * tbary[t, 2, k]) / qs
+                            bary[v, u, k] = (q0 * tbary[t, 0, k] + q1 * tbary[t, 1, k] + q2 * tbary[t, 2, k]) / qs
 
 
 @numba.njit(cache=True, parallel=True)
-def _raster_parallel(txy: np.ndarray, tbox: np.ndarray, tface: np.ndarray, tbary: np.ndarray, n: int,
-                     n_bands: int, want_bary: bool, depth: np.ndarray, face_id: np.ndarray,
-                     bary: np.ndarray) -> None:
+def _raster_parallel(
+    txy: np.ndarray,
+    tbox: np.ndarray,
+    tface: np.ndarray,
+    tbary: np.ndarray,
+    n: int,
+    n_bands: int,
+    want_bary: bool,
+    depth: np.ndarray,
+    face_id: np.ndarray,
+    bary: np.ndarray,
+) -> None:
     """Run :func:`_raster_band` on ``n_bands`` interleaved, disjoint row sets in parallel."""
     for band in numba.prange(n_bands):
         _raster_band(txy, tbox, tface, tbary, n, band, n_bands, want_bary, depth, face_id, bary)
@@ -414,9 +445,18 @@ def project_points(verts_cam: np.ndarray, K: np.ndarray) -> np.ndarray:
     return _project_kernel(pts, fx, skew, cx, fy, cy, 0.0)
 
 
-def rasterize(verts_cam: np.ndarray, faces: np.ndarray, K: np.ndarray, width: int, height: int, *,
-              near: float = 1e-3, cull_backfaces: bool = False, return_barycentric: bool = False,
-              n_threads: int | None = 1) -> Raster:
+def rasterize(
+    verts_cam: np.ndarray,
+    faces: np.ndarray,
+    K: np.ndarray,
+    width: int,
+    height: int,
+    *,
+    near: float = 1e-3,
+    cull_backfaces: bool = False,
+    return_barycentric: bool = False,
+    n_threads: int | None = 1,
+) -> Raster:
     """Z-buffer a triangle mesh given in the camera frame.
 
     Args:

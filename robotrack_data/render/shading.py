@@ -151,9 +151,16 @@ def _gather_rgb(face_id: np.ndarray, table: np.ndarray, background: np.ndarray) 
 
 
 @numba.njit(cache=True)
-def _smooth_rgb(face_id: np.ndarray, bary: np.ndarray, faces: np.ndarray, normals: np.ndarray,
-                albedo: np.ndarray, light: np.ndarray, ambient: float, background: np.ndarray
-                ) -> np.ndarray:
+def _smooth_rgb(
+    face_id: np.ndarray,
+    bary: np.ndarray,
+    faces: np.ndarray,
+    normals: np.ndarray,
+    albedo: np.ndarray,
+    light: np.ndarray,
+    ambient: float,
+    background: np.ndarray,
+) -> np.ndarray:
     """Per-pixel Lambert with barycentrically interpolated, re-normalised vertex normals."""
     height, width = face_id.shape
     out = np.empty((height, width, 3), dtype=np.float32)
@@ -187,9 +194,14 @@ def _smooth_rgb(face_id: np.ndarray, bary: np.ndarray, faces: np.ndarray, normal
 # public shading
 
 
-def shade_lambert(raster: Raster, normals_cam: np.ndarray, albedo: np.ndarray,
-                  light_dir_cam: Sequence[float] | np.ndarray, ambient: float = 0.25,
-                  background: Sequence[float] | np.ndarray = (0.0, 0.0, 0.0)) -> np.ndarray:
+def shade_lambert(
+    raster: Raster,
+    normals_cam: np.ndarray,
+    albedo: np.ndarray,
+    light_dir_cam: Sequence[float] | np.ndarray,
+    ambient: float = 0.25,
+    background: Sequence[float] | np.ndarray = (0.0, 0.0, 0.0),
+) -> np.ndarray:
     """Flat, two-sided Lambert shading of a raster.
 
     Each visible face gets ``albedo * (ambient + (1 - ambient) * |n . l|)`` with unit face normal
@@ -220,10 +232,15 @@ def shade_lambert(raster: Raster, normals_cam: np.ndarray, albedo: np.ndarray,
     return _gather_rgb(raster.face_id, np.ascontiguousarray(table), bg)
 
 
-def shade_lambert_smooth(raster: Raster, faces: np.ndarray, vertex_normals_cam: np.ndarray,
-                         albedo: np.ndarray, light_dir_cam: Sequence[float] | np.ndarray,
-                         ambient: float = 0.25,
-                         background: Sequence[float] | np.ndarray = (0.0, 0.0, 0.0)) -> np.ndarray:
+def shade_lambert_smooth(
+    raster: Raster,
+    faces: np.ndarray,
+    vertex_normals_cam: np.ndarray,
+    albedo: np.ndarray,
+    light_dir_cam: Sequence[float] | np.ndarray,
+    ambient: float = 0.25,
+    background: Sequence[float] | np.ndarray = (0.0, 0.0, 0.0),
+) -> np.ndarray:
     """Smooth (Phong-interpolated normal), two-sided Lambert shading.
 
     Needs a raster made with ``rasterize(..., return_barycentric=True)``. The normal at a pixel is the
@@ -271,13 +288,9 @@ def label_map(raster: Raster, face_label: np.ndarray) -> np.ndarray:
     n_needed = _max_face_id(raster) + 1
     labels = np.asarray(face_label)
     if labels.ndim != 1 or labels.dtype.kind not in "iu":
-        raise RenderError(
-            f"face_label must be a 1-D integer array, got shape {labels.shape} dtype {labels.dtype}"
-        )
+        raise RenderError(f"face_label must be a 1-D integer array, got shape {labels.shape} dtype {labels.dtype}")
     if labels.shape[0] < n_needed:
-        raise RenderError(
-            f"face_label has {labels.shape[0]} entries but the raster references face {n_needed - 1}"
-        )
+        raise RenderError(f"face_label has {labels.shape[0]} entries but the raster references face {n_needed - 1}")
     info = np.iinfo(np.int16)
     if labels.size and (labels.min() < info.min or labels.max() > info.max):
         raise RenderError("face_label values must fit in int16")
