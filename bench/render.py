@@ -23,7 +23,7 @@ import numba
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
-DEFAULT_MESHES = Path("/work/shared/robots/lbr_med7/meshes/collision")
+DEFAULT_MESHES = Path(os.environ.get("RTD_MED7_DIR", REPO.parent / "shared/robots/lbr_med7")) / "meshes/collision"
 RESOLUTIONS = ((960, 540), (1920, 1080))
 CAMERA_DISTANCE_M = 1.6
 CAMERA_HEIGHT_M = 0.65

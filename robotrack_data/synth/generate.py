@@ -39,7 +39,7 @@ from robotrack_data.tables import write_table
 
 ProgressFn = Callable[[int, int], None]
 VIEWS = ("left", "right")
-_PNG = [cv2.IMWRITE_PNG_COMPRESSION, 3]
+_PNG = [cv2.IMWRITE_PNG_COMPRESSION, 1]
 
 # random streams
 _SCENE, _MOTION, _IMAGE, _MASK, _TIMING = range(5)

@@ -14,13 +14,7 @@ FLOOR_TILE_M = 0.6
 
 @numba.njit(cache=True, nogil=True)
 def _modulation(x: float, y: float, z: float, kind: int) -> float:
-    m = (
-        1.0
-        + 0.06 * math.sin(3.1 * x + 1.7 * y + 2.3 * z)
-        + 0.05 * math.sin(7.3 * y - 5.1 * z + 0.4 * x + 1.0)
-        + 0.04 * math.sin(17.0 * x + 13.0 * z - 11.0 * y + 2.0)
-        + 0.03 * math.sin(41.0 * x - 29.0 * y + 37.0 * z)
-    )
+    m = 1.0 + 0.07 * math.sin(3.1 * x + 1.7 * y + 2.3 * z) * math.sin(17.0 * x + 13.0 * z - 11.0 * y + 2.0)
     if kind == TEXTURE_FLOOR:
         fx = abs(x / FLOOR_TILE_M - round(x / FLOOR_TILE_M))
         fy = abs(y / FLOOR_TILE_M - round(y / FLOOR_TILE_M))
