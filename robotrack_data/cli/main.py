@@ -8,6 +8,7 @@ from __future__ import annotations
 import click
 
 from robotrack_data import __version__
+from robotrack_data.cli.ingest import ingest
 from robotrack_data.cli.synth import synth
 
 
@@ -17,12 +18,14 @@ def cli() -> None:
     """rtd — robot-tracking datasets: ROS 2 bags to sequences, references, tracks and scores.
 
     Stages: `rtd synth` writes realistic synthetic recordings with exact ground truth (the default
-    data of the demo and the tests). Conventions: T_a_b maps points in frame b into frame a;
+    data of the demo and the tests); `rtd ingest` turns ROS bags into sequence folders (H.264 stereo
+    video + parquet tables). Conventions: T_a_b maps points in frame b into frame a;
     cameras are OpenCV optical frames; data in SI units (m, rad, ns).
     """
 
 
 cli.add_command(synth)
+cli.add_command(ingest)
 
 if __name__ == "__main__":
     cli()

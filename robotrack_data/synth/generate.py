@@ -239,7 +239,14 @@ def synthesize(
             "T_ee_tag": T_ee_tag.tolist(),
             "T_right_left": rig.T_right_left.tolist(),
             "cameras": {
-                view: {"width": c.width, "height": c.height, "K": c.K.tolist(), "frame_id": c.frame_id}
+                view: {
+                    "width": c.width,
+                    "height": c.height,
+                    "K": c.K.tolist(),
+                    "D": c.D.tolist(),
+                    "distortion_model": c.distortion_model,
+                    "frame_id": c.frame_id,
+                }
                 for view, c in cams.items()
             },
             "message_counts": counts,

@@ -3,7 +3,8 @@
 Camera images: the shaded render (linear RGB in [0, 1]) is blurred with a Gaussian of
 ``blur_sigma_px`` (optics and demosaicing), darkened towards the corners (cos⁴-like vignetting of
 ``vignetting`` at the corners), given signal-dependent sensor noise (σ² = read² + gain · signal, in
-8-bit units) and quantised to 8 bits.
+8-bit units; a ``chroma_fraction`` of the variance independent per channel, the rest shared, as after
+demosaicing; the defaults match the fairly clean output of a ZED-class ISP) and quantised to 8 bits.
 
 Segmentation probabilities (what a segmentation network would output for the robot), made from the
 clean visible-robot silhouette in five documented steps, each with its parameter in
@@ -34,8 +35,9 @@ class SensorNoise:
     """Camera image formation parameters (at the rendered resolution)."""
 
     blur_sigma_px: float = 0.6
-    read_noise: float = 1.5
-    shot_gain: float = 0.02
+    read_noise: float = 1.0
+    shot_gain: float = 0.012
+    chroma_fraction: float = 0.3
     vignetting: float = 0.15
 
     def to_dict(self) -> dict[str, float]:
@@ -98,7 +100,10 @@ def sensor_image(rgb: np.ndarray, rng: np.random.Generator, params: SensorNoise)
     if params.vignetting > 0:
         img *= _vignette(h, w, params.vignetting)[..., None]
     sigma = np.sqrt(params.read_noise**2 + params.shot_gain * np.maximum(img, 0.0))
-    img += sigma * rng.standard_normal(img.shape, dtype=np.float32)
+    # demosaicing correlates the channels: most of the noise variance is shared (luma), a part per channel
+    shared = rng.standard_normal((h, w, 1), dtype=np.float32) * np.float32(np.sqrt(1 - params.chroma_fraction))
+    own = rng.standard_normal(img.shape, dtype=np.float32) * np.float32(np.sqrt(params.chroma_fraction))
+    img += sigma * (shared + own)
     rgb8 = np.clip(np.rint(img), 0, 255).astype(np.uint8)
     bgra = np.empty((h, w, 4), dtype=np.uint8)
     bgra[..., 0] = rgb8[..., 2]

@@ -22,7 +22,7 @@ from robotrack_data.errors import SchemaError
 from robotrack_data.tables.schema import Column, TableSchema, load_schema
 
 
-def _to_arrow(col: Column, values: Any, n_rows: int | None) -> pa.Array:
+def _to_arrow(col: Column, values: Any) -> pa.Array:
     typ = col.arrow_type
     if isinstance(values, pa.Array | pa.ChunkedArray):
         arr = values.combine_chunks() if isinstance(values, pa.ChunkedArray) else values
@@ -33,7 +33,7 @@ def _to_arrow(col: Column, values: Any, n_rows: int | None) -> pa.Array:
         if flat.ndim < 1:
             raise SchemaError(f"column {col.name!r}: expected an array of rows, got a scalar")
         rows = flat.shape[0]
-        flat = flat.reshape(rows, -1)
+        flat = flat.reshape(rows, -1) if rows else flat.reshape(0, size)
         if flat.shape[1] != size:
             raise SchemaError(
                 f"column {col.name!r}: each row needs {size} values ({col.type}), got shape {np.shape(values)}"
@@ -101,7 +101,7 @@ def build_table(schema_name: str, columns: Mapping[str, Any]) -> pa.Table:
     missing = [name for name in schema.column_names if name not in columns]
     if missing:
         raise SchemaError(f"table {schema_name}: missing columns {missing}")
-    arrays = [_to_arrow(col, columns[col.name], None) for col in schema.columns]
+    arrays = [_to_arrow(col, columns[col.name]) for col in schema.columns]
     lengths = {len(a) for a in arrays}
     if len(lengths) > 1:
         sizes = {c.name: len(a) for c, a in zip(schema.columns, arrays, strict=True)}

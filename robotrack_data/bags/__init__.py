@@ -1,0 +1,33 @@
+"""ROS bag access: opening bags, finding topics, decoding images."""
+
+from robotrack_data.bags.images import decode_image, image_size
+from robotrack_data.bags.reader import (
+    BagError,
+    TopicInfo,
+    bag_bytes,
+    bag_fingerprint,
+    bag_name,
+    find_bags,
+    is_bag,
+    list_topics,
+    open_bag,
+    topic_infos,
+)
+from robotrack_data.bags.topics import TopicSelection, discover_topics
+
+__all__ = [
+    "BagError",
+    "TopicInfo",
+    "TopicSelection",
+    "bag_bytes",
+    "bag_fingerprint",
+    "bag_name",
+    "decode_image",
+    "discover_topics",
+    "find_bags",
+    "image_size",
+    "is_bag",
+    "list_topics",
+    "open_bag",
+    "topic_infos",
+]

@@ -1,0 +1,412 @@
+"""``rtd ingest``: a ROS bag becomes a sequence folder (H.264 stereo video + parquet tables).
+
+One streaming pass over the bag in receive-time order: images are paired by header stamp
+(:mod:`robotrack_data.ingest.sync`), decoded and encoded right away (only the unpaired heads of the two
+streams are held in memory), camera_info, joint states and tf are collected; then the tables are
+written and validated. Everything goes into a temporary sibling folder that is renamed into place only
+when complete, so a killed ingest leaves nothing that looks finished.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from robotrack_data import __version__
+from robotrack_data.atomic import atomic_dir, write_json_atomic
+from robotrack_data.bags import (
+    BagError,
+    TopicInfo,
+    bag_bytes,
+    bag_fingerprint,
+    bag_name,
+    decode_image,
+    discover_topics,
+    open_bag,
+    topic_infos,
+)
+from robotrack_data.ingest.calibration import CameraCalibration, stereo_calibration, transform_from_msg
+from robotrack_data.ingest.joints import JointRecorder, joints_at
+from robotrack_data.ingest.sync import Decimator, PendingImage, StereoPairer
+from robotrack_data.tables import write_table
+from robotrack_data.video import EncoderSettings, VideoWriter
+
+ProgressFn = Callable[[int, int], None]
+SEQUENCE_FORMAT = "rtd-sequence"
+SEQUENCE_FORMAT_VERSION = "1.0.0"
+
+
+@dataclass(frozen=True)
+class IngestOptions:
+    """How to ingest a bag. Topic fields override discovery; ``None`` means discover."""
+
+    left: str | None = None
+    right: str | None = None
+    camera_info_left: str | None = None
+    camera_info_right: str | None = None
+    joints: str | None = None
+    sync_tolerance_ns: int = 5_000_000
+    every: int = 1
+    fps: float | None = None
+    encoder: EncoderSettings = field(default_factory=EncoderSettings)
+
+    def __post_init__(self) -> None:
+        if self.sync_tolerance_ns < 0:
+            raise BagError("--sync-tolerance must be non-negative")
+        if self.every < 1:
+            raise BagError("--every must be at least 1")
+        if self.fps is not None and self.fps <= 0:
+            raise BagError("--fps must be positive")
+
+
+@dataclass(frozen=True)
+class IngestResult:
+    """What an ingest wrote and what it saw."""
+
+    out_dir: Path
+    bag: Path
+    n_frames: int
+    unmatched_left: int
+    unmatched_right: int
+    decimated: int
+    joint_samples: int
+    duration_s: float
+    seconds: float
+    warnings: tuple[str, ...]
+    topics: dict[str, str | None]
+
+
+def _stamp_ns(msg: Any) -> int:
+    return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+
+
+def _nominal_fps(info: TopicInfo, duration_ns: int, options: IngestOptions) -> float:
+    """Playback rate for the video container (exact frame times live in frames.parquet)."""
+    if options.fps is not None:
+        return float(options.fps)
+    rate = (info.count - 1) / (duration_ns / 1e9) if duration_ns > 0 and info.count > 1 else 10.0
+    rate /= options.every
+    return float(round(rate, 3)) if rate > 0 else 10.0
+
+
+class _SequenceWriter:
+    """Receives stereo pairs, checks them, and streams them into the two videos."""
+
+    def __init__(self, tmp: Path, fps: float, encoder: EncoderSettings, stack: contextlib.ExitStack) -> None:
+        self.tmp = tmp
+        self.stack = stack
+        self.fps = fps
+        self.encoder = encoder
+        self.writers: dict[str, VideoWriter] = {}
+        self.rows: dict[str, list[int]] = {
+            k: []
+            for k in (
+                "frame_index",
+                "stamp_ns",
+                "stamp_ns_left",
+                "stamp_ns_right",
+                "receive_ns_left",
+                "receive_ns_right",
+                "sync_error_ns",
+                "pts_left",
+                "pts_right",
+                "message_index_left",
+                "message_index_right",
+            )
+        }
+        self.size: tuple[int, int] | None = None
+        self.video_info: dict[str, Any] = {}
+
+    def add(self, left: PendingImage, right: PendingImage, left_type: str, right_type: str) -> None:
+        images = {"left": decode_image(left.msg, left_type), "right": decode_image(right.msg, right_type)}
+        (hl, wl), (hr, wr) = images["left"].shape[:2], images["right"].shape[:2]
+        if (wl, hl) != (wr, hr):
+            raise BagError(f"left and right images differ in size ({wl}x{hl} vs {wr}x{hr}) at stamp {left.stamp_ns}")
+        if self.size is None:
+            self.size = (wl, hl)
+            (self.tmp / "video").mkdir()
+            for view in ("left", "right"):
+                path = self.tmp / "video" / f"{view}.mp4"
+                self.writers[view] = self.stack.enter_context(VideoWriter(path, wl, hl, self.fps, self.encoder))
+        elif self.size != (wl, hl):
+            raise BagError(f"image size changed mid-bag from {self.size[0]}x{self.size[1]} to {wl}x{hl}")
+        pts = {view: self.writers[view].write(images[view]) for view in ("left", "right")}
+        rows = self.rows
+        rows["frame_index"].append(len(rows["frame_index"]))
+        rows["stamp_ns"].append(left.stamp_ns)
+        rows["stamp_ns_left"].append(left.stamp_ns)
+        rows["stamp_ns_right"].append(right.stamp_ns)
+        rows["receive_ns_left"].append(left.receive_ns)
+        rows["receive_ns_right"].append(right.receive_ns)
+        rows["sync_error_ns"].append(right.stamp_ns - left.stamp_ns)
+        rows["pts_left"].append(pts["left"])
+        rows["pts_right"].append(pts["right"])
+        rows["message_index_left"].append(left.message_index)
+        rows["message_index_right"].append(right.message_index)
+
+    def close(self) -> None:
+        for view, writer in self.writers.items():
+            info = writer.close()
+            self.video_info[view] = info
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.rows["frame_index"])
+
+
+def ingest_bag(
+    bag: str | Path,
+    out_dir: str | Path,
+    options: IngestOptions | None = None,
+    *,
+    force: bool = False,
+    progress: ProgressFn | None = None,
+) -> IngestResult:
+    """Ingest one bag into the sequence folder ``out_dir`` (refused if it exists, unless ``force``)."""
+    t_start = time.perf_counter()
+    options = options or IngestOptions()
+    bag = Path(bag)
+    out_dir = Path(out_dir)
+    warnings: list[str] = []
+    with open_bag(bag) as reader, atomic_dir(out_dir, force=force) as tmp, contextlib.ExitStack() as stack:
+        connections = list(reader.connections)  # type: ignore[attr-defined]
+        infos = topic_infos(connections)
+        topics = discover_topics(
+            infos,
+            left=options.left,
+            right=options.right,
+            left_info=options.camera_info_left,
+            right_info=options.camera_info_right,
+            joints=options.joints,
+        )
+        wanted = {topics.left, topics.right, topics.left_info, topics.right_info}
+        wanted |= {t for t in (topics.joints, topics.tf, topics.tf_static) if t}
+        left_info_topic = next(i for i in infos if i.topic == topics.left)
+        fps = _nominal_fps(left_info_topic, int(reader.duration), options)  # type: ignore[attr-defined]
+        pairer = StereoPairer(options.sync_tolerance_ns)
+        decimator = Decimator(options.every, options.fps)
+        sink = _SequenceWriter(tmp, fps, options.encoder, stack)
+        joints = JointRecorder(topics.joints) if topics.joints else None
+        cam_info: dict[str, CameraCalibration] = {}
+        cam_info_changes = {"left": 0, "right": 0}
+        tf_rows: dict[str, list[Any]] = {k: [] for k in ("stamp_ns", "receive_ns", "static", "parent", "child")}
+        tf_T: list[np.ndarray] = []
+        static_edges: list[tuple[str, str, np.ndarray]] = []
+        message_index = {"left": 0, "right": 0}
+        total_left = left_info_topic.count
+        done_left = 0
+        selected = [c for c in connections if c.topic in wanted]
+        for conn, receive_ns, raw in reader.messages(connections=selected):  # type: ignore[attr-defined]
+            topic = conn.topic
+            try:
+                msg = reader.deserialize(raw, conn.msgtype)  # type: ignore[attr-defined]
+            except Exception as err:  # rosbags raises plain exceptions on corrupt CDR
+                raise BagError(f"{bag}: corrupt message on {topic} at {receive_ns} ns ({err})") from err
+            if topic in (topics.left, topics.right):
+                side = "left" if topic == topics.left else "right"
+                image = PendingImage(_stamp_ns(msg) or receive_ns, receive_ns, message_index[side], msg)
+                message_index[side] += 1
+                for left, right in pairer.push(side, image):  # type: ignore[arg-type]
+                    if decimator.keep(left.stamp_ns):
+                        sink.add(left, right, topics.left_type, topics.right_type)
+                if side == "left":
+                    done_left += 1
+                    if progress is not None:
+                        progress(done_left, total_left)
+            elif topic in (topics.left_info, topics.right_info):
+                side = "left" if topic == topics.left_info else "right"
+                calib = CameraCalibration.from_msg(msg)
+                if side not in cam_info:
+                    cam_info[side] = calib
+                elif not cam_info[side].same_as(calib):
+                    cam_info_changes[side] += 1
+            elif topic == topics.joints and joints is not None:
+                joints.add(msg, receive_ns)
+            elif topic in (topics.tf, topics.tf_static):
+                static = topic == topics.tf_static
+                for tr in msg.transforms:
+                    T = transform_from_msg(tr.transform)
+                    tf_rows["stamp_ns"].append(_stamp_ns(tr))
+                    tf_rows["receive_ns"].append(receive_ns)
+                    tf_rows["static"].append(static)
+                    tf_rows["parent"].append(tr.header.frame_id)
+                    tf_rows["child"].append(tr.child_frame_id)
+                    tf_T.append(T)
+                    if static:
+                        static_edges.append((tr.header.frame_id, tr.child_frame_id, T))
+        pairer.finish()
+        sink.close()
+
+        if sink.n_frames == 0:
+            raise BagError(
+                f"{bag}: no stereo pairs within the sync tolerance of {options.sync_tolerance_ns / 1e6:g} ms "
+                f"({pairer.unmatched['left']} left and {pairer.unmatched['right']} right images unmatched); "
+                "check --sync-tolerance and the topics"
+            )
+        for side in ("left", "right"):
+            if side not in cam_info:
+                topic = topics.left_info if side == "left" else topics.right_info
+                raise BagError(f"{bag}: camera_info topic {topic} has no messages; the {side} calibration is missing")
+            if cam_info_changes[side]:
+                warnings.append(f"{side} camera_info changed {cam_info_changes[side]} times; the first one is used")
+        calibration = stereo_calibration(cam_info["left"], cam_info["right"], static_edges)
+        warnings.extend(calibration.warnings)
+        if sink.size != (calibration.left.width, calibration.left.height):
+            raise BagError(
+                f"{bag}: images are {sink.size[0]}x{sink.size[1]} but camera_info says "  # type: ignore[index]
+                f"{calibration.left.width}x{calibration.left.height}"
+            )
+        unmatched = pairer.unmatched
+        if unmatched["left"] or unmatched["right"]:
+            warnings.append(
+                f"{unmatched['left']} left and {unmatched['right']} right images had no partner within "
+                f"{options.sync_tolerance_ns / 1e6:g} ms and were skipped"
+            )
+        if joints is None:
+            warnings.append("no joint-state topic: joints.parquet and frame_joints.parquet are empty")
+        recorder = joints or JointRecorder("")
+
+        stamps = np.asarray(sink.rows["stamp_ns"], dtype=np.int64)
+        write_table(tmp / "frames.parquet", "frames", sink.rows)
+        write_table(tmp / "joints.parquet", "joints", recorder.table_columns())
+        fj = joints_at(stamps, recorder) if len(recorder) else None
+        write_table(
+            tmp / "frame_joints.parquet",
+            "frame_joints",
+            {
+                "frame_index": sink.rows["frame_index"] if fj else [],
+                "stamp_ns": stamps if fj else np.zeros(0, np.int64),
+                "name": [list(fj.names)] * len(stamps) if fj else [],
+                "position": [p.tolist() for p in fj.position] if fj else [],
+                "gap_before_ns": fj.gap_before_ns if fj else [],
+                "gap_after_ns": fj.gap_after_ns if fj else [],
+            },
+        )
+        write_table(tmp / "calibration.parquet", "calibration", calibration.table_columns())
+        write_table(tmp / "tf.parquet", "tf", {**tf_rows, "T_parent_child": np.asarray(tf_T).reshape(-1, 4, 4)})
+        counts = {i.topic: i.count for i in infos}
+        duration_s = float((stamps[-1] - stamps[0]) / 1e9) if len(stamps) > 1 else 0.0
+        meta = {
+            "format": SEQUENCE_FORMAT,
+            "format_version": SEQUENCE_FORMAT_VERSION,
+            "rtd_version": __version__,
+            "name": out_dir.name,
+            "source": {
+                "path": str(bag.resolve()),
+                "name": bag_name(bag),
+                "bytes": bag_bytes(bag),
+                "fingerprint": bag_fingerprint(bag),
+                "start_ns": int(reader.start_time),  # type: ignore[attr-defined]
+                "duration_ns": int(reader.duration),  # type: ignore[attr-defined]
+                "message_counts": counts,
+                "message_types": {i.topic: i.msgtype for i in infos},
+            },
+            "topics": topics.to_dict(),
+            "frames": {
+                "count": sink.n_frames,
+                "width": sink.size[0],  # type: ignore[index]
+                "height": sink.size[1],  # type: ignore[index]
+                "first_stamp_ns": int(stamps[0]),
+                "last_stamp_ns": int(stamps[-1]),
+                "duration_s": duration_s,
+                "unmatched_left": unmatched["left"],
+                "unmatched_right": unmatched["right"],
+                "out_of_order_left": pairer.out_of_order["left"],
+                "out_of_order_right": pairer.out_of_order["right"],
+                "sync_tolerance_ns": options.sync_tolerance_ns,
+                "decimation": {"every": options.every, "fps": options.fps, "dropped": decimator.dropped},
+            },
+            "video": {
+                "left": "video/left.mp4",
+                "right": "video/right.mp4",
+                "fps": fps,
+                "encoder": options.encoder.to_dict(),
+                "bytes": {view: int(info.bytes) for view, info in sink.video_info.items()},
+            },
+            "calibration": calibration.to_meta(),
+            "joints": {
+                "topic": topics.joints,
+                "names": list(recorder.names or ()),
+                "samples": len(recorder),
+            },
+            "warnings": warnings,
+        }
+        write_json_atomic(tmp / "meta.json", meta)
+    return IngestResult(
+        out_dir=out_dir,
+        bag=bag,
+        n_frames=sink.n_frames,
+        unmatched_left=unmatched["left"],
+        unmatched_right=unmatched["right"],
+        decimated=decimator.dropped,
+        joint_samples=len(recorder),
+        duration_s=duration_s,
+        seconds=time.perf_counter() - t_start,
+        warnings=tuple(warnings),
+        topics=topics.to_dict(),
+    )
+
+
+def _ingest_job(args: tuple[Path, Path, IngestOptions, bool]) -> IngestResult:
+    bag, out, options, force = args
+    return ingest_bag(bag, out, options, force=force)
+
+
+@dataclass(frozen=True)
+class FolderResult:
+    results: tuple[IngestResult, ...]
+    failures: tuple[tuple[Path, str], ...]
+
+
+def ingest_folder(
+    bags: list[Path],
+    dataset: str | Path,
+    options: IngestOptions | None = None,
+    *,
+    jobs: int = 1,
+    force: bool = False,
+    progress: ProgressFn | None = None,
+) -> FolderResult:
+    """Ingest every bag into ``dataset/sequences/<bag name>/``, ``jobs`` bags at a time (processes).
+
+    A bag that fails does not stop the others; failures are returned with their messages.
+    """
+    import concurrent.futures as cf
+    import multiprocessing as mp
+
+    options = options or IngestOptions()
+    if not bags:
+        raise BagError("no bags to ingest")
+    names = [bag_name(b) for b in bags]
+    if len(set(names)) != len(names):
+        raise BagError(f"bag names repeat ({names}); sequence folders would collide")
+    root = Path(dataset) / "sequences"
+    jobs_args = [(b, root / n, options, force) for b, n in zip(bags, names, strict=True)]
+    results: list[IngestResult] = []
+    failures: list[tuple[Path, str]] = []
+    if jobs <= 1:
+        for k, args in enumerate(jobs_args):
+            try:
+                results.append(_ingest_job(args))
+            except BagError as err:
+                failures.append((args[0], str(err)))
+            if progress is not None:
+                progress(k + 1, len(jobs_args))
+    else:
+        with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as pool:
+            futures = {pool.submit(_ingest_job, a): a[0] for a in jobs_args}
+            for k, fut in enumerate(cf.as_completed(futures)):
+                try:
+                    results.append(fut.result())
+                except BagError as err:
+                    failures.append((futures[fut], str(err)))
+                if progress is not None:
+                    progress(k + 1, len(jobs_args))
+    results.sort(key=lambda r: r.out_dir.name)
+    return FolderResult(tuple(results), tuple(failures))

@@ -1,0 +1,160 @@
+"""Reading a sequence folder written by ``rtd ingest`` (the reader API every later stage uses).
+
+    seq = Sequence.open("dataset/sequences/robot_fast")
+    rig = seq.rig()                      # StereoRig from calibration.parquet
+    for frame in seq.frames():           # StereoFrame, in order (sequential decode)
+        ...
+    frame = seq.frame(120)               # frame-accurate random access (seek + decode forward)
+
+Layout and tables: see README "Dataset layout"; every table is validated against its schema on read.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+
+from robotrack_data.camera import PinholeCamera, StereoRig
+from robotrack_data.errors import RtdError
+from robotrack_data.frames import StereoFrame
+from robotrack_data.tables import column_matrices, column_vectors, read_table
+
+VIEWS = ("left", "right")
+
+
+class SequenceError(RtdError):
+    """A sequence folder that is missing files or inconsistent."""
+
+
+@dataclass(frozen=True)
+class SequenceCheck:
+    """Result of :meth:`Sequence.check`: decoded frame counts against ``frames.parquet``."""
+
+    frames_table: int
+    decoded: dict[str, int]
+
+    @property
+    def ok(self) -> bool:
+        return all(n == self.frames_table for n in self.decoded.values())
+
+
+class Sequence:
+    """An ingested sequence folder (``<dataset>/sequences/<name>/``)."""
+
+    def __init__(self, path: Path, meta: dict[str, Any]) -> None:
+        self.path = path
+        self.meta = meta
+
+    @classmethod
+    def open(cls, path: str | Path) -> Sequence:
+        path = Path(path)
+        if not path.is_dir():
+            raise SequenceError(f"{path}: not a sequence folder (run rtd ingest first)")
+        missing = [
+            name
+            for name in ("meta.json", "frames.parquet", "calibration.parquet", "video/left.mp4", "video/right.mp4")
+            if not (path / name).is_file()
+        ]
+        if missing:
+            raise SequenceError(f"{path}: not a complete sequence folder; missing {', '.join(missing)}")
+        try:
+            meta = json.loads((path / "meta.json").read_text())
+        except json.JSONDecodeError as err:
+            raise SequenceError(f"{path / 'meta.json'}: not valid JSON ({err})") from err
+        if meta.get("format") != "rtd-sequence":
+            raise SequenceError(f"{path}: meta.json does not describe an rtd sequence")
+        return cls(path, meta)
+
+    @property
+    def name(self) -> str:
+        return self.path.name
+
+    @cached_property
+    def frames_table(self) -> pa.Table:
+        return read_table(self.path / "frames.parquet", "frames")
+
+    def __len__(self) -> int:
+        return self.frames_table.num_rows
+
+    @property
+    def stamps_ns(self) -> np.ndarray:
+        """``(N,)`` int64 frame stamps (left header stamps)."""
+        return self.frames_table.column("stamp_ns").to_numpy()
+
+    @cached_property
+    def calibration_table(self) -> pa.Table:
+        return read_table(self.path / "calibration.parquet", "calibration")
+
+    def rig(self) -> StereoRig:
+        """The stereo rig: both cameras (K, distortion, size, frame id) and ``T_right_left``."""
+        table = self.calibration_table
+        cams: dict[str, PinholeCamera] = {}
+        K = column_vectors(table, "k").reshape(-1, 3, 3)
+        T = column_matrices(table, "T_cam_left")
+        rows = {cam: i for i, cam in enumerate(table.column("camera").to_pylist())}
+        if set(rows) != set(VIEWS):
+            raise SequenceError(f"{self.path}: calibration.parquet must have a left and a right row")
+        for view, i in rows.items():
+            d = table.column("d")[i].as_py()
+            cams[view] = PinholeCamera(
+                width=int(table.column("width")[i].as_py()),
+                height=int(table.column("height")[i].as_py()),
+                K=K[i],
+                D=np.asarray(d, dtype=np.float64) if d else np.zeros(5),
+                distortion_model=table.column("distortion_model")[i].as_py(),
+                frame_id=table.column("frame_id")[i].as_py(),
+            )
+        return StereoRig(cams["left"], cams["right"], T[rows["right"]])
+
+    @cached_property
+    def frame_joints_table(self) -> pa.Table:
+        return read_table(self.path / "frame_joints.parquet", "frame_joints")
+
+    def joint_positions(self) -> tuple[tuple[str, ...], np.ndarray]:
+        """Joint names and positions ``(N, J)`` (rad) at every frame stamp."""
+        table = self.frame_joints_table
+        if table.num_rows == 0:
+            raise SequenceError(f"{self.path}: the sequence has no joint states (its bag had no joint topic)")
+        names = tuple(table.column("name")[0].as_py())
+        q = np.asarray(table.column("position").to_pylist(), dtype=np.float64)
+        return names, q
+
+    def _video(self, view: str) -> Any:
+        from robotrack_data.video import VideoReader
+
+        return VideoReader(self.path / "video" / f"{view}.mp4")
+
+    def frames(self, start: int = 0, stop: int | None = None) -> Iterator[StereoFrame]:
+        """Stereo frames ``start <= i < stop`` in order, decoded sequentially (bounded memory)."""
+        n = len(self)
+        stop = n if stop is None else min(stop, n)
+        if not 0 <= start <= stop:
+            raise SequenceError(f"bad frame range {start}:{stop} for {n} frames")
+        stamps = self.stamps_ns
+        left_reader, right_reader = self._video("left"), self._video("right")
+        with left_reader, right_reader:
+            for i in range(start, stop):
+                yield StereoFrame(i, int(stamps[i]), left_reader.read(i), right_reader.read(i))
+
+    def frame(self, index: int) -> StereoFrame:
+        """Frame-accurate random access to one stereo frame."""
+        n = len(self)
+        if not 0 <= index < n:
+            raise SequenceError(f"frame {index} out of range (the sequence has {n} frames)")
+        with self._video("left") as left, self._video("right") as right:
+            return StereoFrame(index, int(self.stamps_ns[index]), left.read(index), right.read(index))
+
+    def check(self) -> SequenceCheck:
+        """Decode both videos completely and compare the frame counts with ``frames.parquet``."""
+        decoded = {}
+        for view in VIEWS:
+            with self._video(view) as reader:
+                decoded[view] = sum(1 for _ in reader)
+        return SequenceCheck(len(self), decoded)
