@@ -17,9 +17,14 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
+# the chain so far on two synthetic sequences: synth -> ingest -> reference
 demo: $(STAMP)
 	$(BIN)/rtd synth $(DEMO)/raw/robot_fast --frames 40 --resolution 960x540 --kind robot --seed 1 --force
 	$(BIN)/rtd synth $(DEMO)/raw/camera_mild --frames 40 --resolution 960x540 --kind camera --occlusion mild --seed 2 --force
+	mkdir -p $(DEMO)/bags && ln -sfn ../raw/robot_fast/robot_fast $(DEMO)/bags/robot_fast && ln -sfn ../raw/camera_mild/camera_mild $(DEMO)/bags/camera_mild
+	$(BIN)/rtd ingest $(DEMO)/bags --out $(DEMO)/data --jobs 2 --force
+	$(BIN)/rtd reference $(DEMO)/data/sequences/robot_fast --jobs 2 --force
+	$(BIN)/rtd reference $(DEMO)/data/sequences/camera_mild --jobs 2 --force
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -34,11 +34,14 @@ from robotrack_data.ingest import ingest_bag
 from robotrack_data.synth import SynthConfig, synthesize
 from robotrack_data.video import EncoderSettings
 
+# VmHWM (peak RSS of this process image); ru_maxrss would carry the forking parent's peak across exec
 _RSS_CHILD = """
-import resource, sys
+import sys
+from pathlib import Path
 from robotrack_data.ingest import ingest_bag
 r = ingest_bag(sys.argv[1], sys.argv[2])
-print(r.n_frames, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+hwm = next(line for line in Path("/proc/self/status").read_text().splitlines() if line.startswith("VmHWM"))
+print(r.n_frames, int(hwm.split()[1]))
 """
 
 

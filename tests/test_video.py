@@ -321,3 +321,26 @@ def test_seek_that_lands_after_the_target_is_retried(gop5_video: tuple[Path, lis
         video._container = LateSeeks(video._container, shift=video.pts_of(3))  # type: ignore[assignment]
         for index in (4, 13, 9, 0, 22):
             assert np.array_equal(video.read(index), sequential[index]), index
+
+
+def test_background_writer_matches_and_propagates_errors(tmp_path):
+    from robotrack_data.video import BackgroundWriter
+
+    rng = np.random.default_rng(7)
+    frames = [rng.integers(0, 255, (48, 64, 3), dtype=np.uint8) for _ in range(8)]
+    with VideoWriter(tmp_path / "plain.mp4", 64, 48, 10) as plain:
+        for f in frames:
+            plain.write(f)
+    with BackgroundWriter(VideoWriter(tmp_path / "bg.mp4", 64, 48, 10)) as bg:
+        assert [bg.write(f) for f in frames] == list(range(8))
+    with VideoReader(tmp_path / "plain.mp4") as a, VideoReader(tmp_path / "bg.mp4") as b:
+        for (_, _, fa), (_, _, fb) in zip(a, b, strict=True):
+            assert np.array_equal(fa, fb)
+    bad = BackgroundWriter(VideoWriter(tmp_path / "bad.mp4", 64, 48, 10))
+    bad.write(np.zeros((10, 10, 3), np.uint8))  # wrong size: fails in the worker
+    with pytest.raises(VideoError):
+        for _ in range(5):
+            bad.write(frames[0])
+        bad.close()
+    bad.abort()
+    assert not (tmp_path / "bad.mp4").exists()

@@ -9,6 +9,7 @@ import click
 
 from robotrack_data import __version__
 from robotrack_data.cli.ingest import ingest
+from robotrack_data.cli.reference import ee_tag, reference
 from robotrack_data.cli.synth import synth
 
 
@@ -19,13 +20,16 @@ def cli() -> None:
 
     Stages: `rtd synth` writes realistic synthetic recordings with exact ground truth (the default
     data of the demo and the tests); `rtd ingest` turns ROS bags into sequence folders (H.264 stereo
-    video + parquet tables). Conventions: T_a_b maps points in frame b into frame a;
+    video + parquet tables); `rtd reference` solves AprilTag stereo-PnP reference poses, `rtd ee-tag`
+    the tag mount. Conventions: T_a_b maps points in frame b into frame a;
     cameras are OpenCV optical frames; data in SI units (m, rad, ns).
     """
 
 
 cli.add_command(synth)
 cli.add_command(ingest)
+cli.add_command(reference)
+cli.add_command(ee_tag)
 
 if __name__ == "__main__":
     cli()

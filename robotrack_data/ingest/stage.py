@@ -35,7 +35,7 @@ from robotrack_data.ingest.calibration import CameraCalibration, stereo_calibrat
 from robotrack_data.ingest.joints import JointRecorder, joints_at
 from robotrack_data.ingest.sync import Decimator, PendingImage, StereoPairer
 from robotrack_data.tables import write_table
-from robotrack_data.video import EncoderSettings, VideoWriter
+from robotrack_data.video import BackgroundWriter, EncoderSettings, VideoWriter
 
 ProgressFn = Callable[[int, int], None]
 SEQUENCE_FORMAT = "rtd-sequence"
@@ -103,7 +103,7 @@ class _SequenceWriter:
         self.stack = stack
         self.fps = fps
         self.encoder = encoder
-        self.writers: dict[str, VideoWriter] = {}
+        self.writers: dict[str, BackgroundWriter] = {}
         self.rows: dict[str, list[int]] = {
             k: []
             for k in (
@@ -133,7 +133,8 @@ class _SequenceWriter:
             (self.tmp / "video").mkdir()
             for view in ("left", "right"):
                 path = self.tmp / "video" / f"{view}.mp4"
-                self.writers[view] = self.stack.enter_context(VideoWriter(path, wl, hl, self.fps, self.encoder))
+                writer = BackgroundWriter(VideoWriter(path, wl, hl, self.fps, self.encoder))
+                self.writers[view] = self.stack.enter_context(writer)
         elif self.size != (wl, hl):
             raise BagError(f"image size changed mid-bag from {self.size[0]}x{self.size[1]} to {wl}x{hl}")
         pts = {view: self.writers[view].write(images[view]) for view in ("left", "right")}

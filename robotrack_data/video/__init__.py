@@ -4,6 +4,7 @@ Frames are ``(H, W, 3)`` uint8 BGR arrays everywhere (OpenCV's order); frame ``i
 base ``1 / fps``. See :mod:`robotrack_data.video.settings` for the default encoder settings and why.
 """
 
+from robotrack_data.video.background import BackgroundWriter
 from robotrack_data.video.errors import VideoError
 from robotrack_data.video.quality import mse, psnr, psnr_from_mse
 from robotrack_data.video.reader import VideoReader
@@ -13,6 +14,7 @@ from robotrack_data.video.writer import VideoInfo, VideoWriter, exact_fps
 __all__ = [
     "DEFAULT_PRESET",
     "PRESETS",
+    "BackgroundWriter",
     "EncoderSettings",
     "VideoError",
     "VideoInfo",

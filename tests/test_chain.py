@@ -1,0 +1,51 @@
+"""The stages chained through the CLI, as a user runs them: synth -> ingest -> reference -> ee-tag."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from robotrack_data.cli.main import cli
+from robotrack_data.geometry import rotation_angle_deg
+from robotrack_data.reference import read_reference, read_T_ee_tag
+from robotrack_data.tables import column_matrices, read_table
+
+
+@pytest.mark.slow
+def test_synth_ingest_reference_ee_tag(tmp_path):
+    runner = CliRunner()
+
+    def run(*args: str) -> str:
+        res = runner.invoke(cli, list(args))
+        assert res.exit_code == 0, res.output
+        return res.output
+
+    raw = tmp_path / "raw" / "seq"
+    run("synth", str(raw), "--frames", "12", "--resolution", "960x540", "--seed", "2")
+    seq = tmp_path / "data" / "sequences" / "seq"
+    run("ingest", str(raw / "seq"), "--out", str(seq))
+    out = run("reference", str(seq), "--jobs", "2")
+    assert "detected: left 100.0 %" in out
+
+    ref = read_reference(seq / "reference.parquet")
+    truth = read_table(raw / "truth.parquet", "truth")
+    valid = np.array(ref.column("valid").to_pylist())
+    assert valid.mean() >= 0.9
+    err_mm = 1000 * np.linalg.norm(
+        column_matrices(ref, "T_cam_tag")[valid, :3, 3] - column_matrices(truth, "T_cam_tag")[valid, :3, 3], axis=1
+    )
+    assert np.median(err_mm) < 5.0, "540p through H.264: millimetre-level tag positions"
+
+    run("ee-tag", str(seq), "--poses", str(raw / "truth.parquet"), "--out", str(tmp_path / "ee_tag.json"))
+    T = read_T_ee_tag(tmp_path / "ee_tag.json")
+    T_true = np.array(json.loads((raw / "synth.json").read_text())["T_ee_tag"])
+    assert np.linalg.norm(T[:3, 3] - T_true[:3, 3]) < 0.003
+    assert rotation_angle_deg(T[:3, :3], T_true[:3, :3]) < 1.5, "a 20 px tag at 540p: about 1° per frame"
+
+    res = runner.invoke(cli, ["reference", str(seq)])
+    assert res.exit_code == 1 and "--force" in res.output
+    res = runner.invoke(cli, ["ee-tag", str(seq), "--poses", str(tmp_path / "ee_tag.json"), "--out", "x.json"])
+    assert res.exit_code == 2 and "--frames" in res.output
