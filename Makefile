@@ -37,6 +37,9 @@ test: $(STAMP) lint
 bench: $(STAMP)
 	$(BIN)/python bench/render.py
 	$(BIN)/python bench/synth.py
+	$(BIN)/python bench/video_presets.py
+	$(BIN)/python bench/ingest.py
+	$(BIN)/python bench/reference.py
 
 clean:
 	rm -rf $(VENV) $(DEMO) bench/results .pytest_cache

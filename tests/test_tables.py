@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 
 import numpy as np
 import pyarrow as pa
@@ -157,3 +158,21 @@ def test_json_is_stable(tmp_path):
     write_json_atomic(tmp_path / "a.json", {"b": 1, "a": [1.5]})
     assert json.loads((tmp_path / "a.json").read_text()) == {"a": [1.5], "b": 1}
     assert (tmp_path / "a.json").read_text().startswith('{\n  "a"')
+
+
+def test_killed_runs_leave_partials_that_the_next_run_removes(tmp_path):
+    import subprocess
+    import sys
+
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    dead_pid = int(dead.stdout)
+    stale = tmp_path / f".seq.{dead_pid}.abc123.partial"
+    stale.mkdir()
+    (stale / "frames.parquet").write_bytes(b"half")
+    live = tmp_path / f".seq.{os.getpid()}.def456.partial"
+    live.mkdir()
+    with atomic_dir(tmp_path / "seq") as tmp:
+        (tmp / "ok").write_text("1")
+    assert not stale.exists(), "the killed run's temporary is removed"
+    assert live.exists(), "a running process's temporary is kept"
+    assert (tmp_path / "seq" / "ok").is_file()
