@@ -31,7 +31,13 @@ from robotrack_data.bags import (
     open_bag,
     topic_infos,
 )
-from robotrack_data.ingest.calibration import CameraCalibration, stereo_calibration, transform_from_msg
+from robotrack_data.bags.topics import TopicSelection
+from robotrack_data.ingest.calibration import (
+    CameraCalibration,
+    StereoCalibration,
+    stereo_calibration,
+    transform_from_msg,
+)
 from robotrack_data.ingest.joints import JointRecorder, joints_at
 from robotrack_data.ingest.sync import Decimator, PendingImage, StereoPairer
 from robotrack_data.tables import write_table
@@ -161,6 +167,114 @@ class _SequenceWriter:
         return len(self.rows["frame_index"])
 
 
+class _BagPass:
+    """Everything collected in the one pass over the bag's messages."""
+
+    def __init__(self, topics: TopicSelection, options: IngestOptions, sink: _SequenceWriter) -> None:
+        self.topics = topics
+        self.pairer = StereoPairer(options.sync_tolerance_ns)
+        self.decimator = Decimator(options.every, options.fps)
+        self.sink = sink
+        self.joints = JointRecorder(topics.joints) if topics.joints else None
+        self.cam_info: dict[str, CameraCalibration] = {}
+        self.cam_info_changes = {"left": 0, "right": 0}
+        self.tf_rows: dict[str, list[Any]] = {k: [] for k in ("stamp_ns", "receive_ns", "static", "parent", "child")}
+        self.tf_T: list[np.ndarray] = []
+        self.static_edges: list[tuple[str, str, np.ndarray]] = []
+        self.message_index = {"left": 0, "right": 0}
+
+    @property
+    def wanted(self) -> set[str]:
+        t = self.topics
+        return {x for x in (t.left, t.right, t.left_info, t.right_info, t.joints, t.tf, t.tf_static) if x}
+
+    def handle(self, topic: str, msg: Any, receive_ns: int) -> None:
+        t = self.topics
+        if topic in (t.left, t.right):
+            self._image("left" if topic == t.left else "right", msg, receive_ns)
+        elif topic in (t.left_info, t.right_info):
+            side = "left" if topic == t.left_info else "right"
+            calib = CameraCalibration.from_msg(msg)
+            if side not in self.cam_info:
+                self.cam_info[side] = calib
+            elif not self.cam_info[side].same_as(calib):
+                self.cam_info_changes[side] += 1
+        elif topic == t.joints and self.joints is not None:
+            self.joints.add(msg, receive_ns)
+        elif topic in (t.tf, t.tf_static):
+            self._tf(msg, receive_ns, static=topic == t.tf_static)
+
+    def _image(self, side: str, msg: Any, receive_ns: int) -> None:
+        image = PendingImage(_stamp_ns(msg) or receive_ns, receive_ns, self.message_index[side], msg)
+        self.message_index[side] += 1
+        for left, right in self.pairer.push(side, image):  # type: ignore[arg-type]
+            if self.decimator.keep(left.stamp_ns):
+                self.sink.add(left, right, self.topics.left_type, self.topics.right_type)
+
+    def _tf(self, msg: Any, receive_ns: int, *, static: bool) -> None:
+        for tr in msg.transforms:
+            T = transform_from_msg(tr.transform)
+            self.tf_rows["stamp_ns"].append(_stamp_ns(tr))
+            self.tf_rows["receive_ns"].append(receive_ns)
+            self.tf_rows["static"].append(static)
+            self.tf_rows["parent"].append(tr.header.frame_id)
+            self.tf_rows["child"].append(tr.child_frame_id)
+            self.tf_T.append(T)
+            if static:
+                self.static_edges.append((tr.header.frame_id, tr.child_frame_id, T))
+
+    def finish(self, bag: Path, options: IngestOptions) -> tuple[StereoCalibration, list[str]]:
+        """Close the videos, check what the bag lacked, and combine the calibration. Returns warnings."""
+        self.pairer.finish()
+        self.sink.close()
+        unmatched = self.pairer.unmatched
+        tolerance_ms = options.sync_tolerance_ns / 1e6
+        if self.sink.n_frames == 0:
+            raise BagError(
+                f"{bag}: no stereo pairs within the sync tolerance of {tolerance_ms:g} ms ({unmatched['left']} "
+                f"left and {unmatched['right']} right images unmatched); check --sync-tolerance and the topics"
+            )
+        warnings: list[str] = []
+        for side in ("left", "right"):
+            if side not in self.cam_info:
+                topic = self.topics.left_info if side == "left" else self.topics.right_info
+                raise BagError(f"{bag}: camera_info topic {topic} has no messages; the {side} calibration is missing")
+            if self.cam_info_changes[side]:
+                warnings.append(f"{side} camera_info changed {self.cam_info_changes[side]} times; the first is used")
+        calibration = stereo_calibration(self.cam_info["left"], self.cam_info["right"], self.static_edges)
+        warnings.extend(calibration.warnings)
+        size = self.sink.size
+        if size != (calibration.left.width, calibration.left.height):
+            raise BagError(
+                f"{bag}: images are {size[0]}x{size[1]} but camera_info says "  # type: ignore[index]
+                f"{calibration.left.width}x{calibration.left.height}"
+            )
+        if unmatched["left"] or unmatched["right"]:
+            warnings.append(
+                f"{unmatched['left']} left and {unmatched['right']} right images had no partner within "
+                f"{tolerance_ms:g} ms and were skipped"
+            )
+        if self.joints is None:
+            warnings.append("no joint-state topic: joints.parquet and frame_joints.parquet are empty")
+        return calibration, warnings
+
+
+def _frame_joints_columns(frame_index: list[int], stamps: np.ndarray, recorder: JointRecorder) -> dict[str, Any]:
+    if not len(recorder):
+        return {k: [] for k in ("frame_index", "name", "position", "gap_before_ns", "gap_after_ns")} | {
+            "stamp_ns": np.zeros(0, np.int64)
+        }
+    fj = joints_at(stamps, recorder)
+    return {
+        "frame_index": frame_index,
+        "stamp_ns": stamps,
+        "name": [list(fj.names)] * len(stamps),
+        "position": [p.tolist() for p in fj.position],
+        "gap_before_ns": fj.gap_before_ns,
+        "gap_after_ns": fj.gap_after_ns,
+    }
+
+
 def ingest_bag(
     bag: str | Path,
     out_dir: str | Path,
@@ -174,7 +288,6 @@ def ingest_bag(
     options = options or IngestOptions()
     bag = Path(bag)
     out_dir = Path(out_dir)
-    warnings: list[str] = []
     with open_bag(bag) as reader, atomic_dir(out_dir, force=force) as tmp, contextlib.ExitStack() as stack:
         connections = list(reader.connections)  # type: ignore[attr-defined]
         infos = topic_infos(connections)
@@ -186,112 +299,37 @@ def ingest_bag(
             right_info=options.camera_info_right,
             joints=options.joints,
         )
-        wanted = {topics.left, topics.right, topics.left_info, topics.right_info}
-        wanted |= {t for t in (topics.joints, topics.tf, topics.tf_static) if t}
-        left_info_topic = next(i for i in infos if i.topic == topics.left)
-        fps = _nominal_fps(left_info_topic, int(reader.duration), options)  # type: ignore[attr-defined]
-        pairer = StereoPairer(options.sync_tolerance_ns)
-        decimator = Decimator(options.every, options.fps)
+        left_topic = next(i for i in infos if i.topic == topics.left)
+        fps = _nominal_fps(left_topic, int(reader.duration), options)  # type: ignore[attr-defined]
         sink = _SequenceWriter(tmp, fps, options.encoder, stack)
-        joints = JointRecorder(topics.joints) if topics.joints else None
-        cam_info: dict[str, CameraCalibration] = {}
-        cam_info_changes = {"left": 0, "right": 0}
-        tf_rows: dict[str, list[Any]] = {k: [] for k in ("stamp_ns", "receive_ns", "static", "parent", "child")}
-        tf_T: list[np.ndarray] = []
-        static_edges: list[tuple[str, str, np.ndarray]] = []
-        message_index = {"left": 0, "right": 0}
-        total_left = left_info_topic.count
+        state = _BagPass(topics, options, sink)
         done_left = 0
-        selected = [c for c in connections if c.topic in wanted]
+        selected = [c for c in connections if c.topic in state.wanted]
         for conn, receive_ns, raw in reader.messages(connections=selected):  # type: ignore[attr-defined]
-            topic = conn.topic
             try:
                 msg = reader.deserialize(raw, conn.msgtype)  # type: ignore[attr-defined]
             except Exception as err:  # rosbags raises plain exceptions on corrupt CDR
-                raise BagError(f"{bag}: corrupt message on {topic} at {receive_ns} ns ({err})") from err
-            if topic in (topics.left, topics.right):
-                side = "left" if topic == topics.left else "right"
-                image = PendingImage(_stamp_ns(msg) or receive_ns, receive_ns, message_index[side], msg)
-                message_index[side] += 1
-                for left, right in pairer.push(side, image):  # type: ignore[arg-type]
-                    if decimator.keep(left.stamp_ns):
-                        sink.add(left, right, topics.left_type, topics.right_type)
-                if side == "left":
-                    done_left += 1
-                    if progress is not None:
-                        progress(done_left, total_left)
-            elif topic in (topics.left_info, topics.right_info):
-                side = "left" if topic == topics.left_info else "right"
-                calib = CameraCalibration.from_msg(msg)
-                if side not in cam_info:
-                    cam_info[side] = calib
-                elif not cam_info[side].same_as(calib):
-                    cam_info_changes[side] += 1
-            elif topic == topics.joints and joints is not None:
-                joints.add(msg, receive_ns)
-            elif topic in (topics.tf, topics.tf_static):
-                static = topic == topics.tf_static
-                for tr in msg.transforms:
-                    T = transform_from_msg(tr.transform)
-                    tf_rows["stamp_ns"].append(_stamp_ns(tr))
-                    tf_rows["receive_ns"].append(receive_ns)
-                    tf_rows["static"].append(static)
-                    tf_rows["parent"].append(tr.header.frame_id)
-                    tf_rows["child"].append(tr.child_frame_id)
-                    tf_T.append(T)
-                    if static:
-                        static_edges.append((tr.header.frame_id, tr.child_frame_id, T))
-        pairer.finish()
-        sink.close()
-
-        if sink.n_frames == 0:
-            raise BagError(
-                f"{bag}: no stereo pairs within the sync tolerance of {options.sync_tolerance_ns / 1e6:g} ms "
-                f"({pairer.unmatched['left']} left and {pairer.unmatched['right']} right images unmatched); "
-                "check --sync-tolerance and the topics"
-            )
-        for side in ("left", "right"):
-            if side not in cam_info:
-                topic = topics.left_info if side == "left" else topics.right_info
-                raise BagError(f"{bag}: camera_info topic {topic} has no messages; the {side} calibration is missing")
-            if cam_info_changes[side]:
-                warnings.append(f"{side} camera_info changed {cam_info_changes[side]} times; the first one is used")
-        calibration = stereo_calibration(cam_info["left"], cam_info["right"], static_edges)
-        warnings.extend(calibration.warnings)
-        if sink.size != (calibration.left.width, calibration.left.height):
-            raise BagError(
-                f"{bag}: images are {sink.size[0]}x{sink.size[1]} but camera_info says "  # type: ignore[index]
-                f"{calibration.left.width}x{calibration.left.height}"
-            )
-        unmatched = pairer.unmatched
-        if unmatched["left"] or unmatched["right"]:
-            warnings.append(
-                f"{unmatched['left']} left and {unmatched['right']} right images had no partner within "
-                f"{options.sync_tolerance_ns / 1e6:g} ms and were skipped"
-            )
-        if joints is None:
-            warnings.append("no joint-state topic: joints.parquet and frame_joints.parquet are empty")
-        recorder = joints or JointRecorder("")
+                raise BagError(f"{bag}: corrupt message on {conn.topic} at {receive_ns} ns ({err})") from err
+            state.handle(conn.topic, msg, receive_ns)
+            if conn.topic == topics.left:
+                done_left += 1
+                if progress is not None:
+                    progress(done_left, left_topic.count)
+        calibration, warnings = state.finish(bag, options)
+        recorder = state.joints or JointRecorder("")
 
         stamps = np.asarray(sink.rows["stamp_ns"], dtype=np.int64)
         write_table(tmp / "frames.parquet", "frames", sink.rows)
         write_table(tmp / "joints.parquet", "joints", recorder.table_columns())
-        fj = joints_at(stamps, recorder) if len(recorder) else None
         write_table(
             tmp / "frame_joints.parquet",
             "frame_joints",
-            {
-                "frame_index": sink.rows["frame_index"] if fj else [],
-                "stamp_ns": stamps if fj else np.zeros(0, np.int64),
-                "name": [list(fj.names)] * len(stamps) if fj else [],
-                "position": [p.tolist() for p in fj.position] if fj else [],
-                "gap_before_ns": fj.gap_before_ns if fj else [],
-                "gap_after_ns": fj.gap_after_ns if fj else [],
-            },
+            _frame_joints_columns(sink.rows["frame_index"], stamps, recorder),
         )
         write_table(tmp / "calibration.parquet", "calibration", calibration.table_columns())
-        write_table(tmp / "tf.parquet", "tf", {**tf_rows, "T_parent_child": np.asarray(tf_T).reshape(-1, 4, 4)})
-        counts = {i.topic: i.count for i in infos}
+        tf_matrices = np.asarray(state.tf_T).reshape(-1, 4, 4)
+        write_table(tmp / "tf.parquet", "tf", {**state.tf_rows, "T_parent_child": tf_matrices})
+        unmatched = state.pairer.unmatched
         duration_s = float((stamps[-1] - stamps[0]) / 1e9) if len(stamps) > 1 else 0.0
         meta = {
             "format": SEQUENCE_FORMAT,
@@ -305,7 +343,7 @@ def ingest_bag(
                 "fingerprint": bag_fingerprint(bag),
                 "start_ns": int(reader.start_time),  # type: ignore[attr-defined]
                 "duration_ns": int(reader.duration),  # type: ignore[attr-defined]
-                "message_counts": counts,
+                "message_counts": {i.topic: i.count for i in infos},
                 "message_types": {i.topic: i.msgtype for i in infos},
             },
             "topics": topics.to_dict(),
@@ -318,10 +356,10 @@ def ingest_bag(
                 "duration_s": duration_s,
                 "unmatched_left": unmatched["left"],
                 "unmatched_right": unmatched["right"],
-                "out_of_order_left": pairer.out_of_order["left"],
-                "out_of_order_right": pairer.out_of_order["right"],
+                "out_of_order_left": state.pairer.out_of_order["left"],
+                "out_of_order_right": state.pairer.out_of_order["right"],
                 "sync_tolerance_ns": options.sync_tolerance_ns,
-                "decimation": {"every": options.every, "fps": options.fps, "dropped": decimator.dropped},
+                "decimation": {"every": options.every, "fps": options.fps, "dropped": state.decimator.dropped},
             },
             "video": {
                 "left": "video/left.mp4",
@@ -331,11 +369,7 @@ def ingest_bag(
                 "bytes": {view: int(info.bytes) for view, info in sink.video_info.items()},
             },
             "calibration": calibration.to_meta(),
-            "joints": {
-                "topic": topics.joints,
-                "names": list(recorder.names or ()),
-                "samples": len(recorder),
-            },
+            "joints": {"topic": topics.joints, "names": list(recorder.names or ()), "samples": len(recorder)},
             "warnings": warnings,
         }
         write_json_atomic(tmp / "meta.json", meta)
@@ -345,7 +379,7 @@ def ingest_bag(
         n_frames=sink.n_frames,
         unmatched_left=unmatched["left"],
         unmatched_right=unmatched["right"],
-        decimated=decimator.dropped,
+        decimated=state.decimator.dropped,
         joint_samples=len(recorder),
         duration_s=duration_s,
         seconds=time.perf_counter() - t_start,
