@@ -237,3 +237,17 @@ def test_cli_writes_and_reports(tmp_path):
     assert res.exit_code == 2 and "WIDTHxHEIGHT" in res.output
     res = runner.invoke(cli, ["synth", str(tmp_path / "x"), "--frames", "2"])
     assert res.exit_code == 1 and "at least 8" in res.output
+
+
+def test_cli_renders_any_urdf(tmp_path, med7_dir):
+    runner = CliRunner()
+    urdf = str(med7_dir / "lbr_med7.urdf")
+    res = runner.invoke(
+        cli, ["synth", str(tmp_path / "real"), "--frames", "8", "--resolution", "160x90", "--urdf", urdf]
+    )
+    assert res.exit_code == 0, res.output
+    meta = json.loads((tmp_path / "real" / "synth.json").read_text())
+    assert meta["config"]["robot"] == urdf
+    assert meta["robot"]["n_faces"] == 73020
+    res = runner.invoke(cli, ["synth", str(tmp_path / "x"), "--robot", "ur5"])
+    assert res.exit_code == 1 and "--urdf" in res.output

@@ -75,3 +75,42 @@ def progress_bar(description: str, total: int) -> Iterator[Callable[[int, int], 
     finally:
         if started:
             bar.stop()
+
+
+def robot_options(func: F) -> F:
+    """``--robot med7 | --urdf PATH`` with ``--package-path NAME=DIR`` on a command."""
+    options = [
+        click.option(
+            "--robot",
+            default="med7",
+            show_default=True,
+            help="Built-in robot model ('med7': the LBR Med 7 that rtd generates itself).",
+        ),
+        click.option(
+            "--urdf",
+            type=click.Path(dir_okay=False, exists=True),
+            default=None,
+            help="Any other robot: a URDF (meshes relative, file:// or package://). Overrides --robot.",
+        ),
+        click.option(
+            "--package-path",
+            "package_paths",
+            multiple=True,
+            metavar="NAME=DIR",
+            help="Resolve package://NAME/ mesh paths of --urdf to DIR (repeatable).",
+        ),
+    ]
+    for option in reversed(options):
+        func = option(func)
+    return func
+
+
+def robot_spec(robot: str, urdf: str | None) -> str:
+    """The spec for :func:`robotrack_data.robot.load_robot` from ``--robot`` / ``--urdf``."""
+    from robotrack_data.errors import RtdError
+
+    if urdf is not None:
+        return urdf
+    if robot != "med7":
+        raise RtdError(f"unknown built-in robot {robot!r} (built in: med7); give other robots with --urdf PATH")
+    return robot

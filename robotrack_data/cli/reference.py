@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from robotrack_data.cli.common import progress_bar, reports_errors
+from robotrack_data.cli.common import progress_bar, reports_errors, robot_options, robot_spec
 
 
 @click.command()
@@ -131,15 +131,8 @@ def reference(
     help="Frames to use: indices and ranges (0-19,40) or 'all' (default: all for truth.parquet; "
     "required with a static JSON).",
 )
-@click.option("--robot", default="med7", show_default=True, help="'med7' (built-in) or a URDF path.")
+@robot_options
 @click.option("--ee-link", default=None, help="End-effector link the tag is mounted on (default: chain end).")
-@click.option(
-    "--package-path",
-    "package_paths",
-    multiple=True,
-    metavar="NAME=DIR",
-    help="Resolve package://NAME/ in --robot URDF (repeatable).",
-)
 @click.option("--tag-size", default=0.06, show_default=True, help="Tag edge, metres (sets the corner residuals).")
 @click.option("--out", type=click.Path(path_type=Path, dir_okay=False), required=True, help="T_ee_tag JSON to write.")
 @click.option("--force", is_flag=True, help="Replace --out if it exists.")
@@ -149,8 +142,9 @@ def ee_tag(
     poses: Path,
     frames_text: str | None,
     robot: str,
-    ee_link: str | None,
+    urdf: str | None,
     package_paths: tuple[str, ...],
+    ee_link: str | None,
     tag_size: float,
     out: Path,
     force: bool,
@@ -171,7 +165,7 @@ def ee_tag(
             raise click.UsageError("a static calibration JSON holds for some frames only: name them with --frames")
         frames_text = "all"
     frames = parse_frames(frames_text, len(seq))
-    model = load_robot(robot, ee_link=ee_link, package_paths=parse_package_paths(package_paths))
+    model = load_robot(robot_spec(robot, urdf), ee_link=ee_link, package_paths=parse_package_paths(package_paths))
     est = estimate_sequence_T_ee_tag(seq, model, poses, frames, size_m=tag_size)
     write_T_ee_tag(
         out,

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from robotrack_data.cli.common import progress_bar, reports_errors
+from robotrack_data.cli.common import progress_bar, reports_errors, robot_options, robot_spec
 
 
 def _resolution(_ctx: click.Context, _param: click.Parameter, value: str) -> tuple[int, int]:
@@ -56,20 +56,7 @@ def _resolution(_ctx: click.Context, _param: click.Parameter, value: str) -> tup
     show_default=True,
     help="Also write registered depth (32FC1, metres) on /zed/zed_node/depth/depth_registered.",
 )
-@click.option(
-    "--robot",
-    "robot",
-    default="med7",
-    show_default=True,
-    help="Robot to render: 'med7' (built-in LBR Med 7) or a URDF path.",
-)
-@click.option(
-    "--package-path",
-    "package_paths",
-    multiple=True,
-    metavar="NAME=DIR",
-    help="Resolve package://NAME/ mesh paths of --robot URDF to DIR (repeatable).",
-)
+@robot_options
 @click.option("--name", default=None, help="Bag and sequence name (default: the OUT folder's name).")
 @click.option("--force", is_flag=True, help="Replace OUT if it exists.")
 @reports_errors
@@ -84,6 +71,7 @@ def synth(
     storage: str,
     depth: bool,
     robot: str,
+    urdf: str | None,
     package_paths: tuple[str, ...],
     name: str | None,
     force: bool,
@@ -109,7 +97,7 @@ def synth(
         seed=seed,
         storage=storage,
         depth=depth,
-        robot=robot,  # type: ignore[arg-type]
+        robot=robot_spec(robot, urdf),
         package_paths={k: str(v) for k, v in parse_package_paths(package_paths).items()},
         name=name,
     )

@@ -1,0 +1,217 @@
+"""The CPU differentiable silhouette renderer: forward coverage, edge gradients vs supersampled finite differences."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from robotrack_data.geometry.se3_torch import se3_exp
+from robotrack_data.render.raster import rasterize
+from robotrack_data.robot import load_robot
+from tracking._edges import boundary_pairs
+from tracking.losses import tversky_loss
+from tracking.silhouette import render_silhouette, supersampled_coverage
+
+W, H = 160, 120
+K = np.array([[150.0, 0.0, 79.5], [0.0, 150.0, 59.5], [0.0, 0.0, 1.0]])
+T_RIGHT_LEFT = np.array([[1.0, 0, 0, -0.12], [0, 1.0, 0, 0], [0, 0, 1.0, 0], [0, 0, 0, 1.0]])
+
+
+def _ellipsoid(n_lat: int = 12, n_lon: int = 18, radii: tuple[float, float, float] = (0.12, 0.08, 0.1)):
+    """A closed UV ellipsoid (V, 3), (F, 3) centred at the origin."""
+    verts = [(0.0, 0.0, radii[2])]
+    for i in range(1, n_lat):
+        th = np.pi * i / n_lat
+        for j in range(n_lon):
+            ph = 2 * np.pi * j / n_lon
+            verts.append(
+                (radii[0] * np.sin(th) * np.cos(ph), radii[1] * np.sin(th) * np.sin(ph), radii[2] * np.cos(th))
+            )
+    verts.append((0.0, 0.0, -radii[2]))
+    faces = []
+    for j in range(n_lon):
+        faces.append((0, 1 + j, 1 + (j + 1) % n_lon))
+    for i in range(n_lat - 2):
+        r0 = 1 + i * n_lon
+        r1 = r0 + n_lon
+        for j in range(n_lon):
+            j1 = (j + 1) % n_lon
+            faces.append((r0 + j, r1 + j, r1 + j1))
+            faces.append((r0 + j, r1 + j1, r0 + j1))
+    last = len(verts) - 1
+    base = 1 + (n_lat - 2) * n_lon
+    for j in range(n_lon):
+        faces.append((base + j, last, base + (j + 1) % n_lon))
+    return np.array(verts), np.array(faces, dtype=np.int64)
+
+
+def _random_rotation(rng: np.random.Generator) -> np.ndarray:
+    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
+    q = q * np.sign(np.diag(r))
+    return q if np.linalg.det(q) > 0 else -q
+
+
+def _random_pose(rng: np.random.Generator, depth: float = 0.8) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = _random_rotation(rng)
+    T[:3, 3] = [rng.uniform(-0.08, 0.08), rng.uniform(-0.06, 0.06), depth + rng.uniform(-0.1, 0.1)]
+    return T
+
+
+def _apply(T: np.ndarray, p: np.ndarray) -> np.ndarray:
+    return p @ T[:3, :3].T + T[:3, 3]
+
+
+def _posed(xi: torch.Tensor, T_cam_obj: np.ndarray, p_obj: np.ndarray) -> torch.Tensor:
+    """verts_cam = T_cam_obj @ exp(xi) @ p_obj (increment in the object frame)."""
+    T = torch.as_tensor(T_cam_obj, dtype=torch.float64) @ se3_exp(xi)
+    p = torch.as_tensor(p_obj, dtype=torch.float64)
+    return p @ T[:3, :3].T + T[:3, 3]
+
+
+def _brute_force_mask(verts_cam: np.ndarray, faces: np.ndarray, K: np.ndarray, w: int, h: int) -> np.ndarray:
+    """Reference coverage: pixel centre strictly inside any projected triangle (all-pixels x all-faces)."""
+    uv = verts_cam[:, :2] / verts_cam[:, 2:3] * K[[0, 1], [0, 1]] + K[:2, 2]
+    uu, vv = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+    out = np.zeros((h, w), dtype=bool)
+    for a, b, c in faces:
+        pa, pb, pc = uv[a], uv[b], uv[c]
+
+        def e(p, q):
+            return (q[0] - p[0]) * (vv - p[1]) - (q[1] - p[1]) * (uu - p[0])
+
+        e0, e1, e2 = e(pa, pb), e(pb, pc), e(pc, pa)
+        out |= ((e0 > 0) & (e1 > 0) & (e2 > 0)) | ((e0 < 0) & (e1 < 0) & (e2 < 0))
+    return out
+
+
+def test_forward_coverage_matches_rasterisers():
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        p_obj, faces = _ellipsoid()
+        p_obj = p_obj * rng.uniform(0.6, 1.4, size=3) + rng.normal(scale=0.005, size=p_obj.shape)
+        v = _apply(_random_pose(rng), p_obj)
+        out = render_silhouette(torch.as_tensor(v), faces, K, W, H).numpy()
+        assert out.shape == (H, W) and out.min() >= 0.0 and out.max() <= 1.0
+        hard = rasterize(v, faces, K, W, H).face_id >= 0
+        brute = _brute_force_mask(v, faces, K, W, H)
+        assert np.mean((out >= 0.5) != hard) <= 0.005
+        assert np.mean((out >= 0.5) != brute) <= 0.005
+        assert np.mean(hard != brute) <= 0.002
+        # only boundary pixels are fractional
+        frac = (out > 0) & (out < 1)
+        near_boundary = np.zeros_like(hard)
+        for p_in, p_out, _ in boundary_pairs(hard):
+            near_boundary.flat[p_in] = near_boundary.flat[p_out] = True
+        assert not (frac & ~near_boundary).any()
+
+
+def test_forward_roi_is_crop_and_float32():
+    p_obj, faces = _ellipsoid()
+    v = _apply(_random_pose(np.random.default_rng(1)), p_obj)
+    full = render_silhouette(torch.as_tensor(v), faces, K, W, H).numpy()
+    crop = render_silhouette(torch.as_tensor(v, dtype=torch.float32), faces, K, W, H, roi=(30, 20, 90, 70))
+    assert crop.dtype == torch.float32 and crop.shape == (70, 90)
+    inner = full[21:89, 31:119]
+    np.testing.assert_allclose(crop.numpy()[1:-1, 1:-1], inner, atol=1e-3)  # float32 vertices
+
+
+def _grad_and_fd(T_cam_obj, p_obj, faces, target, Kc, factor=8, h_rot=1e-3, h_trans=1e-3):
+    xi = torch.zeros(6, dtype=torch.float64, requires_grad=True)
+    mask = render_silhouette(_posed(xi, T_cam_obj, p_obj), faces, Kc, W, H)
+    tversky_loss(mask, target).backward()
+    g = xi.grad.numpy().copy()
+    fd = np.zeros(6)
+    for k in range(6):
+        step = h_trans if k < 3 else h_rot
+        vals = []
+        for sgn in (1.0, -1.0):
+            e = torch.zeros(6, dtype=torch.float64)
+            e[k] = sgn * step
+            v = _posed(e, T_cam_obj, p_obj).numpy()
+            m = torch.as_tensor(supersampled_coverage(v, faces, Kc, W, H, factor))
+            vals.append(float(tversky_loss(m, target)))
+        fd[k] = (vals[0] - vals[1]) / (2 * step)
+    return g, fd
+
+
+def _cos(a: np.ndarray, b: np.ndarray) -> float:
+    return float(a @ b / (np.linalg.norm(a) * np.linalg.norm(b) + 1e-300))
+
+
+@pytest.mark.parametrize("mesh", ["ellipsoid", "robot"])
+def test_gradient_matches_supersampled_finite_differences(mesh):
+    rng = np.random.default_rng(2)
+    if mesh == "robot":
+        robot = load_robot("med7", max_faces_per_link=400)
+        pm = robot.posed_mesh(np.array([0.3, 0.6, 0.0, -1.0, 0.2, 0.8, 0.0]))
+        p_obj, faces = pm.vertices - pm.vertices.mean(axis=0), pm.faces.astype(np.int64)
+        n_poses, depth = 4, 2.2
+    else:
+        p_obj, faces = _ellipsoid()
+        n_poses, depth = 6, 0.8
+    cosines = []
+    for _ in range(n_poses):
+        T_cam_obj = _random_pose(rng, depth)
+        # the target: the same object at a slightly different pose (a few pixels away)
+        xi_t = np.concatenate([rng.normal(scale=0.01, size=3), rng.normal(scale=0.03, size=3)])
+        for view in ("left", "right"):
+            T_view = T_cam_obj if view == "left" else T_RIGHT_LEFT @ T_cam_obj
+            v_t = _posed(torch.as_tensor(xi_t), T_view, p_obj).numpy()
+            target = torch.as_tensor(supersampled_coverage(v_t, faces, K, W, H, 4))
+            g, fd = _grad_and_fd(T_view, p_obj, faces, target, K)
+            cosines.append(_cos(g, fd))
+    assert min(cosines) >= 0.95, cosines
+
+
+def test_zero_gradient_far_from_any_difference():
+    p_obj, faces = _ellipsoid()
+    T = _random_pose(np.random.default_rng(4))
+    xi = torch.zeros(6, dtype=torch.float64, requires_grad=True)
+    mask = render_silhouette(_posed(xi, T, p_obj), faces, K, W, H)
+    # a target that is constant around the silhouette: the loss sum(mask * target) has no edge gradient
+    target = torch.zeros(H, W, dtype=torch.float64)
+    target[:3, :3] = 1.0
+    torch.sum(mask * target).backward()
+    assert torch.count_nonzero(xi.grad) == 0
+    # mesh entirely off-screen: empty image, zero gradient
+    xi2 = torch.zeros(6, dtype=torch.float64, requires_grad=True)
+    T_off = T.copy()
+    T_off[0, 3] = 5.0
+    m2 = render_silhouette(_posed(xi2, T_off, p_obj), faces, K, W, H)
+    assert float(m2.sum()) == 0.0
+    m2.sum().backward()
+    assert torch.count_nonzero(xi2.grad) == 0
+
+
+def test_sign_of_area_gradient():
+    """Moving the object towards the camera grows the silhouette: d(sum mask)/d z < 0, ~ -2 area / z."""
+    p_obj, faces = _ellipsoid()
+    T = np.eye(4)
+    T[2, 3] = 0.8
+    t = torch.zeros(3, dtype=torch.float64, requires_grad=True)
+    v = torch.as_tensor(p_obj) + torch.as_tensor(T[:3, 3]) + t
+    mask = render_silhouette(v, faces, K, W, H)
+    area = mask.sum()
+    area.backward()
+    dz = float(t.grad[2])
+    assert dz < 0
+    assert abs(dz - (-2 * float(area) / 0.8)) < 0.15 * abs(dz)
+    # shifting right moves mass right: d(sum u * mask)/d x > 0
+    t2 = torch.zeros(3, dtype=torch.float64, requires_grad=True)
+    m2 = render_silhouette(torch.as_tensor(p_obj) + torch.as_tensor(T[:3, 3]) + t2, faces, K, W, H)
+    (m2 * torch.arange(W, dtype=torch.float64)).sum().backward()
+    assert float(t2.grad[0]) > 0
+
+
+def test_deterministic():
+    p_obj, faces = _ellipsoid()
+    v = torch.as_tensor(_apply(_random_pose(np.random.default_rng(5)), p_obj))
+    grads = []
+    for _ in range(2):
+        vv = v.clone().requires_grad_(True)
+        m = render_silhouette(vv, faces, K, W, H)
+        (m * torch.linspace(0, 1, W, dtype=torch.float64)).sum().backward()
+        grads.append(vv.grad.clone())
+    assert torch.equal(grads[0], grads[1])
