@@ -6,12 +6,13 @@ import numpy as np
 import pytest
 import torch
 
+from robotrack_data.errors import RenderError
 from robotrack_data.geometry.se3_torch import se3_exp
 from robotrack_data.render.raster import rasterize
 from robotrack_data.robot import load_robot
-from tracking._edges import boundary_pairs
+from tracking._edges import boundary_pairs, face_neighbours
 from tracking.losses import tversky_loss
-from tracking.silhouette import render_silhouette, supersampled_coverage
+from tracking.silhouette import mesh_roi, neighbours, render_silhouette, supersampled_coverage
 
 W, H = 160, 120
 K = np.array([[150.0, 0.0, 79.5], [0.0, 150.0, 59.5], [0.0, 0.0, 1.0]])
@@ -180,7 +181,7 @@ def test_zero_gradient_far_from_any_difference():
     T_off = T.copy()
     T_off[0, 3] = 5.0
     m2 = render_silhouette(_posed(xi2, T_off, p_obj), faces, K, W, H)
-    assert float(m2.sum()) == 0.0
+    assert float(m2.detach().sum()) == 0.0
     m2.sum().backward()
     assert torch.count_nonzero(xi2.grad) == 0
 
@@ -197,7 +198,7 @@ def test_sign_of_area_gradient():
     area.backward()
     dz = float(t.grad[2])
     assert dz < 0
-    assert abs(dz - (-2 * float(area) / 0.8)) < 0.15 * abs(dz)
+    assert abs(dz - (-2 * area.item() / 0.8)) < 0.15 * abs(dz)
     # shifting right moves mass right: d(sum u * mask)/d x > 0
     t2 = torch.zeros(3, dtype=torch.float64, requires_grad=True)
     m2 = render_silhouette(torch.as_tensor(p_obj) + torch.as_tensor(T[:3, 3]) + t2, faces, K, W, H)
@@ -215,3 +216,48 @@ def test_deterministic():
         (m * torch.linspace(0, 1, W, dtype=torch.float64)).sum().backward()
         grads.append(vv.grad.clone())
     assert torch.equal(grads[0], grads[1])
+
+
+def test_mesh_roi_render_gives_the_full_image_loss_and_gradient():
+    p_obj, faces = _ellipsoid()
+    T = _random_pose(np.random.default_rng(6))
+    seg = torch.as_tensor(supersampled_coverage(_apply(T, p_obj * 1.05), faces, K, W, H, 2))
+    results = []
+    for use_roi in (False, True):
+        xi = torch.zeros(6, dtype=torch.float64, requires_grad=True)
+        v = _posed(xi, T, p_obj)
+        roi = mesh_roi(v, K, W, H) if use_roi else None
+        mask = render_silhouette(v, faces, K, W, H, roi=roi, cull_backfaces=use_roi)
+        s = seg if roi is None else seg[roi.v0 : roi.v0 + roi.height, roi.u0 : roi.u0 + roi.width]
+        if use_roi:
+            assert mask.numel() < 0.5 * W * H
+        loss = tversky_loss(mask, s, seg_sum=float(seg.sum()))
+        loss.backward()
+        results.append((loss.item(), xi.grad.clone()))
+    assert results[0][0] == pytest.approx(results[1][0], abs=1e-12)
+    torch.testing.assert_close(results[0][1], results[1][1], rtol=1e-9, atol=1e-12)
+
+
+def test_face_neighbours_and_prepared_topology():
+    p_obj, faces = _ellipsoid()
+    nbr = face_neighbours(faces)
+    assert nbr.shape == faces.shape and (nbr >= 0).all()  # closed mesh: every edge has a neighbour
+    for f in range(len(faces)):
+        for k in range(3):
+            g = nbr[f, k]
+            edge = {faces[f, k], faces[f, (k + 1) % 3]}
+            assert g != f and edge <= set(faces[g].tolist())
+    open_nbr = face_neighbours(np.array([[0, 1, 2], [2, 1, 3]]))
+    np.testing.assert_array_equal(open_nbr, [[-1, 1, -1], [0, -1, -1]])
+    v = torch.as_tensor(_apply(_random_pose(np.random.default_rng(7)), p_obj))
+    topo = neighbours(faces.astype(np.int32))
+    assert topo.faces.dtype == np.int64
+    torch.testing.assert_close(render_silhouette(v, topo, K, W, H), render_silhouette(v, faces, K, W, H))
+
+
+def test_rejects_bad_input():
+    _, faces = _ellipsoid()
+    with pytest.raises(RenderError):
+        render_silhouette(torch.zeros(5, 2), faces, K, W, H)
+    with pytest.raises(RenderError):
+        render_silhouette(torch.zeros(5, 3), faces.astype(np.float64), K, W, H)

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["antialias_backward", "antialias_forward", "boundary_pairs"]
+__all__ = ["antialias_backward", "antialias_forward", "boundary_pairs", "face_neighbours"]
 
 
 @numba.njit(cache=True)
@@ -69,6 +69,69 @@ def boundary_pairs(covered: np.ndarray) -> np.ndarray:
     return out
 
 
+def face_neighbours(faces: np.ndarray) -> np.ndarray:
+    """``(F, 3)`` int64: the face across edge ``k`` (vertices ``faces[f, k] -> faces[f, (k + 1) % 3]``), -1 if none.
+
+    Non-manifold edges (more than two faces) link consecutive faces in sorted order; good enough for the
+    silhouette walk, which only uses neighbours to step over interior edges.
+    """
+    faces = np.asarray(faces, dtype=np.int64)
+    n = faces.shape[0]
+    a = faces.reshape(-1)
+    b = faces[:, [1, 2, 0]].reshape(-1)
+    key = np.minimum(a, b) * (int(a.max(initial=0)) + 1) + np.maximum(a, b)
+    order = np.argsort(key, kind="stable")
+    ks = key[order]
+    nbr = np.full(3 * n, -1, dtype=np.int64)
+    same = np.flatnonzero(ks[1:] == ks[:-1])
+    lo, hi = order[same], order[same + 1]
+    nbr[lo] = hi // 3
+    nbr[hi] = lo // 3
+    return nbr.reshape(n, 3)
+
+
+@numba.njit(cache=True)
+def _orientation(uv: np.ndarray, faces: np.ndarray, f: int) -> float:
+    """+1 / -1 by the sign of the projected face's signed area, 0 if degenerate or non-finite."""
+    j0 = faces[f, 0]
+    j1 = faces[f, 1]
+    j2 = faces[f, 2]
+    area = (uv[j1, 0] - uv[j0, 0]) * (uv[j2, 1] - uv[j0, 1]) - (uv[j1, 1] - uv[j0, 1]) * (uv[j2, 0] - uv[j0, 0])
+    if area > 0.0:
+        return 1.0
+    if area < 0.0:
+        return -1.0
+    return 0.0
+
+
+@numba.njit(cache=True)
+def _exit_edge(
+    uv: np.ndarray, faces: np.ndarray, f: int, sgn: float, x0: float, y0: float, x1: float, y1: float, skip: int
+) -> tuple[int, float]:
+    """Local edge ``k`` (not ``skip``) through which the segment ``c_in -> c_out`` leaves face ``f``, and its ``t``.
+
+    ``(-1, 2.0)`` if no edge separates ``c_out`` from the face.
+    """
+    best = 2.0
+    kbest = -1
+    for k in range(3):
+        if k == skip:
+            continue
+        a = faces[f, k]
+        b = faces[f, (k + 1) % 3]
+        ax, ay = uv[a, 0], uv[a, 1]
+        ex = uv[b, 0] - ax
+        ey = uv[b, 1] - ay
+        w_in = sgn * (ex * (y0 - ay) - ey * (x0 - ax))
+        w_out = sgn * (ex * (y1 - ay) - ey * (x1 - ax))
+        if w_out < 0.0:
+            tk = max(w_in, 0.0) / (max(w_in, 0.0) - w_out)
+            if tk < best:
+                best = tk
+                kbest = k
+    return kbest, best
+
+
 @numba.njit(cache=True)
 def antialias_forward(
     image: np.ndarray,
@@ -76,17 +139,23 @@ def antialias_forward(
     width: int,
     pairs: np.ndarray,
     faces: np.ndarray,
+    nbr: np.ndarray,
     uv: np.ndarray,
     usable: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Blend every boundary pair by the position where the covering face's edge crosses it.
+    """Blend every boundary pair by the position where the silhouette edge crosses it.
 
     For a pair with covered centre ``c_in`` and uncovered centre ``c_out`` (one pixel apart), the face
-    ``f`` visible at ``c_in`` contains ``c_in`` and not ``c_out``; the segment leaves ``f`` through one
-    edge ``(a, b)`` at parameter ``t`` in ``[0, 1]`` (distance from ``c_in``, pixels). Seen as unit pixel
-    boxes along the pair's axis, ``c_in``'s box is covered up to ``t``: if ``t < 1/2`` the covered pixel
-    loses ``1/2 - t``, else the uncovered one gains ``t - 1/2``. In both cases the changed pixel moves by
-    ``t - 1/2`` and its derivative with respect to ``t`` is 1.
+    ``f`` visible at ``c_in`` contains ``c_in`` and not ``c_out``; the segment leaves ``f`` through one of
+    its 3 edges. If the face across that edge faces the same way on screen (an interior edge of the
+    visible surface), the walk continues into it (at most 8 faces); it stops at a contour edge (the
+    neighbour faces the other way) or a boundary edge: that is the silhouette edge ``(a, b)``, crossed at
+    ``t`` in ``[0, 1]`` (distance from ``c_in``, pixels). Seen as unit pixel boxes along the pair's axis,
+    ``c_in``'s box is covered up to ``t``: if ``t < 1/2`` the covered pixel loses ``1/2 - t``, else the
+    uncovered one gains ``t - 1/2``. In both cases the changed pixel moves by ``t - 1/2`` and its derivative
+    with respect to ``t`` is 1. An edge is blended only across the pairs it crosses most steeply
+    (horizontal pairs for ``|dv| >= |du|``, vertical pairs otherwise): counting both directions would
+    double the area change of a moving edge. This also bounds ``|dt / d(u, v)|`` by 1.
 
     Args:
         image: ``(H * W,)`` float64 hard coverage (0/1), modified in place (not yet clamped).
@@ -94,6 +163,7 @@ def antialias_forward(
         width: image width ``W``.
         pairs: ``(N, 3)`` from :func:`boundary_pairs`.
         faces: ``(F, 3)`` int64 vertex indices.
+        nbr: ``(F, 3)`` from :func:`face_neighbours`.
         uv: ``(V, 2)`` float64 projected vertices, pixels.
         usable: ``(V,)`` bool, False for vertices in front of the near plane (their faces get no gradient).
 
@@ -114,42 +184,43 @@ def antialias_forward(
         f = face_id[p_in]
         if f < 0:
             continue
-        j0 = faces[f, 0]
-        j1 = faces[f, 1]
-        j2 = faces[f, 2]
-        if not (usable[j0] and usable[j1] and usable[j2]):
-            continue
         x0 = float(p_in % width)
         y0 = float(p_in // width)
         x1 = float(p_out % width)
         y1 = float(p_out // width)
-        # orientation of the projected face: interior has sgn * E > 0
-        area = (uv[j1, 0] - uv[j0, 0]) * (uv[j2, 1] - uv[j0, 1]) - (uv[j1, 1] - uv[j0, 1]) * (uv[j2, 0] - uv[j0, 0])
-        if area == 0.0 or not np.isfinite(area):
+        sgn = _orientation(uv, faces, f)
+        if sgn == 0.0:
             continue
-        sgn = 1.0 if area > 0.0 else -1.0
-        best = 2.0
-        ka = -1
-        kb = -1
-        for k in range(3):
+        k, t = _exit_edge(uv, faces, f, sgn, x0, y0, x1, y1, -1)
+        if k < 0:
+            continue
+        for _ in range(8):
+            g = nbr[f, k]
+            if g < 0 or _orientation(uv, faces, g) != sgn:
+                break
             a = faces[f, k]
             b = faces[f, (k + 1) % 3]
-            ax, ay = uv[a, 0], uv[a, 1]
-            ex = uv[b, 0] - ax
-            ey = uv[b, 1] - ay
-            w_in = sgn * (ex * (y0 - ay) - ey * (x0 - ax))
-            w_out = sgn * (ex * (y1 - ay) - ey * (x1 - ax))
-            if w_out < 0.0 and w_in >= -1e-9 * (abs(ex) + abs(ey)):
-                tk = max(w_in, 0.0) / (max(w_in, 0.0) - w_out)
-                if tk < best:
-                    best = tk
-                    ka = a
-                    kb = b
-        if ka < 0:
+            skip = -1
+            for kk in range(3):
+                ga = faces[g, kk]
+                gb = faces[g, (kk + 1) % 3]
+                if (ga == a and gb == b) or (ga == b and gb == a):
+                    skip = kk
+            k2, t2 = _exit_edge(uv, faces, g, sgn, x0, y0, x1, y1, skip)
+            if k2 < 0 or t2 < t:
+                break
+            f, k, t = g, k2, t2
+        ka = faces[f, k]
+        kb = faces[f, (k + 1) % 3]
+        if not (usable[ka] and usable[kb]):
             continue
-        t = min(max(best, 0.0), 1.0)
+        t = min(max(t, 0.0), 1.0)
         ax, ay = uv[ka, 0], uv[ka, 1]
         bx, by = uv[kb, 0], uv[kb, 1]
+        # each edge is handled by the pairs it crosses most steeply (rows for a mostly vertical edge,
+        # columns for a mostly horizontal one): the other direction would count its motion twice
+        if (axis == 0) != (abs(by - ay) >= abs(bx - ax)):
+            continue
         if axis == 0:  # crossing x* = ax + (y0 - ay) * m on row y0; t = (x* - x0) * d
             d = x1 - x0
             s = (y0 - ay) / (by - ay)
