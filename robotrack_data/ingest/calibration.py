@@ -96,14 +96,13 @@ def chain_transform(edges: list[tuple[str, str, np.ndarray]], source: str, targe
     return None
 
 
-def T_right_left_from_projection(left: CameraCalibration, right: CameraCalibration) -> np.ndarray:
+def T_right_left_from_projection(right: CameraCalibration) -> np.ndarray:
     """For a rectified pair: identity rotation, translation from the right P's fourth column."""
     P = right.p
     if P[0, 0] <= 0 or P[1, 1] <= 0:
         raise BagError("right camera_info has an invalid projection matrix P")
     T = np.eye(4)
     T[:3, 3] = [P[0, 3] / P[0, 0], P[1, 3] / P[1, 1], P[2, 3]]
-    del left
     return T
 
 
@@ -151,7 +150,7 @@ def stereo_calibration(
         raise BagError(
             f"left and right resolutions differ ({left.width}x{left.height} vs {right.width}x{right.height})"
         )
-    T_proj = T_right_left_from_projection(left, right)
+    T_proj = T_right_left_from_projection(right)
     T_left_right_tf = chain_transform(static_edges, left.frame_id, right.frame_id)
     T_tf = None if T_left_right_tf is None else invert(T_left_right_tf)
     warnings: list[str] = []
