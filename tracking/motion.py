@@ -1,0 +1,136 @@
+"""Motion-aware adaptive hyperparameters (the paper's "Motion-aware adaptive optimisation").
+
+For frame N the stale render of frame N−1's pose, dilated by 5 px, defines a region of interest; the
+segmentations of frames N−1 and N are compared inside it through three cues:
+
+- soft IoU ``Σ min(a, b) / Σ max(a, b)`` of the two probability maps (overall displacement; 1 for identical
+  maps even where they are not binary, so that a still robot seen through a soft segmenter is "stable");
+- the shift of the probability-weighted centroid (global pixel coordinates), divided by the image
+  diagonal ``sqrt(W² + H²)`` (translation);
+- the change of the orientation ``½ atan2(2 μ11, μ20 − μ02)`` of the probability-weighted second central
+  moments, in degrees (rotation).
+
+Regimes and AdamW settings (weight decay 1e-4 and gradient clipping 0.1 in all of them):
+
+========== ======================================== ========== ==============
+regime     condition                                lr         betas
+========== ======================================== ========== ==============
+stable     IoU ≥ 0.995 (or no cue above threshold)  5e-4       (0.95, 0.999)
+rotation   IoU < 0.995 and angle change > 0.1°      2.75e-2    (0.9, 0.95)
+translation IoU < 0.995 and centroid shift > 0.001  2.75e-2    (0.9, 0.98)
+========== ======================================== ========== ==============
+
+Rotation is tested first. The ablation modes keep one setting throughout: ``fixed`` (lr 5e-3) and
+``fixed-aggressive`` (lr 2.75e-2), both with AdamW's default betas (0.9, 0.999).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import cv2
+import numpy as np
+
+Mode = Literal["adaptive", "fixed", "fixed-aggressive"]
+Regime = Literal["stable", "rotation", "translation", "fixed"]
+
+ROI_PAD_PX = 5
+IOU_STABLE = 0.995
+ANGLE_DEG = 0.1
+CENTROID_SHIFT = 0.001
+
+
+@dataclass(frozen=True)
+class Hyper:
+    """AdamW settings of one regime."""
+
+    lr: float
+    betas: tuple[float, float]
+    weight_decay: float = 1e-4
+    grad_clip: float = 0.1
+
+
+REGIMES: dict[str, Hyper] = {
+    "stable": Hyper(5e-4, (0.95, 0.999)),
+    "rotation": Hyper(2.75e-2, (0.9, 0.95)),
+    "translation": Hyper(2.75e-2, (0.9, 0.98)),
+}
+FIXED: dict[str, Hyper] = {
+    "fixed": Hyper(5e-3, (0.9, 0.999)),
+    "fixed-aggressive": Hyper(2.75e-2, (0.9, 0.999)),
+}
+
+
+@dataclass(frozen=True)
+class MotionCues:
+    """The three cues between consecutive segmentations inside the ROI."""
+
+    soft_iou: float
+    centroid_shift: float  # normalised by the image diagonal
+    angle_change_deg: float
+
+
+def dilated_roi(render: np.ndarray, pad: int = ROI_PAD_PX) -> np.ndarray:
+    """Boolean ``(H, W)``: the rendered silhouette (``render > 0.5``) dilated by ``pad`` pixels."""
+    mask = (np.asarray(render) > 0.5).astype(np.uint8)
+    if pad <= 0:
+        return mask.astype(bool)
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * pad + 1, 2 * pad + 1))
+    return cv2.dilate(mask, kernel).astype(bool)
+
+
+def _moments(prob: np.ndarray, us: np.ndarray, vs: np.ndarray) -> tuple[float, float, float] | None:
+    """Centroid (u, v) and orientation (rad) of probability weights at pixels ``(us, vs)``."""
+    total = float(prob.sum())
+    if total <= 1e-9:
+        return None
+    cu = float((prob * us).sum() / total)
+    cv = float((prob * vs).sum() / total)
+    du, dv = us - cu, vs - cv
+    mu20 = float((prob * du * du).sum() / total)
+    mu02 = float((prob * dv * dv).sum() / total)
+    mu11 = float((prob * du * dv).sum() / total)
+    return cu, cv, 0.5 * math.atan2(2.0 * mu11, mu20 - mu02)
+
+
+def motion_cues(prev_seg: np.ndarray, seg: np.ndarray, roi: np.ndarray) -> MotionCues:
+    """Cues between segmentation probabilities ``prev_seg`` and ``seg`` ``(H, W)`` in [0, 1], inside the
+    boolean ``roi`` ``(H, W)``."""
+    prev_seg = np.asarray(prev_seg, dtype=np.float64)
+    seg = np.asarray(seg, dtype=np.float64)
+    h, w = seg.shape
+    vs, us = np.nonzero(roi)
+    a, b = prev_seg[vs, us], seg[vs, us]
+    union = float(np.maximum(a, b).sum())
+    iou = float(np.minimum(a, b).sum() / union) if union > 1e-9 else 1.0
+    ma, mb = (
+        _moments(a, us.astype(np.float64), vs.astype(np.float64)),
+        _moments(b, us.astype(np.float64), vs.astype(np.float64)),
+    )
+    if ma is None or mb is None:
+        return MotionCues(iou, 0.0, 0.0)
+    shift = math.hypot(mb[0] - ma[0], mb[1] - ma[1]) / math.hypot(w, h)
+    dtheta = (mb[2] - ma[2] + math.pi / 2) % math.pi - math.pi / 2  # orientation is defined modulo 180°
+    return MotionCues(iou, shift, abs(math.degrees(dtheta)))
+
+
+def classify(cues: MotionCues) -> str:
+    """The regime for these cues (see the module docstring)."""
+    if cues.soft_iou >= IOU_STABLE:
+        return "stable"
+    if cues.angle_change_deg > ANGLE_DEG:
+        return "rotation"
+    if cues.centroid_shift > CENTROID_SHIFT:
+        return "translation"
+    return "stable"
+
+
+def hyperparameters(mode: Mode, regime: str) -> Hyper:
+    """AdamW settings for a mode and (adaptive mode) a regime."""
+    if mode == "adaptive":
+        return REGIMES[regime]
+    if mode in FIXED:
+        return FIXED[mode]
+    raise ValueError(f"unknown mode {mode!r}; use adaptive, fixed or fixed-aggressive")
