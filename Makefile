@@ -40,6 +40,9 @@ bench: $(STAMP)
 	$(BIN)/python bench/video_presets.py
 	$(BIN)/python bench/ingest.py
 	$(BIN)/python bench/reference.py
+	$(BIN)/python bench/silhouette.py
+	$(BIN)/python bench/track.py
+	$(BIN)/python bench/score.py
 
 clean:
 	rm -rf $(VENV) $(DEMO) bench/results .pytest_cache

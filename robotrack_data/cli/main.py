@@ -10,6 +10,7 @@ import click
 from robotrack_data import __version__
 from robotrack_data.cli.ingest import ingest
 from robotrack_data.cli.reference import ee_tag, reference
+from robotrack_data.cli.score import export_poses, import_poses, score
 from robotrack_data.cli.synth import synth
 
 
@@ -30,6 +31,9 @@ cli.add_command(synth)
 cli.add_command(ingest)
 cli.add_command(reference)
 cli.add_command(ee_tag)
+cli.add_command(import_poses)
+cli.add_command(export_poses)
+cli.add_command(score)
 
 if __name__ == "__main__":
     cli()
