@@ -17,14 +17,27 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
-# the chain so far on two synthetic sequences: synth -> ingest -> reference
+# the whole chain on two synthetic sequences: synth -> ingest -> reference -> ee-tag -> track (forward and
+# reverse, from the calibrated start / end) -> score, ending with the paper-style table of the dataset
+SEQS := robot_fast camera_mild
 demo: $(STAMP)
 	$(BIN)/rtd synth $(DEMO)/raw/robot_fast --frames 40 --resolution 960x540 --kind robot --seed 1 --force
 	$(BIN)/rtd synth $(DEMO)/raw/camera_mild --frames 40 --resolution 960x540 --kind camera --occlusion mild --seed 2 --force
-	mkdir -p $(DEMO)/bags && ln -sfn ../raw/robot_fast/robot_fast $(DEMO)/bags/robot_fast && ln -sfn ../raw/camera_mild/camera_mild $(DEMO)/bags/camera_mild
+	mkdir -p $(DEMO)/bags && for s in $(SEQS); do ln -sfn ../raw/$$s/$$s $(DEMO)/bags/$$s; done
 	$(BIN)/rtd ingest $(DEMO)/bags --out $(DEMO)/data --jobs 2 --force
-	$(BIN)/rtd reference $(DEMO)/data/sequences/robot_fast --jobs 2 --force
-	$(BIN)/rtd reference $(DEMO)/data/sequences/camera_mild --jobs 2 --force
+	for s in $(SEQS); do \
+	  d=$(DEMO)/data/sequences/$$s; r=$(DEMO)/raw/$$s; \
+	  $(BIN)/rtd reference $$d --jobs 2 --force && \
+	  $(BIN)/rtd ee-tag $$d --poses $$r/truth.parquet --out $$d/ee_tag.json --force && \
+	  $(BIN)/rtd track $$d --masks $$r/masks --init $$r/truth.parquet --force && \
+	  $(BIN)/rtd track $$d --masks $$r/masks --init $$r/truth.parquet --reverse --force && \
+	  for run in adaptive-5it-full adaptive-5it-full-rev; do \
+	    $(BIN)/rtd score $$d --track $$run --ee-tag $$d/ee_tag.json --truth $$r/truth.parquet --plots --force || exit 1; \
+	  done || exit 1; \
+	done
+	$(BIN)/rtd score $(DEMO)/data --tracks adaptive-5it-full --plots --force
+	cat $(DEMO)/data/scores/tables.md
+	@echo "plots: $(DEMO)/data/scores/*.png and $(DEMO)/data/sequences/*/scores/*/*.png"
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

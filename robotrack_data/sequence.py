@@ -126,6 +126,14 @@ class Sequence:
         q = np.asarray(table.column("position").to_pylist(), dtype=np.float64)
         return names, q
 
+    def joint_positions_for(self, joint_names: tuple[str, ...] | list[str]) -> np.ndarray:
+        """Joint positions ``(N, J)`` (rad) at every frame, in the order of ``joint_names`` (a robot's chain)."""
+        names, q = self.joint_positions()
+        missing = [n for n in joint_names if n not in names]
+        if missing:
+            raise SequenceError(f"the sequence's joint states lack the robot's joints {missing} (have {list(names)})")
+        return q[:, [names.index(n) for n in joint_names]]
+
     def _video(self, view: str) -> Any:
         from robotrack_data.video import VideoReader
 

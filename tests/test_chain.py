@@ -1,4 +1,5 @@
-"""The stages chained through the CLI, as a user runs them: synth -> ingest -> reference -> ee-tag."""
+"""The stages chained through the CLI, as a user runs them: synth -> ingest -> reference -> ee-tag -> track
+-> score."""
 
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ from robotrack_data.tables import column_matrices, read_table
 
 
 @pytest.mark.slow
-def test_synth_ingest_reference_ee_tag(tmp_path):
+def test_synth_ingest_reference_ee_tag_track_score(tmp_path):
     runner = CliRunner()
 
     def run(*args: str) -> str:
@@ -45,7 +46,53 @@ def test_synth_ingest_reference_ee_tag(tmp_path):
     assert np.linalg.norm(T[:3, 3] - T_true[:3, 3]) < 0.003
     assert rotation_angle_deg(T[:3, :3], T_true[:3, :3]) < 1.5, "a 20 px tag at 540p: about 1° per frame"
 
+    T0 = column_matrices(truth, "T_cam_base")[0]
+    (tmp_path / "init.json").write_text(json.dumps({"T_cam_base": T0.tolist()}))
+    out = run("track", str(seq), "--masks", str(raw / "masks"), "--init", str(tmp_path / "init.json"))
+    assert "12 frames" in out
+    T_last = column_matrices(truth, "T_cam_base")[-1]  # a reverse run starts from the end's calibration
+    (tmp_path / "init_end.json").write_text(json.dumps({"T_cam_base": T_last.tolist()}))
+    run("track", str(seq), "--masks", str(raw / "masks"), "--init", str(tmp_path / "init_end.json"), "--reverse")
+    for run_name in ("adaptive-5it-full", "adaptive-5it-full-rev"):
+        run(
+            "score",
+            str(seq),
+            "--track",
+            run_name,
+            "--ee-tag",
+            str(tmp_path / "ee_tag.json"),
+            "--truth",
+            str(raw / "truth.parquet"),
+        )
+        summary = json.loads((seq / "scores" / run_name / "summary.json").read_text())
+        assert summary["n_valid"] >= 10 and summary["n_frames"] == 12
+    errors = read_table(seq / "scores" / "adaptive-5it-full" / "errors.parquet", "errors")
+    trans = np.array(errors.column("trans_err_m").to_pylist())
+    assert np.nanmean(trans) < 0.03, "tracking from the true start stays within a few cm on noisy masks"
+    out = run("score", str(tmp_path / "data"), "--tracks", "adaptive-5it-full")
+    assert (tmp_path / "data" / "scores" / "tables.md").is_file()
+
     res = runner.invoke(cli, ["reference", str(seq)])
     assert res.exit_code == 1 and "--force" in res.output
     res = runner.invoke(cli, ["ee-tag", str(seq), "--poses", str(tmp_path / "ee_tag.json"), "--out", "x.json"])
     assert res.exit_code == 2 and "--frames" in res.output
+
+
+def test_track_refuses_missing_masks(tmp_path):
+    from tests.bagfactory import write_bag
+
+    runner = CliRunner()
+    bag = write_bag(tmp_path / "bag", frames=4)
+    assert runner.invoke(cli, ["ingest", str(bag), "--out", str(tmp_path / "seq")]).exit_code == 0
+    (tmp_path / "init.json").write_text(json.dumps({"T_cam_base": np.eye(4).tolist()}))
+    (tmp_path / "masks").mkdir()
+    res = runner.invoke(
+        cli, ["track", str(tmp_path / "seq"), "--masks", str(tmp_path / "masks"), "--init", str(tmp_path / "init.json")]
+    )
+    assert res.exit_code == 1 and "mask folders" in res.output
+    for view in ("left", "right"):
+        (tmp_path / "masks" / view).mkdir()
+    res = runner.invoke(
+        cli, ["track", str(tmp_path / "seq"), "--masks", str(tmp_path / "masks"), "--init", str(tmp_path / "init.json")]
+    )
+    assert res.exit_code == 1 and "missing mask" in res.output

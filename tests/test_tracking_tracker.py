@@ -66,3 +66,20 @@ def test_non_finite_segmentation_holds_the_pose(sequence):
     np.testing.assert_allclose(result.T_cam_base, T_true[0])
     ok = tracker.step(*masks[1], q)
     assert not ok.held and np.isfinite(ok.T_cam_base).all()
+
+
+def test_init_files_and_bad_inputs(tmp_path):
+    from tracking.run import TrackError, read_init
+
+    T = make_T(axis_angle_to_matrix(np.array([0.1, 0.2, 0.3])), np.array([0.1, -0.2, 1.5]))
+    (tmp_path / "init.json").write_text(json.dumps({"T_cam_base": T.tolist()}))
+    np.save(tmp_path / "init.npy", T)
+    np.savetxt(tmp_path / "init.csv", T, delimiter=",")
+    for name in ("init.json", "init.npy", "init.csv"):
+        np.testing.assert_allclose(read_init(tmp_path / name), T)
+    (tmp_path / "bad.json").write_text(json.dumps({"T_cam_base": np.eye(3).tolist()}))
+    with pytest.raises(TrackError, match="T_cam_base"):
+        read_init(tmp_path / "bad.json")
+    (tmp_path / "other.json").write_text("{}")
+    with pytest.raises(TrackError, match="cannot read"):
+        read_init(tmp_path / "other.json")

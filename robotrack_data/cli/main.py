@@ -12,6 +12,7 @@ from robotrack_data.cli.ingest import ingest
 from robotrack_data.cli.reference import ee_tag, reference
 from robotrack_data.cli.score import export_poses, import_poses, score
 from robotrack_data.cli.synth import synth
+from robotrack_data.cli.track import track
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
@@ -22,7 +23,9 @@ def cli() -> None:
     Stages: `rtd synth` writes realistic synthetic recordings with exact ground truth (the default
     data of the demo and the tests); `rtd ingest` turns ROS bags into sequence folders (H.264 stereo
     video + parquet tables); `rtd reference` solves AprilTag stereo-PnP reference poses, `rtd ee-tag`
-    the tag mount. Conventions: T_a_b maps points in frame b into frame a;
+    the tag mount; `rtd track` runs the stereo differentiable-rendering tracker; `rtd score` compares
+    tracks with the reference (the paper's tables); `rtd import-poses` / `export-poses` exchange tracks
+    with other tools. Conventions: T_a_b maps points in frame b into frame a;
     cameras are OpenCV optical frames; data in SI units (m, rad, ns).
     """
 
@@ -31,6 +34,7 @@ cli.add_command(synth)
 cli.add_command(ingest)
 cli.add_command(reference)
 cli.add_command(ee_tag)
+cli.add_command(track)
 cli.add_command(import_poses)
 cli.add_command(export_poses)
 cli.add_command(score)

@@ -71,12 +71,7 @@ def known_camera_poses(path: Path, frames: list[int]) -> np.ndarray:
 
 def sequence_T_base_ee(seq: Sequence, robot: RobotModel, frames: list[int]) -> np.ndarray:
     """Forward kinematics ``T_base_ee`` ``(len(frames), 4, 4)`` from the sequence's joint positions."""
-    names, q = seq.joint_positions()
-    missing = [n for n in robot.joint_names if n not in names]
-    if missing:
-        raise ReferenceError(f"the sequence's joint states lack the robot's joints {missing} (have {list(names)})")
-    order = [names.index(n) for n in robot.joint_names]
-    return np.stack([robot.T_base_ee(q[i, order]) for i in frames])
+    return robot.T_base_ee(seq.joint_positions_for(robot.joint_names)[frames])
 
 
 def estimate_sequence_T_ee_tag(

@@ -48,16 +48,8 @@ class FrameErrors:
 
 
 def batched_T_base_ee(seq: Sequence, robot: RobotModel) -> np.ndarray:
-    """``T_base_ee`` (N, 4, 4) for every frame of ``seq`` in one batched forward-kinematics call.
-
-    The joint-name mapping is that of :func:`robotrack_data.reference.mount.sequence_T_base_ee`.
-    """
-    names, q = seq.joint_positions()
-    missing = [n for n in robot.joint_names if n not in names]
-    if missing:
-        raise ScoreError(f"the sequence's joint states lack the robot's joints {missing} (have {list(names)})")
-    order = [names.index(n) for n in robot.joint_names]
-    return robot.T_base_ee(q[:, order])
+    """``T_base_ee`` (N, 4, 4) for every frame of ``seq`` in one batched forward-kinematics call."""
+    return robot.T_base_ee(seq.joint_positions_for(robot.joint_names))
 
 
 def tag_positions(T_cam_base: np.ndarray, T_base_ee: np.ndarray, T_ee_tag: np.ndarray) -> np.ndarray:
