@@ -48,6 +48,8 @@ class DatasetTables:
     per_sequence: dict[str, dict[str, Any]]  # method -> sequence -> position_stats (combined)
     missing: list[str] = field(default_factory=list)
     err_3d_cm: dict[str, np.ndarray] = field(default_factory=dict)  # method -> 3D errors, both directions pooled
+    # "<sequence>\n<method>" -> 3D errors of that sequence, both directions pooled (the per-sequence violins)
+    err_3d_by_sequence_cm: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 def read_run_score(score_dir: Path) -> RunScore:
@@ -79,7 +81,7 @@ def dataset_tables(dataset: str | Path, methods: list[str]) -> DatasetTables:
     if not methods:
         raise ScoreError("name at least one track")
     seqs = dataset_sequences(Path(dataset))
-    dynamic, static, per_sequence, missing, err_3d = {}, {}, {}, [], {}
+    dynamic, static, per_sequence, missing, err_3d, by_sequence = {}, {}, {}, [], {}, {}
     for method in methods:
         runs: dict[str, list[RunScore]] = {"forward": [], "reverse": []}
         per_sequence[method] = {}
@@ -100,6 +102,8 @@ def dataset_tables(dataset: str | Path, methods: list[str]) -> DatasetTables:
                 found.append(rs)
             if found:
                 per_sequence[method][seq.name] = direction_stats([r.err for r in found], [])["forward"]
+                errs = np.concatenate([r.err for r in found])
+                by_sequence[f"{seq.name}\n{method}"] = 100 * np.linalg.norm(errs, axis=1)
         if not runs["forward"] and not runs["reverse"]:
             raise ScoreError(f"no sequence of {dataset} has scores of track {method!r}: run `rtd score` first")
         dynamic[method] = direction_stats([r.err for r in runs["forward"]], [r.err for r in runs["reverse"]])
@@ -111,7 +115,7 @@ def dataset_tables(dataset: str | Path, methods: list[str]) -> DatasetTables:
             "reverse": static_stats(ends["reverse"]),
             "combined": static_stats(ends["forward"] + ends["reverse"]),
         }
-    return DatasetTables(methods, [s.name for s in seqs], dynamic, static, per_sequence, missing, err_3d)
+    return DatasetTables(methods, [s.name for s in seqs], dynamic, static, per_sequence, missing, err_3d, by_sequence)
 
 
 def _v(x: Any, fmt: str = "{:.2f}") -> str:
@@ -268,6 +272,6 @@ def write_dataset_tables(dataset: str | Path, t: DatasetTables, *, force: bool =
         if plots:
             from robotrack_data.score.plots import plot_cdf, plot_violin
 
-            plot_violin(t.err_3d_cm, tmp / "violin.png")
+            plot_violin(t.err_3d_by_sequence_cm, tmp / "violin.png")
             plot_cdf(t.err_3d_cm, tmp / "cdf.png")
     return out
