@@ -176,3 +176,20 @@ def test_killed_runs_leave_partials_that_the_next_run_removes(tmp_path):
     assert not stale.exists(), "the killed run's temporary is removed"
     assert live.exists(), "a running process's temporary is kept"
     assert (tmp_path / "seq" / "ok").is_file()
+
+
+def test_transform_json_round_trip_and_errors(tmp_path):
+    from robotrack_data.transform_json import TransformFileError, read_transform_json, write_transform_json
+
+    T = np.eye(4)
+    T[:3, 3] = [0.1, -0.2, 1.5]
+    write_transform_json(tmp_path / "calib.json", "T_cam_base", T, extra={"frames": [0, 1]})
+    np.testing.assert_array_equal(read_transform_json(tmp_path / "calib.json", "T_cam_base"), T)
+    assert json.loads((tmp_path / "calib.json").read_text())["frames"] == [0, 1]
+    with pytest.raises(OutputExistsError):
+        write_transform_json(tmp_path / "calib.json", "T_cam_base", T)
+    with pytest.raises(TransformFileError, match="'T_ee_tag'"):
+        read_transform_json(tmp_path / "calib.json", "T_ee_tag")
+    (tmp_path / "bad.json").write_text(json.dumps({"T_cam_base": (2 * np.eye(4)).tolist()}))
+    with pytest.raises(TransformFileError, match="T_cam_base"):
+        read_transform_json(tmp_path / "bad.json", "T_cam_base")

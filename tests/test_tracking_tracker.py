@@ -81,5 +81,5 @@ def test_init_files_and_bad_inputs(tmp_path):
     with pytest.raises(TrackError, match="T_cam_base"):
         read_init(tmp_path / "bad.json")
     (tmp_path / "other.json").write_text("{}")
-    with pytest.raises(TrackError, match="cannot read"):
+    with pytest.raises(TrackError, match="expected JSON with a 'T_cam_base'"):
         read_init(tmp_path / "other.json")

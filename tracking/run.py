@@ -11,7 +11,6 @@ frame, or its last for a reverse run).
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -28,6 +27,7 @@ from robotrack_data.robot import RobotModel
 from robotrack_data.score.poses import poses_table, write_track
 from robotrack_data.sequence import Sequence
 from robotrack_data.tables import column_matrices, read_table
+from robotrack_data.transform_json import TransformFileError, read_transform_json
 from tracking.tracker import StereoTracker, TrackerConfig
 
 Resolution = Literal["full", "low"]
@@ -58,14 +58,14 @@ def read_init(path: str | Path, *, reverse: bool = False) -> np.ndarray:
     if path.suffix == ".parquet":
         T_all = column_matrices(read_table(path, "truth"), "T_cam_base")
         return T_all[-1 if reverse else 0]
+    if path.suffix not in (".npy", ".csv"):
+        try:
+            return read_transform_json(path, "T_cam_base")
+        except TransformFileError as err:
+            raise TrackError(str(err)) from err
     try:
-        if path.suffix == ".npy":
-            T = np.load(path)
-        elif path.suffix == ".csv":
-            T = np.loadtxt(path, delimiter=",")
-        else:
-            T = np.asarray(json.loads(path.read_text())["T_cam_base"], dtype=np.float64)
-    except (OSError, ValueError, KeyError, TypeError, json.JSONDecodeError) as err:
+        T = np.load(path) if path.suffix == ".npy" else np.loadtxt(path, delimiter=",")
+    except (OSError, ValueError) as err:
         raise TrackError(f"{path}: cannot read an initial T_cam_base ({err})") from err
     try:
         return check_transform(np.asarray(T, dtype=np.float64), f"{path}: T_cam_base", atol=1e-6)

@@ -14,7 +14,6 @@ The JSON file (:func:`write_T_ee_tag`) is ``{"T_ee_tag": [[4 rows]], "residuals"
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from dataclasses import dataclass
@@ -24,11 +23,10 @@ from typing import Any
 import numpy as np
 from scipy.optimize import least_squares
 
-from robotrack_data.atomic import write_json_atomic
-from robotrack_data.errors import OutputExistsError
 from robotrack_data.geometry import TransformError, axis_angle_to_matrix, check_transform, invert, rotation_angle_deg
 from robotrack_data.reference.errors import ReferenceError
 from robotrack_data.reference.params import tag_object_points
+from robotrack_data.transform_json import TransformFileError, read_transform_json, write_transform_json
 
 
 def _stats(values: np.ndarray) -> dict[str, float]:
@@ -174,31 +172,19 @@ def write_T_ee_tag(
     force: bool = False,
 ) -> Path:
     """Write ``{"T_ee_tag": [[4 rows]], "residuals": fit.to_dict(), **extra}`` atomically."""
-    path = Path(path)
-    if path.exists() and not force:
-        raise OutputExistsError(f"{path} exists; pass --force to overwrite it")
     try:
         T = check_transform(T_ee_tag, "T_ee_tag", atol=1e-6)
     except TransformError as err:
         raise ReferenceError(str(err)) from err
     doc: dict[str, Any] = dict(extra or {})
-    doc["T_ee_tag"] = T.tolist()
     if fit is not None:
         doc["residuals"] = fit.to_dict()
-    write_json_atomic(path, doc)
-    return path
+    return write_transform_json(path, "T_ee_tag", T, extra=doc, force=force)
 
 
 def read_T_ee_tag(path: str | os.PathLike[str]) -> np.ndarray:
     """``T_ee_tag`` ``(4, 4)`` from a JSON file written by :func:`write_T_ee_tag` (or any ``{"T_ee_tag": ...}``)."""
-    path = Path(path)
     try:
-        doc = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as err:
-        raise ReferenceError(f"{path}: cannot read T_ee_tag JSON ({err})") from err
-    if not isinstance(doc, dict) or "T_ee_tag" not in doc:
-        raise ReferenceError(f"{path}: no 'T_ee_tag' key")
-    try:
-        return check_transform(np.asarray(doc["T_ee_tag"], dtype=np.float64), f"{path}: T_ee_tag", atol=1e-6)
-    except (TransformError, TypeError, ValueError) as err:
-        raise ReferenceError(f"{path}: bad T_ee_tag ({err})") from err
+        return read_transform_json(path, "T_ee_tag")
+    except TransformFileError as err:
+        raise ReferenceError(str(err)) from err

@@ -6,7 +6,6 @@ Known ``T_cam_base`` comes from a synthetic ``truth.parquet`` (per frame) or a s
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -18,6 +17,7 @@ from robotrack_data.reference.stage import read_reference
 from robotrack_data.robot import RobotModel
 from robotrack_data.sequence import Sequence
 from robotrack_data.tables import column_matrices, read_table
+from robotrack_data.transform_json import TransformFileError, read_transform_json
 
 
 @dataclass(frozen=True)
@@ -60,12 +60,9 @@ def known_camera_poses(path: Path, frames: list[int]) -> np.ndarray:
             raise ReferenceError(f"{path}: no truth for frames {missing[:5]}")
         return column_matrices(truth, "T_cam_base")[[index[i] for i in frames]]
     try:
-        doc = json.loads(path.read_text())
-        T = np.asarray(doc["T_cam_base"], dtype=np.float64)
-    except (OSError, json.JSONDecodeError, KeyError, TypeError, ValueError) as err:
-        raise ReferenceError(f"{path}: expected truth.parquet or JSON with a 'T_cam_base' 4x4 ({err})") from err
-    if T.shape != (4, 4):
-        raise ReferenceError(f"{path}: T_cam_base must be 4x4, got shape {T.shape}")
+        T = read_transform_json(path, "T_cam_base")
+    except TransformFileError as err:
+        raise ReferenceError(str(err)) from err
     return np.broadcast_to(T, (len(frames), 4, 4)).copy()
 
 

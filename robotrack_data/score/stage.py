@@ -21,10 +21,19 @@ from robotrack_data.reference import read_reference, read_T_ee_tag
 from robotrack_data.robot import RobotModel
 from robotrack_data.score.errors import FrameErrors, batched_T_base_ee, frame_errors
 from robotrack_data.score.exceptions import ScoreError
-from robotrack_data.score.poses import import_poses, poses_table, read_track, rigid, tum_text, write_track
+from robotrack_data.score.poses import (
+    RIGID_ATOL,
+    import_poses,
+    poses_table,
+    read_track,
+    rigid,
+    tum_text,
+    write_track,
+)
 from robotrack_data.score.summary import endpoint_error, position_stats, summary_markdown
 from robotrack_data.sequence import Sequence
 from robotrack_data.tables import column_matrices, read_table, write_table
+from robotrack_data.transform_json import TransformFileError, read_transform_json
 
 
 def _frame_index(seq: Sequence) -> np.ndarray:
@@ -76,14 +85,10 @@ def export_track(seq: Sequence, run: str, fmt: str, out: str | os.PathLike[str],
 
 def read_static_ref(path: str | os.PathLike[str]) -> np.ndarray:
     """``T_cam_base`` (4, 4) from a static calibration JSON ``{"T_cam_base": 4x4}``."""
-    path = Path(path)
     try:
-        doc = json.loads(path.read_text())
-        T = np.asarray(doc["T_cam_base"], dtype=np.float64)
-    except (OSError, json.JSONDecodeError, KeyError, TypeError, ValueError) as err:
-        raise ScoreError(f"{path}: expected JSON with a 'T_cam_base' 4x4 ({err})") from err
-    if T.shape != (4, 4):
-        raise ScoreError(f"{path}: T_cam_base must be 4x4, got shape {T.shape}")
+        T = read_transform_json(path, "T_cam_base", atol=RIGID_ATOL)
+    except TransformFileError as err:
+        raise ScoreError(str(err)) from err
     return rigid(T, f"{path}: T_cam_base")
 
 
