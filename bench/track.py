@@ -37,7 +37,17 @@ def perturbed(T: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return make_T(R, 0.01 * d / np.linalg.norm(d)) @ T
 
 
-def run(seq: Path, mode: str, width: int, height: int, iters: int) -> dict[str, float]:
+def run(
+    seq: Path,
+    mode: str,
+    width: int,
+    height: int,
+    iters: int,
+    *,
+    alpha: float = 0.7,
+    beta: float = 0.3,
+    clean: bool = False,
+) -> dict[str, float]:
     meta = json.loads((seq / "synth.json").read_text())
     T_true = column_matrices(read_table(seq / "truth.parquet", "truth"), "T_cam_base")
     q = np.array(meta["joint_positions_rad"])
@@ -45,15 +55,16 @@ def run(seq: Path, mode: str, width: int, height: int, iters: int) -> dict[str, 
         load_robot("med7"),
         zed2i_like(width, height),
         perturbed(T_true[0], np.random.default_rng(0)),
-        TrackerConfig(iters=iters, mode=mode),
+        TrackerConfig(iters=iters, mode=mode, alpha=alpha, beta=beta),
     )
-    trans, rot, ms = [], [], []
+    trans, rot, ms, dz = [], [], [], []
     for i, T in enumerate(T_true):
-        segs = [
-            cv2.imread(str(seq / "masks" / v / f"{i:06d}.png"), cv2.IMREAD_GRAYSCALE) / 255.0 for v in ("left", "right")
-        ]
+        folder = "silhouettes" if clean else "masks"
+        segs = [cv2.imread(str(seq / folder / v / f"{i:06d}.png"), cv2.IMREAD_GRAYSCALE) for v in ("left", "right")]
+        segs = [(s > 0).astype(np.float64) if clean else s / 255.0 for s in segs]
         r = tracker.step(segs[0], segs[1], q)
         trans.append(np.linalg.norm(r.T_cam_base[:3, 3] - T[:3, 3]))
+        dz.append(r.T_cam_base[2, 3] - T[2, 3])
         rot.append(rotation_angle_deg(r.T_cam_base[:3, :3], T[:3, :3]))
         ms.append(r.ms)
     steady_ms = float(np.median(ms[1:]))
@@ -61,6 +72,7 @@ def run(seq: Path, mode: str, width: int, height: int, iters: int) -> dict[str, 
         "mean_trans_cm": round(100 * float(np.mean(trans)), 3),
         "final_trans_cm": round(100 * trans[-1], 3),
         "mean_rot_deg": round(float(np.mean(rot)), 3),
+        "mean_depth_bias_cm": round(100 * float(np.mean(dz)), 3),
         "final_rot_deg": round(float(rot[-1]), 3),
         "ms_per_frame_median": round(steady_ms, 2),
         "stereo_iterations_per_s": round(1000 * iters / steady_ms, 1),
@@ -72,6 +84,11 @@ def main() -> None:
     parser.add_argument("--resolution", default="480x270")
     parser.add_argument("--frames", type=int, default=24)
     parser.add_argument("--iters", type=int, default=5)
+    parser.add_argument("--modes", default=",".join(MODES))
+    parser.add_argument("--kinds", default="robot,camera")
+    parser.add_argument("--alpha", type=float, default=0.7, help="Tversky weight of false positives")
+    parser.add_argument("--beta", type=float, default=0.3, help="Tversky weight of false negatives")
+    parser.add_argument("--clean", action="store_true", help="track the exact silhouettes instead of the noisy masks")
     parser.add_argument("--out", type=Path, default=Path("bench/results/track.json"))
     args = parser.parse_args()
     width, height = (int(x) for x in args.resolution.split("x"))
@@ -86,16 +103,19 @@ def main() -> None:
     }
     with tempfile.TemporaryDirectory() as tmp:
         for kind, seed in (("robot", 2), ("camera", 3)):
+            if kind not in args.kinds.split(","):
+                continue
             seq = Path(tmp) / kind
             synthesize(seq, SynthConfig(frames=args.frames, width=width, height=height, seed=seed, kind=kind))
-            for mode in MODES:
+            for mode in args.modes.split(","):
                 t0 = time.perf_counter()
-                r = run(seq, mode, width, height, args.iters)
+                r = run(seq, mode, width, height, args.iters, alpha=args.alpha, beta=args.beta, clean=args.clean)
                 r["seconds"] = round(time.perf_counter() - t0, 2)
                 results["runs"][f"{kind}/{mode}"] = r  # type: ignore[index]
                 print(
                     f"{kind:6s} {mode:16s} mean {r['mean_trans_cm']:.2f} cm, final {r['final_trans_cm']:.2f} cm, "
-                    f"{r['mean_rot_deg']:.2f}°, {r['ms_per_frame_median']:.0f} ms/frame, "
+                    f"{r['mean_rot_deg']:.2f}°, depth bias {r['mean_depth_bias_cm']:+.2f} cm, "
+                    f"{r['ms_per_frame_median']:.0f} ms/frame, "
                     f"{r['stereo_iterations_per_s']} it/s"
                 )
     args.out.parent.mkdir(parents=True, exist_ok=True)
