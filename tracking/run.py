@@ -24,7 +24,7 @@ from robotrack_data import __version__
 from robotrack_data.errors import RtdError
 from robotrack_data.geometry import TransformError, check_transform
 from robotrack_data.robot import RobotModel
-from robotrack_data.score.poses import poses_table, write_track
+from robotrack_data.score.poses import DIAGNOSTICS, poses_table, write_track
 from robotrack_data.sequence import Sequence
 from robotrack_data.tables import column_matrices, read_table
 from robotrack_data.transform_json import TransformFileError, read_transform_json
@@ -117,18 +117,17 @@ def track_sequence(
     q = seq.joint_positions_for(robot.joint_names)
     order = range(n - 1, -1, -1) if reverse else range(n)
     tracker = StereoTracker(robot, rig, T_init, config)
-    rows: dict[str, list] = {k: [] for k in ("loss", "iou_left", "iou_right", "regime", "lr", "iterations", "ms")}
+    diagnostics: dict[str, list] = {k: [None] * n for k in DIAGNOSTICS}
     poses = np.empty((n, 4, 4))
     held = 0
     for k, i in enumerate(order):
         r = tracker.step(_mask(masks, "left", i, size), _mask(masks, "right", i, size), q[i])
         poses[i] = r.T_cam_base
-        for key in rows:
-            rows[key].append((i, getattr(r, key)))
+        for key in diagnostics:
+            diagnostics[key][i] = getattr(r, key)
         held += r.held
         if progress is not None:
             progress(k + 1, n)
-    diagnostics = {key: [v for _, v in sorted(vals)] for key, vals in rows.items()}
     diagnostics["loss"] = [None if not np.isfinite(v) else v for v in diagnostics["loss"]]
     table = poses_table(np.arange(n), seq.stamps_ns, poses, diagnostics)
     seconds = time.perf_counter() - t0

@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
@@ -143,11 +144,10 @@ class StereoTracker:
         return full
 
     # -- tracking -----------------------------------------------------------------------------------
-    def _choose_hyper(self, seg_left: np.ndarray) -> None:
+    def _choose_hyper(self, seg_left: np.ndarray, stale_left: tuple[torch.Tensor, Any]) -> None:
+        """Set the AdamW settings; ``stale_left`` is the left render (mask, roi) of the frame's start pose."""
         if self.config.mode == "adaptive" and self._prev_seg is not None:
-            with torch.no_grad():
-                views, _ = self.render(self.T_ref)
-            stale = self._full(*views["left"], "left")
+            stale = self._full(*stale_left, "left")
             self.regime = classify(motion_cues(self._prev_seg, seg_left, dilated_roi(stale)))
         hp = hyperparameters(self.config.mode, self.regime)
         for group in self.optimizer.param_groups:
@@ -166,13 +166,14 @@ class StereoTracker:
         """Track one frame: segmentations ``(H, W)`` in [0, 1] at the rig's resolution, joints ``q``."""
         t0 = time.perf_counter()
         self.set_joints(q)
-        self._choose_hyper(seg_left)
         segs = {"left": seg_left, "right": seg_right}
         best: tuple[float, torch.Tensor, dict] | None = None
         pivot = self._pivot()
         for k in range(self.config.iters + 1):
             T = pivot @ se3_torch.se3_exp(self.xi) @ torch.linalg.inv(pivot) @ self.T_ref
             views, loss = self.render(T, segs)
+            if k == 0:  # the first iterate is the start pose: its render is the stale render
+                self._choose_hyper(seg_left, views["left"])
             value = float(loss.detach())
             if math.isfinite(value) and (best is None or value < best[0]):
                 best = (value, T.detach().clone(), views)
