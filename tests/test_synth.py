@@ -159,13 +159,14 @@ def test_silhouette_matches_pinhole_projection(synth_small):
 
 @pytest.mark.slow
 def test_pupil_finds_the_rendered_tag(tmp_path):
-    from pupil_apriltags import Detector
+    # through rtd's wrapper: pupil-apriltags' own Detector.__del__ can segfault (see reference/detect.py)
+    from robotrack_data.reference import TagParams, make_detector
 
     config = SynthConfig(frames=8, width=1920, height=1080, seed=5)
     result = synthesize(tmp_path / "hd", config)
     truth = read_table(result.truth_path, "truth")
     msgs = _read_bag(result.bag_path)
-    detector = Detector(families="tag36h11", quad_decimate=1.0)
+    detector = make_detector("pupil", TagParams(), quad_decimate=1.0)
     checked = 0
     for view, topic in (("left", TOPICS.left_image), ("right", TOPICS.right_image)):
         corners_truth = column_vectors(truth, f"tag_corners_{view}").reshape(-1, 4, 2)
@@ -176,9 +177,8 @@ def test_pupil_finds_the_rendered_tag(tmp_path):
             gray = cv2.cvtColor(_image(msg), cv2.COLOR_BGRA2GRAY)
             dets = [d for d in detector.detect(gray) if d.tag_id == 0]
             assert len(dets) == 1, f"{view} frame {i}: tag not found"
-            found = dets[0].corners - 0.5  # pupil's +0.5 px convention
-            errors = np.linalg.norm(found[:, None, :] - corners_truth[i][None, :, :], axis=2)
-            assert errors.min(axis=1).max() < 0.5, f"{view} frame {i}: corner error {errors.min(axis=1)}"
+            errors = np.linalg.norm(dets[0].corners - corners_truth[i], axis=1)  # canonical order, OpenCV pixels
+            assert errors.max() < 0.5, f"{view} frame {i}: corner error {errors}"
             checked += 1
     assert checked >= 12, "the tag faces the camera in most frames"
 
