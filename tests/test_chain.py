@@ -95,4 +95,4 @@ def test_track_refuses_missing_masks(tmp_path):
     res = runner.invoke(
         cli, ["track", str(tmp_path / "seq"), "--masks", str(tmp_path / "masks"), "--init", str(tmp_path / "init.json")]
     )
-    assert res.exit_code == 1 and "missing mask" in res.output
+    assert res.exit_code == 1 and "missing or unreadable mask" in res.output

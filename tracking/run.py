@@ -1,7 +1,8 @@
 """Tracking a whole sequence: masks in, ``tracks/<run>/poses.parquet`` + ``meta.json`` out.
 
-Masks are 8-bit probability PNGs ``DIR/left/NNNNNN.png`` and ``DIR/right/NNNNNN.png`` indexed by
-``frame_index`` (any resolution). ``resolution="full"`` renders at the sequence's image size (masks are
+Masks are 8-bit probabilities indexed by ``frame_index`` (any resolution): PNG folders ``DIR/left/``,
+``DIR/right/`` or mask videos ``DIR/left.mp4``, ``DIR/right.mp4`` (:mod:`tracking.masks`).
+``resolution="full"`` renders at the sequence's image size (masks are
 resized to it); ``"low"`` renders at the masks' size (the cameras are rescaled, pixel centres respected).
 A ``reverse`` run plays the sequence backwards from the last frame; its rows still carry the sequence's own
 ``frame_index``. The initial pose file is JSON ``{"T_cam_base": [[4 rows]]}``, a roboreg-style 4x4
@@ -17,7 +18,6 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Literal
 
-import cv2
 import numpy as np
 
 from robotrack_data import __version__
@@ -28,6 +28,7 @@ from robotrack_data.score.poses import DIAGNOSTICS, poses_table, write_track
 from robotrack_data.sequence import Sequence
 from robotrack_data.tables import column_matrices, read_table
 from robotrack_data.transform_json import TransformFileError, read_transform_json
+from tracking.masks import MaskError, open_masks
 from tracking.tracker import StereoTracker, TrackerConfig
 
 Resolution = Literal["full", "low"]
@@ -73,16 +74,6 @@ def read_init(path: str | Path, *, reverse: bool = False) -> np.ndarray:
         raise TrackError(str(err)) from err
 
 
-def _mask(masks: Path, view: str, index: int, size: tuple[int, int] | None) -> np.ndarray:
-    path = masks / view / f"{index:06d}.png"
-    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-    if img is None:
-        raise TrackError(f"missing or unreadable mask {path}")
-    if size is not None and (img.shape[1], img.shape[0]) != size:
-        img = cv2.resize(img, size, interpolation=cv2.INTER_LINEAR)
-    return img.astype(np.float64) / 255.0
-
-
 def track_sequence(
     seq: Sequence,
     masks: str | Path,
@@ -98,19 +89,17 @@ def track_sequence(
 ) -> TrackRunResult:
     """Track every frame of ``seq`` and write ``seq/tracks/<name>/``."""
     t0 = time.perf_counter()
-    masks = Path(masks)
-    for view in ("left", "right"):
-        if not (masks / view).is_dir():
-            raise TrackError(f"{masks}: expected mask folders {view}/ with NNNNNN.png files")
+    try:
+        source = open_masks(masks)
+        mask_size = source.size()
+    except MaskError as err:
+        raise TrackError(str(err)) from err
     rig = seq.rig()
     if rig.left.distorted or rig.right.distorted:
         raise TrackError("the tracker renders pinhole cameras: the sequence's images must be rectified")
     n = len(seq)
-    probe = cv2.imread(str(masks / "left" / "000000.png"), cv2.IMREAD_GRAYSCALE)
-    if probe is None:
-        raise TrackError(f"missing mask {masks / 'left' / '000000.png'}")
     if resolution == "low":
-        rig = rig.scaled(probe.shape[1], probe.shape[0])
+        rig = rig.scaled(*mask_size)
     elif resolution != "full":
         raise TrackError(f"unknown resolution {resolution!r}; use full or low")
     size = (rig.left.width, rig.left.height)
@@ -121,13 +110,18 @@ def track_sequence(
     poses = np.empty((n, 4, 4))
     held = 0
     for k, i in enumerate(order):
-        r = tracker.step(_mask(masks, "left", i, size), _mask(masks, "right", i, size), q[i])
+        try:
+            seg_left, seg_right = source.read("left", i, size), source.read("right", i, size)
+        except MaskError as err:
+            raise TrackError(str(err)) from err
+        r = tracker.step(seg_left, seg_right, q[i])
         poses[i] = r.T_cam_base
         for key in diagnostics:
             diagnostics[key][i] = getattr(r, key)
         held += r.held
         if progress is not None:
             progress(k + 1, n)
+    source.close()
     diagnostics["loss"] = [None if not np.isfinite(v) else v for v in diagnostics["loss"]]
     table = poses_table(np.arange(n), seq.stamps_ns, poses, diagnostics)
     seconds = time.perf_counter() - t0
