@@ -17,27 +17,17 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
-# the whole chain on two synthetic sequences: synth -> ingest -> reference -> ee-tag -> track (forward and
-# reverse, from the calibrated start / end) -> score, ending with the paper-style table of the dataset
+# the whole chain on two synthetic sequences through pipelines/default.yaml: ingest -> reference -> ee-tag ->
+# track (forward and reverse, from the calibrated start / end) -> score -> the paper-style table of the dataset.
+# A second `make demo` reruns only what changed (demo/data/rtd.lock); `rtd status` says what that would be.
 SEQS := robot_fast camera_mild
 demo: $(STAMP)
 	$(BIN)/rtd synth $(DEMO)/raw/robot_fast --frames 40 --resolution 960x540 --kind robot --seed 1 --force
 	$(BIN)/rtd synth $(DEMO)/raw/camera_mild --frames 40 --resolution 960x540 --kind camera --occlusion mild --seed 2 --force
-	mkdir -p $(DEMO)/bags && for s in $(SEQS); do ln -sfn ../raw/$$s/$$s $(DEMO)/bags/$$s; done
-	$(BIN)/rtd ingest $(DEMO)/bags --out $(DEMO)/data --jobs 2 --force
-	for s in $(SEQS); do \
-	  d=$(DEMO)/data/sequences/$$s; r=$(DEMO)/raw/$$s; \
-	  $(BIN)/rtd reference $$d --jobs 2 --force && \
-	  $(BIN)/rtd ee-tag $$d --poses $$r/truth.parquet --out $$d/ee_tag.json --force && \
-	  $(BIN)/rtd track $$d --masks $$r/masks --init $$r/truth.parquet --force && \
-	  $(BIN)/rtd track $$d --masks $$r/masks --init $$r/truth.parquet --reverse --force && \
-	  for run in adaptive-5it-full adaptive-5it-full-rev; do \
-	    $(BIN)/rtd score $$d --track $$run --ee-tag $$d/ee_tag.json --truth $$r/truth.parquet --plots --force || exit 1; \
-	  done || exit 1; \
-	done
-	$(BIN)/rtd score $(DEMO)/data --tracks adaptive-5it-full --plots --force
+	$(BIN)/rtd run pipelines/default.yaml --data $(DEMO)/data --sources $(DEMO)/raw --jobs 2
 	cat $(DEMO)/data/scores/tables.md
-	@echo "plots: $(DEMO)/data/scores/*.png and $(DEMO)/data/sequences/*/scores/*/*.png"
+	@echo "plots: $(DEMO)/data/scores/*.png and" $(foreach s,$(SEQS),"$(DEMO)/data/sequences/$(s)/scores/*/*.png")
+	@echo "report: $(DEMO)/data/report/index.html (open it from disk)"
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

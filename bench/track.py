@@ -1,123 +1,218 @@
-"""Benchmark the stereo tracker (work in progress towards `rtd track`): accuracy per mode and speed.
+"""Benchmark the stereo tracker: accuracy per mode on synthetic sequences, and speed.
 
-Synthesises sequences (robot and camera motion, calibrate–move–calibrate), tracks them with their NOISY
-masks from a start perturbed by 1 cm / 0.5° from the truth, in the modes adaptive, fixed and
-fixed-aggressive, and reports translation / rotation error of T_cam_base against the truth (mean over all
-frames, and at the final static frame), ms per frame and stereo iterations/s (the built-in Med 7).
+Accuracy (``--part accuracy``): synthesises ``--seeds`` sequences of each kind (``robot``: the robot's base
+moves, ``camera``: the camera moves; calibrate–move–calibrate, with a fast phase), tracks them with their
+NOISY masks (the same masks ``rtd track`` reads) in each mode, and reports the translation / rotation error
+of ``T_cam_base`` against the truth:
 
-    .venv/bin/python bench/track.py [--resolution 480x270] [--frames 24] [--out bench/results/track.json]
+* from the truth initial pose: mean and max over all frames, the mean signed depth error (z, camera frame);
+* from a start perturbed by 1 cm / 0.5° (random direction): the error at the final static frame.
+
+Speed (``--part speed``): stereo iterations/s and frames/s of ``StereoTracker.step`` at ``--iters`` on a
+static synthetic frame at 960x540 and 1920x1080 with the built-in Med 7 and, when present, the real LBR
+Med 7 (``$RTD_MED7_DIR``; 73k triangles, and decimated variants), median over frames after warm-up, with a
+per-stage profile of one iteration.
+
+    .venv/bin/python bench/track.py [--part accuracy|speed|all] [--resolution 960x540] [--frames 40]
+        [--seeds 3] [--modes adaptive,fixed,fixed-aggressive] [--predict none] [--alpha 0.7 --beta 0.3]
+        [--no-plate] [--out bench/results/track.json]
 """
 
 from __future__ import annotations
 
 import argparse
+import cProfile
 import json
 import os
+import pstats
+import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
-import cv2
 import numpy as np
 
-from robotrack_data.camera import zed2i_like
-from robotrack_data.geometry import axis_angle_to_matrix, make_T, rotation_angle_deg
-from robotrack_data.robot import load_robot
-from robotrack_data.synth import SynthConfig, synthesize
-from robotrack_data.tables import column_matrices, read_table
-from tracking.tracker import StereoTracker, TrackerConfig
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from robotrack_data.camera import zed2i_like  # noqa: E402
+from robotrack_data.geometry import axis_angle_to_matrix, make_T, rotation_angle_deg  # noqa: E402
+from robotrack_data.robot import RobotModel, load_robot  # noqa: E402
+from robotrack_data.synth import SynthConfig, synthesize  # noqa: E402
+from robotrack_data.tables import column_matrices, read_table  # noqa: E402
+from tracking.masks import open_masks  # noqa: E402
+from tracking.occluders import tag_plate  # noqa: E402
+from tracking.tracker import StereoTracker, TrackerConfig  # noqa: E402
 
 MODES = ("adaptive", "fixed", "fixed-aggressive")
+MED7_DIR = Path(os.environ.get("RTD_MED7_DIR", REPO.parent / "shared/robots/lbr_med7"))
 
 
 def perturbed(T: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """``T`` moved by 1 cm and turned by 0.5° (about the robot base), in random directions."""
     d = rng.normal(size=3)
     axis = rng.normal(size=3)
     R = axis_angle_to_matrix(np.deg2rad(0.5) * axis / np.linalg.norm(axis))
     return make_T(R, 0.01 * d / np.linalg.norm(d)) @ T
 
 
-def run(
-    seq: Path,
-    mode: str,
-    width: int,
-    height: int,
-    iters: int,
-    *,
-    alpha: float = 0.7,
-    beta: float = 0.3,
-    clean: bool = False,
-) -> dict[str, float]:
+def track(seq: Path, config: TrackerConfig, T_init: np.ndarray, plate: bool) -> dict[str, Any]:
+    """Track the synthetic sequence ``seq`` with its noisy masks; errors against its truth."""
     meta = json.loads((seq / "synth.json").read_text())
+    cams = meta["cameras"]["left"]
     T_true = column_matrices(read_table(seq / "truth.parquet", "truth"), "T_cam_base")
     q = np.array(meta["joint_positions_rad"])
-    tracker = StereoTracker(
-        load_robot("med7"),
-        zed2i_like(width, height),
-        perturbed(T_true[0], np.random.default_rng(0)),
-        TrackerConfig(iters=iters, mode=mode, alpha=alpha, beta=beta),
-    )
-    trans, rot, ms, dz = [], [], [], []
+    robot = load_robot("med7")
+    occluders = [tag_plate(np.array(meta["T_ee_tag"]), robot.ee_link)] if plate else []
+    tracker = StereoTracker(robot, zed2i_like(cams["width"], cams["height"]), T_init, config, occluders=occluders)
+    masks = open_masks(seq / "masks")
+    trans, rot, dz, ms = [], [], [], []
     for i, T in enumerate(T_true):
-        folder = "silhouettes" if clean else "masks"
-        segs = [cv2.imread(str(seq / folder / v / f"{i:06d}.png"), cv2.IMREAD_GRAYSCALE) for v in ("left", "right")]
-        segs = [(s > 0).astype(np.float64) if clean else s / 255.0 for s in segs]
-        r = tracker.step(segs[0], segs[1], q)
-        trans.append(np.linalg.norm(r.T_cam_base[:3, 3] - T[:3, 3]))
-        dz.append(r.T_cam_base[2, 3] - T[2, 3])
+        r = tracker.step(masks.read("left", i), masks.read("right", i), q if q.ndim == 1 else q[i])
+        trans.append(float(np.linalg.norm(r.T_cam_base[:3, 3] - T[:3, 3])))
+        dz.append(float(r.T_cam_base[2, 3] - T[2, 3]))
         rot.append(rotation_angle_deg(r.T_cam_base[:3, :3], T[:3, :3]))
         ms.append(r.ms)
-    steady_ms = float(np.median(ms[1:]))
+    return {"trans": trans, "rot": rot, "dz": dz, "ms": ms}
+
+
+def accuracy(args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
+    width, height = (int(x) for x in args.resolution.split("x"))
+    runs: dict[str, Any] = {}
+    for kind in args.kinds.split(","):
+        for s in range(args.seeds):
+            seed = 100 * (kind == "camera") + s
+            seq = tmp / f"{kind}_{seed}"
+            synthesize(seq, SynthConfig(frames=args.frames, width=width, height=height, seed=seed, kind=kind))
+            T0 = column_matrices(read_table(seq / "truth.parquet", "truth"), "T_cam_base")[0]
+            for mode in args.modes.split(","):
+                for predict in args.predict.split(","):
+                    config = TrackerConfig(
+                        iters=args.iters, mode=mode, alpha=args.alpha, beta=args.beta, predict=predict
+                    )  # type: ignore[arg-type]
+                    t0 = time.perf_counter()
+                    a = track(seq, config, T0, args.plate)
+                    b = track(seq, config, perturbed(T0, np.random.default_rng(seed)), args.plate)
+                    key = f"{kind}/{mode}/{predict}"
+                    row = {
+                        "mean_trans_cm": 100 * float(np.mean(a["trans"])),
+                        "max_trans_cm": 100 * float(np.max(a["trans"])),
+                        "mean_rot_deg": float(np.mean(a["rot"])),
+                        "mean_depth_bias_cm": 100 * float(np.mean(a["dz"])),
+                        "perturbed_final_trans_cm": 100 * b["trans"][-1],
+                        "perturbed_final_rot_deg": b["rot"][-1],
+                        "ms_per_frame_median": float(np.median(a["ms"][1:])),
+                        "seconds": time.perf_counter() - t0,
+                    }
+                    runs.setdefault(key, []).append({"seed": seed, **{k: round(v, 3) for k, v in row.items()}})
+                    print(
+                        f"{kind:6s} seed {seed:3d} {mode:16s} {predict:17s} mean {row['mean_trans_cm']:5.2f} cm "
+                        f"(max {row['max_trans_cm']:5.2f}), {row['mean_rot_deg']:.2f}°, "
+                        f"dz {row['mean_depth_bias_cm']:+.2f} cm; perturbed start: final "
+                        f"{row['perturbed_final_trans_cm']:.2f} cm {row['perturbed_final_rot_deg']:.2f}°",
+                        flush=True,
+                    )
+    summary = {}
+    for key, rows in runs.items():
+        summary[key] = {
+            k: round(float(np.mean([r[k] for r in rows])), 3) for k in rows[0] if k not in ("seed", "seconds")
+        }
+    return {"runs": runs, "summary": summary}
+
+
+def _static_frame(tmp: Path, width: int, height: int) -> tuple[Path, dict[str, Any]]:
+    seq = tmp / f"speed_{width}x{height}"
+    if not seq.exists():
+        synthesize(seq, SynthConfig(frames=8, width=width, height=height, seed=7, kind="robot"))
+    return seq, json.loads((seq / "synth.json").read_text())
+
+
+def speed_one(robot: RobotModel, seq: Path, meta: dict[str, Any], iters: int, frames: int) -> dict[str, Any]:
+    cams = meta["cameras"]["left"]
+    T0 = column_matrices(read_table(seq / "truth.parquet", "truth"), "T_cam_base")[0]
+    q = np.array(meta["joint_positions_rad"])
+    masks = open_masks(seq / "masks")
+    segs = masks.read("left", 0), masks.read("right", 0)
+    rig = zed2i_like(cams["width"], cams["height"])
+    tracker = StereoTracker(robot, rig, perturbed(T0, np.random.default_rng(0)), TrackerConfig(iters=iters))
+    ms = [tracker.step(*segs, q).ms for _ in range(frames + 2)][2:]  # the first frames JIT-compile
+    median = float(np.median(ms))
+    profiler = cProfile.Profile()
+    profiler.enable()
+    tracker.step(*segs, q)
+    profiler.disable()
+    stats = pstats.Stats(profiler)
+    top = sorted(stats.stats.items(), key=lambda kv: -kv[1][3])  # type: ignore[attr-defined]
+    step_s = max(v[3] for _, v in top)
+    profile = [
+        {"function": f"{Path(f).name}:{line}:{name}", "cumulative_ms": round(1000 * v[3], 2)}
+        for (f, line, name), v in top
+        if v[3] >= 0.02 * step_s and ("tracking" in f or "robotrack_data" in f)
+    ][:14]
     return {
-        "mean_trans_cm": round(100 * float(np.mean(trans)), 3),
-        "final_trans_cm": round(100 * trans[-1], 3),
-        "mean_rot_deg": round(float(np.mean(rot)), 3),
-        "mean_depth_bias_cm": round(100 * float(np.mean(dz)), 3),
-        "final_rot_deg": round(float(rot[-1]), 3),
-        "ms_per_frame_median": round(steady_ms, 2),
-        "stereo_iterations_per_s": round(1000 * iters / steady_ms, 1),
+        "robot": robot.name,
+        "faces": robot.n_faces,
+        "width": cams["width"],
+        "height": cams["height"],
+        "iters": iters,
+        "ms_per_frame": round(median, 2),
+        "frames_per_s": round(1000 / median, 2),
+        "stereo_iterations_per_s": round(1000 * iters / median, 1),
+        "profile_one_frame": profile,
     }
+
+
+def speed(args: argparse.Namespace, tmp: Path) -> list[dict[str, Any]]:
+    robots: list[tuple[str, RobotModel]] = [("builtin", load_robot("med7"))]
+    urdf = MED7_DIR / "lbr_med7.urdf"
+    if urdf.is_file():
+        robots.append(("real", load_robot(str(urdf))))
+        for faces in (4000, 1500):
+            robots.append((f"real-decimated-{faces}", load_robot(str(urdf), max_faces_per_link=faces)))
+    out = []
+    for width, height in ((960, 540), (1920, 1080)):
+        seq, meta = _static_frame(tmp, width, height)
+        for label, robot in robots:
+            r = {"variant": label, **speed_one(robot, seq, meta, args.iters, args.speed_frames)}
+            out.append(r)
+            print(
+                f"{label:22s} {r['faces']:6d} faces {width}x{height}: {r['ms_per_frame']:7.1f} ms/frame, "
+                f"{r['stereo_iterations_per_s']:6.1f} stereo it/s",
+                flush=True,
+            )
+    return out
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--resolution", default="480x270")
-    parser.add_argument("--frames", type=int, default=24)
+    parser.add_argument("--part", choices=["accuracy", "speed", "all"], default="all")
+    parser.add_argument("--resolution", default="960x540")
+    parser.add_argument("--frames", type=int, default=40)
+    parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--iters", type=int, default=5)
     parser.add_argument("--modes", default=",".join(MODES))
+    parser.add_argument("--predict", default="none", help="comma-separated: none, constant-velocity")
     parser.add_argument("--kinds", default="robot,camera")
-    parser.add_argument("--alpha", type=float, default=0.7, help="Tversky weight of false positives")
-    parser.add_argument("--beta", type=float, default=0.3, help="Tversky weight of false negatives")
-    parser.add_argument("--clean", action="store_true", help="track the exact silhouettes instead of the noisy masks")
+    parser.add_argument("--alpha", type=float, default=TrackerConfig.alpha, help="Tversky weight of false positives")
+    parser.add_argument("--beta", type=float, default=TrackerConfig.beta, help="Tversky weight of false negatives")
+    parser.add_argument("--no-plate", dest="plate", action="store_false", help="do not model the tag plate")
+    parser.add_argument("--speed-frames", type=int, default=12)
     parser.add_argument("--out", type=Path, default=Path("bench/results/track.json"))
     args = parser.parse_args()
-    width, height = (int(x) for x in args.resolution.split("x"))
-    results: dict[str, object] = {
+    results: dict[str, Any] = {
         "benchmark": "track",
         "cpu_count": os.cpu_count(),
-        "resolution": args.resolution,
-        "frames": args.frames,
-        "iters": args.iters,
-        "robot": "med7-builtin",
-        "runs": {},
+        "torch_threads": __import__("torch").get_num_threads(),
+        "args": {k: str(v) for k, v in vars(args).items()},
     }
     with tempfile.TemporaryDirectory() as tmp:
-        for kind, seed in (("robot", 2), ("camera", 3)):
-            if kind not in args.kinds.split(","):
-                continue
-            seq = Path(tmp) / kind
-            synthesize(seq, SynthConfig(frames=args.frames, width=width, height=height, seed=seed, kind=kind))
-            for mode in args.modes.split(","):
-                t0 = time.perf_counter()
-                r = run(seq, mode, width, height, args.iters, alpha=args.alpha, beta=args.beta, clean=args.clean)
-                r["seconds"] = round(time.perf_counter() - t0, 2)
-                results["runs"][f"{kind}/{mode}"] = r  # type: ignore[index]
-                print(
-                    f"{kind:6s} {mode:16s} mean {r['mean_trans_cm']:.2f} cm, final {r['final_trans_cm']:.2f} cm, "
-                    f"{r['mean_rot_deg']:.2f}°, depth bias {r['mean_depth_bias_cm']:+.2f} cm, "
-                    f"{r['ms_per_frame_median']:.0f} ms/frame, "
-                    f"{r['stereo_iterations_per_s']} it/s"
-                )
+        if args.part in ("accuracy", "all"):
+            results["accuracy"] = accuracy(args, Path(tmp))
+            for key, row in results["accuracy"]["summary"].items():
+                print(f"{key:40s} {row}")
+        if args.part in ("speed", "all"):
+            results["speed"] = speed(args, Path(tmp))
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(results, indent=2) + "\n")
     print(f"wrote {args.out}")

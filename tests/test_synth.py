@@ -251,3 +251,39 @@ def test_cli_renders_any_urdf(tmp_path, med7_dir):
     assert meta["robot"]["n_faces"] == 73020
     res = runner.invoke(cli, ["synth", str(tmp_path / "x"), "--robot", "ur5"])
     assert res.exit_code == 1 and "--urdf" in res.output
+
+
+def test_mask_noise_is_coherent_over_time_on_a_still_scene():
+    from robotrack_data.synth.noise import MaskNoise, segmentation_probabilities
+
+    sil = np.zeros((270, 480), dtype=bool)
+    cv2.ellipse(sil.view(np.uint8), (240, 135), (60, 100), 20, 0, 360, 1, -1)
+
+    def soft_iou(params: MaskNoise) -> float:
+        a, b = (
+            segmentation_probabilities(
+                sil, np.random.default_rng([1, i]), params, np.random.default_rng([1, 99])
+            ).astype(np.float64)
+            for i in (0, 1)
+        )
+        return float(np.minimum(a, b).sum() / np.maximum(a, b).sum())
+
+    assert soft_iou(MaskNoise()) >= 0.995, "a still robot: consecutive masks nearly identical (stable regime)"
+    assert soft_iou(MaskNoise(temporal_coherence=0.0)) < 0.98, "independent noise flickers"
+    with pytest.raises(ValueError, match="temporal_coherence"):
+        MaskNoise(temporal_coherence=1.5)
+
+
+def test_mask_noise_epochs_follow_the_robots_motion():
+    from robotrack_data.synth.noise import MaskEpochs, MaskNoise
+
+    epochs = MaskEpochs(MaskNoise(refresh_shift=0.01, refresh_area=0.03))
+    sil = np.zeros((100, 200), dtype=bool)
+    sil[40:60, 50:70] = True
+    assert [epochs.update(sil) for _ in range(3)] == [0, 0, 0], "still: one epoch"
+    assert epochs.update(np.roll(sil, 1, axis=1)) == 0, "under 1 % of the diagonal"
+    assert epochs.update(np.roll(sil, 4, axis=1)) == 1, "moved by 4 px (1.8 % of the diagonal)"
+    grown = sil.copy()
+    grown[40:61, 54:74] = True
+    assert epochs.update(grown) == 2, "area changed by 5 %"
+    assert epochs.update(np.zeros_like(sil)) == 2, "an empty frame keeps the epoch"

@@ -193,3 +193,22 @@ def test_transform_json_round_trip_and_errors(tmp_path):
     (tmp_path / "bad.json").write_text(json.dumps({"T_cam_base": (2 * np.eye(4)).tolist()}))
     with pytest.raises(TransformFileError, match="T_cam_base"):
         read_transform_json(tmp_path / "bad.json", "T_cam_base")
+
+
+def test_columns_added_in_a_minor_version_read_as_null_from_older_files(tmp_path):
+    from robotrack_data.tables.schema import parse_schema
+
+    doc = {
+        "name": "t",
+        "version": "1.2.0",
+        "description": "d",
+        "columns": [
+            {"name": "a", "type": "int64", "description": "x"},
+            {"name": "b", "type": "float64", "description": "x", "nullable": True, "since": "1.2.0"},
+        ],
+    }
+    assert parse_schema(doc).column("b").since == "1.2.0"
+    with pytest.raises(SchemaError, match="must be nullable"):
+        parse_schema({**doc, "columns": [doc["columns"][0], {**doc["columns"][1], "nullable": False}]})
+    with pytest.raises(SchemaError, match="not in this major"):
+        parse_schema({**doc, "columns": [doc["columns"][0], {**doc["columns"][1], "since": "1.3.0"}]})

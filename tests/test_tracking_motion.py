@@ -59,7 +59,8 @@ def test_regime_table_matches_the_paper():
     assert all(h.weight_decay == 1e-4 and h.grad_clip == 0.1 for h in [*REGIMES.values(), *FIXED.values()])
     assert hyperparameters("fixed", "rotation").lr == 5e-3
     assert hyperparameters("fixed-aggressive", "stable").lr == 2.75e-2
-    assert classify(MotionCues(0.99, 0.0005, 0.05)) == "stable", "low IoU without a cue above threshold"
+    assert classify(MotionCues(0.99, 0.0005, 0.05)) == "translation", "low IoU without a cue: still moving"
+    assert classify(MotionCues(0.996, 0.01, 0.5)) == "stable", "high IoU wins over the cues"
     assert classify(MotionCues(0.99, 0.01, 0.5)) == "rotation", "rotation is tested first"
     with pytest.raises(ValueError, match="unknown mode"):
         hyperparameters("wild", "stable")  # type: ignore[arg-type]

@@ -36,9 +36,10 @@ def _perturbed(T: np.ndarray) -> np.ndarray:
     return make_T(axis_angle_to_matrix(np.deg2rad(0.5) * np.array([0.0, 0.6, 0.8])), np.array([0.006, -0.008, 0.0])) @ T
 
 
-def _track(sequence, mode: str) -> tuple[np.ndarray, list]:
+def _track(sequence, mode: str, predict: str = "none") -> tuple[np.ndarray, list]:
     q, T_true, masks = sequence
-    tracker = StereoTracker(load_robot("med7"), zed2i_like(480, 270), _perturbed(T_true[0]), TrackerConfig(mode=mode))
+    config = TrackerConfig(mode=mode, predict=predict)
+    tracker = StereoTracker(load_robot("med7"), zed2i_like(480, 270), _perturbed(T_true[0]), config)
     results = [tracker.step(left, right, q) for left, right in masks]
     errors = np.array([np.linalg.norm(r.T_cam_base[:3, 3] - T[:3, 3]) for r, T in zip(results, T_true, strict=True)])
     return errors, results
@@ -50,6 +51,18 @@ def test_adaptive_tracking_follows_the_robot(sequence):
     assert all(not r.held and np.isfinite(r.loss) for r in results)
     assert {r.regime for r in results} <= {"stable", "rotation", "translation"}
     assert all(0.5 < r.iou_left <= 1 and 0.5 < r.iou_right <= 1 for r in results)
+
+
+def test_constant_velocity_prediction_tracks_too(sequence):
+    errors, results = _track(sequence, "adaptive", predict="constant-velocity")
+    assert errors.mean() < 0.03 and errors[-1] < 0.02, f"translation errors (m): {np.round(errors, 4)}"
+    assert all(not r.held for r in results)
+
+
+def test_bad_configs_are_refused():
+    for bad in ({"predict": "kalman"}, {"alpha": 1.5}, {"iters": 0}, {"mode": "fast"}):
+        with pytest.raises(ValueError):
+            TrackerConfig(**bad)
 
 
 def test_fixed_modes_run_with_their_learning_rates(sequence):

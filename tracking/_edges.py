@@ -159,7 +159,8 @@ def antialias_forward(
 
     Args:
         image: ``(H * W,)`` float64 hard coverage (0/1), modified in place (not yet clamped).
-        face_id: ``(H * W,)`` int32 visible face per pixel, -1 where empty.
+        face_id: ``(H * W,)`` int32 visible face per pixel, -1 where empty, -2 where an occluder (a surface
+            that is not part of the silhouette) is visible; pairs next to an occluder stay hard.
         width: image width ``W``.
         pairs: ``(N, 3)`` from :func:`boundary_pairs`.
         faces: ``(F, 3)`` int64 vertex indices.
@@ -182,7 +183,7 @@ def antialias_forward(
         p_out = pairs[i, 1]
         axis = pairs[i, 2]
         f = face_id[p_in]
-        if f < 0:
+        if f < 0 or face_id[p_out] < -1:  # an occluder hides c_out: a hard edge, no gradient
             continue
         x0 = float(p_in % width)
         y0 = float(p_in // width)

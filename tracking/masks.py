@@ -8,7 +8,7 @@ Two layouts, both holding 8-bit probabilities (0 = background, 255 = robot) inde
   probability in every colour channel; frame k is ``frame_index`` k).
 
 :func:`open_masks` picks the layout; :meth:`MaskSource.read` returns float64 probabilities in [0, 1],
-resized (bilinear) to the size asked for.
+resized (bilinear) to the size asked for (:func:`probabilities`); :meth:`MaskSource.load` the stored uint8.
 """
 
 from __future__ import annotations
@@ -35,6 +35,10 @@ class MaskSource(Protocol):
         """(width, height) of the stored masks."""
         ...
 
+    def load(self, view: str, index: int) -> np.ndarray:
+        """The stored 8-bit probabilities (H, W) uint8 of ``view`` at ``frame_index`` ``index``."""
+        ...
+
     def read(self, view: str, index: int, size: tuple[int, int] | None = None) -> np.ndarray:
         """Probabilities (H, W) float64 in [0, 1] of ``view`` at ``frame_index`` ``index``."""
         ...
@@ -42,7 +46,9 @@ class MaskSource(Protocol):
     def close(self) -> None: ...
 
 
-def _resized(img: np.ndarray, size: tuple[int, int] | None) -> np.ndarray:
+def probabilities(img: np.ndarray, size: tuple[int, int] | None = None) -> np.ndarray:
+    """8-bit probabilities ``(h, w)`` uint8 -> float64 in [0, 1], resized (bilinear, on the 8-bit values) to
+    ``size`` ``(width, height)`` when given. Every reader of masks goes through this one conversion."""
     if size is not None and (img.shape[1], img.shape[0]) != tuple(size):
         img = cv2.resize(img, tuple(size), interpolation=cv2.INTER_LINEAR)
     return img.astype(np.float64) / 255.0
@@ -66,10 +72,10 @@ class PngMasks:
         return self.path / view / f"{index:06d}.png"
 
     def size(self) -> tuple[int, int]:
-        img = self._load("left", 0)
+        img = self.load("left", 0)
         return img.shape[1], img.shape[0]
 
-    def _load(self, view: str, index: int) -> np.ndarray:
+    def load(self, view: str, index: int) -> np.ndarray:
         _check_view(view)
         file = self._file(view, index)
         img = cv2.imread(str(file), cv2.IMREAD_GRAYSCALE)
@@ -78,7 +84,7 @@ class PngMasks:
         return img
 
     def read(self, view: str, index: int, size: tuple[int, int] | None = None) -> np.ndarray:
-        return _resized(self._load(view, index), size)
+        return probabilities(self.load(view, index), size)
 
     def close(self) -> None:
         pass
@@ -107,10 +113,10 @@ class VideoMasks:
         return len(self._readers["left"])
 
     def size(self) -> tuple[int, int]:
-        img = self._load("left", 0)
+        img = self.load("left", 0)
         return img.shape[1], img.shape[0]
 
-    def _load(self, view: str, index: int) -> np.ndarray:
+    def load(self, view: str, index: int) -> np.ndarray:
         _check_view(view)
         reader = self._readers[view]
         if not 0 <= index < len(reader):
@@ -118,7 +124,7 @@ class VideoMasks:
         return reader.read(index)[:, :, 0]
 
     def read(self, view: str, index: int, size: tuple[int, int] | None = None) -> np.ndarray:
-        return _resized(self._load(view, index), size)
+        return probabilities(self.load(view, index), size)
 
     def close(self) -> None:
         for reader in self._readers.values():

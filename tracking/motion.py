@@ -12,16 +12,22 @@ segmentations of frames N−1 and N are compared inside it through three cues:
 
 Regimes and AdamW settings (weight decay 1e-4 and gradient clipping 0.1 in all of them):
 
-========== ======================================== ========== ==============
-regime     condition                                lr         betas
-========== ======================================== ========== ==============
-stable     IoU ≥ 0.995 (or no cue above threshold)  5e-4       (0.95, 0.999)
-rotation   IoU < 0.995 and angle change > 0.1°      2.75e-2    (0.9, 0.95)
-translation IoU < 0.995 and centroid shift > 0.001  2.75e-2    (0.9, 0.98)
-========== ======================================== ========== ==============
+=========== ========================================= ========== ==============
+regime      condition                                 lr         betas
+=========== ========================================= ========== ==============
+stable      IoU ≥ 0.995                               5e-4       (0.95, 0.999)
+rotation    IoU < 0.995 and angle change > 0.1°       2.75e-2    (0.9, 0.95)
+translation IoU < 0.995 otherwise (centroid shift)    2.75e-2    (0.9, 0.98)
+=========== ========================================= ========== ==============
 
-Rotation is tested first. The ablation modes keep one setting throughout: ``fixed`` (lr 5e-3) and
-``fixed-aggressive`` (lr 2.75e-2), both with AdamW's default betas (0.9, 0.999).
+Rotation is tested first. The paper does not say what a low IoU with neither cue above its threshold
+(angle ≤ 0.1°, centroid shift ≤ 0.001) is: rtd calls it translation, because the segmentation did change
+(a camera moving slowly along its axis, or rotating out of the image plane, changes the silhouette's scale
+and shape but hardly its centroid or orientation); calling it stable would give those frames the 50 times
+smaller learning rate and the tracker would lag (measured in ``bench/track.py``).
+
+The ablation modes keep one setting throughout: ``fixed`` (lr 5e-3) and ``fixed-aggressive``
+(lr 2.75e-2), both with AdamW's default betas (0.9, 0.999).
 """
 
 from __future__ import annotations
@@ -33,13 +39,13 @@ from typing import Literal
 import cv2
 import numpy as np
 
-Mode = Literal["adaptive", "fixed", "fixed-aggressive"]
+from tracking.config import Mode
+
 Regime = Literal["stable", "rotation", "translation", "fixed"]
 
 ROI_PAD_PX = 5
 IOU_STABLE = 0.995
 ANGLE_DEG = 0.1
-CENTROID_SHIFT = 0.001
 
 
 @dataclass(frozen=True)
@@ -95,12 +101,17 @@ def _moments(prob: np.ndarray, us: np.ndarray, vs: np.ndarray) -> tuple[float, f
     return cu, cv, 0.5 * math.atan2(2.0 * mu11, mu20 - mu02)
 
 
-def motion_cues(prev_seg: np.ndarray, seg: np.ndarray, roi: np.ndarray) -> MotionCues:
+def motion_cues(prev_seg: np.ndarray, seg: np.ndarray, roi: np.ndarray, *, diagonal: float | None = None) -> MotionCues:
     """Cues between segmentation probabilities ``prev_seg`` and ``seg`` ``(H, W)`` in [0, 1], inside the
-    boolean ``roi`` ``(H, W)``."""
+    boolean ``roi`` ``(H, W)``.
+
+    The three may be the same window of larger images (the cues do not depend on the window's offset); pass
+    the full images' ``diagonal`` ``sqrt(W² + H²)`` then (default: that of these arrays).
+    """
     prev_seg = np.asarray(prev_seg, dtype=np.float64)
     seg = np.asarray(seg, dtype=np.float64)
     h, w = seg.shape
+    diagonal = math.hypot(w, h) if diagonal is None else float(diagonal)
     vs, us = np.nonzero(roi)
     a, b = prev_seg[vs, us], seg[vs, us]
     union = float(np.maximum(a, b).sum())
@@ -111,7 +122,7 @@ def motion_cues(prev_seg: np.ndarray, seg: np.ndarray, roi: np.ndarray) -> Motio
     )
     if ma is None or mb is None:
         return MotionCues(iou, 0.0, 0.0)
-    shift = math.hypot(mb[0] - ma[0], mb[1] - ma[1]) / math.hypot(w, h)
+    shift = math.hypot(mb[0] - ma[0], mb[1] - ma[1]) / diagonal
     dtheta = (mb[2] - ma[2] + math.pi / 2) % math.pi - math.pi / 2  # orientation is defined modulo 180°
     return MotionCues(iou, shift, abs(math.degrees(dtheta)))
 
@@ -122,9 +133,7 @@ def classify(cues: MotionCues) -> str:
         return "stable"
     if cues.angle_change_deg > ANGLE_DEG:
         return "rotation"
-    if cues.centroid_shift > CENTROID_SHIFT:
-        return "translation"
-    return "stable"
+    return "translation"  # the paper's centroid shift > 0.001, or a low IoU without either cue
 
 
 def hyperparameters(mode: Mode, regime: str) -> Hyper:

@@ -1,20 +1,30 @@
-"""Tracking a whole sequence: masks in, ``tracks/<run>/poses.parquet`` + ``meta.json`` out.
+"""Tracking a whole sequence: segmentation in, ``tracks/<run>/poses.parquet`` + ``meta.json`` out.
 
-Masks are 8-bit probabilities indexed by ``frame_index`` (any resolution): PNG folders ``DIR/left/``,
-``DIR/right/`` or mask videos ``DIR/left.mp4``, ``DIR/right.mp4`` (:mod:`tracking.masks`).
-``resolution="full"`` renders at the sequence's image size (masks are
-resized to it); ``"low"`` renders at the masks' size (the cameras are rescaled, pixel centres respected).
-A ``reverse`` run plays the sequence backwards from the last frame; its rows still carry the sequence's own
-``frame_index``. The initial pose file is JSON ``{"T_cam_base": [[4 rows]]}``, a roboreg-style 4x4
-``.npy`` / ``.csv`` holding ``T_cam_base``, or a synthetic ``truth.parquet`` (the calibrated start: its first
-frame, or its last for a reverse run).
+The segmentation comes from a segmenter (:mod:`tracking.segment`): precomputed masks (a folder, as with
+``rtd track --masks DIR``: PNG folders ``DIR/left/``, ``DIR/right/`` or mask videos ``DIR/left.mp4``,
+``DIR/right.mp4``, 8-bit probabilities indexed by ``frame_index``, any resolution) or a segmenter run
+inline on the decoded images (``rtd track --segmenter SPEC``). Either way the tracker sees the same 8-bit
+probabilities, converted and resized by :func:`tracking.masks.probabilities`, so a run with an inline
+segmenter and a run on the masks ``rtd segment`` wrote with it give the same poses.
+
+Frames go decode -> segment -> optimise, overlapped across frames (:mod:`tracking.pipeline`: threads on
+CPU, two CUDA streams for a TorchScript segmenter on CUDA) or sequentially (``pipeline=False``). Per-frame
+stage timings go into ``poses.parquet`` (``decode_ms``, ``segment_ms``, ``ms`` = optimisation,
+``latency_ms``) and their means into ``meta.json``.
+
+``resolution="full"`` renders at the sequence's image size (masks are resized to it); ``"low"`` renders at
+the segmenter's output size (the stored masks' size, or the network's fitted input size; the cameras are
+rescaled, pixel centres respected). A ``reverse`` run plays the sequence backwards from the last frame; its
+rows still carry the sequence's own ``frame_index``. The initial pose file is JSON
+``{"T_cam_base": [[4 rows]]}``, a roboreg-style 4x4 ``.npy`` / ``.csv`` holding ``T_cam_base``, or a
+synthetic ``truth.parquet`` (the calibrated start: its first frame, or its last for a reverse run).
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Literal
 
@@ -28,7 +38,12 @@ from robotrack_data.score.poses import DIAGNOSTICS, poses_table, write_track
 from robotrack_data.sequence import Sequence
 from robotrack_data.tables import column_matrices, read_table
 from robotrack_data.transform_json import TransformFileError, read_transform_json
-from tracking.masks import MaskError, open_masks
+from tracking.masks import probabilities
+from tracking.occluders import Occluder
+from tracking.pipeline import FrameTiming, intra_op_threads, run_pipeline, stage_threads
+from tracking.pipeline import Mode as PipelineMode
+from tracking.segment import Segmenter, sequence_frames
+from tracking.segment.precomputed import PrecomputedSegmenter
 from tracking.tracker import StereoTracker, TrackerConfig
 
 Resolution = Literal["full", "low"]
@@ -46,6 +61,9 @@ class TrackRunResult:
     seconds: float
     regimes: dict[str, int]
     held: int
+    pipeline: str = "sequential"
+    loop_fps: float = float("nan")  # frames per second of the decode/segment/optimise loop alone
+    stages: dict = field(default_factory=dict)  # meta.json's "pipeline": mode, threads, mean stage times
 
     @property
     def fps(self) -> float:
@@ -74,9 +92,18 @@ def read_init(path: str | Path, *, reverse: bool = False) -> np.ndarray:
         raise TrackError(str(err)) from err
 
 
+def _segmenter_of(masks: str | Path | Segmenter) -> tuple[Segmenter, bool]:
+    """``(segmenter, owned)``: a folder of masks becomes a ``masks:DIR`` segmenter (closed by us)."""
+    if isinstance(masks, (str, Path)):
+        return PrecomputedSegmenter(masks), True
+    if not isinstance(masks, Segmenter):
+        raise TrackError(f"expected a masks folder or a segmenter, got {type(masks).__name__}")
+    return masks, False
+
+
 def track_sequence(
     seq: Sequence,
-    masks: str | Path,
+    masks: str | Path | Segmenter,
     T_init: np.ndarray,
     robot: RobotModel,
     config: TrackerConfig,
@@ -84,65 +111,143 @@ def track_sequence(
     name: str,
     reverse: bool = False,
     resolution: Resolution = "full",
+    pipeline: bool = True,
+    threads: int | None = None,
+    queue_depth: int = 2,
+    occluders: tuple[Occluder, ...] = (),
     force: bool = False,
     progress: ProgressFn | None = None,
 ) -> TrackRunResult:
-    """Track every frame of ``seq`` and write ``seq/tracks/<name>/``."""
+    """Track every frame of ``seq`` and write ``seq/tracks/<name>/``.
+
+    ``masks``: a folder of precomputed masks or a :class:`~tracking.segment.Segmenter` (run inline).
+    ``pipeline``: overlap decode, segmentation and optimisation of consecutive frames (threads on CPU, CUDA
+    streams for an asynchronous segmenter); ``False`` runs them one after the other. ``threads``: the CPU
+    thread budget (default: torch's current intra-op thread count); a pipelined run gives torch and OpenCV
+    :func:`tracking.pipeline.stage_threads` of it. ``queue_depth``: frames buffered between stages.
+    ``occluders``: bodies on robot links that hide the robot but are not segmented as robot (the tag plate,
+    :mod:`tracking.occluders`); the pixels they cover are left out of the loss.
+    """
     t0 = time.perf_counter()
+    segmenter, owned = _segmenter_of(masks)
     try:
-        source = open_masks(masks)
-        mask_size = source.size()
-    except MaskError as err:
-        raise TrackError(str(err)) from err
-    rig = seq.rig()
-    if rig.left.distorted or rig.right.distorted:
-        raise TrackError("the tracker renders pinhole cameras: the sequence's images must be rectified")
-    n = len(seq)
-    if resolution == "low":
-        rig = rig.scaled(*mask_size)
-    elif resolution != "full":
-        raise TrackError(f"unknown resolution {resolution!r}; use full or low")
-    size = (rig.left.width, rig.left.height)
-    q = seq.joint_positions_for(robot.joint_names)
-    order = range(n - 1, -1, -1) if reverse else range(n)
-    tracker = StereoTracker(robot, rig, T_init, config)
-    diagnostics: dict[str, list] = {k: [None] * n for k in DIAGNOSTICS}
-    poses = np.empty((n, 4, 4))
-    held = 0
-    for k, i in enumerate(order):
+        import torch
+
+        rig = seq.rig()
+        if rig.left.distorted or rig.right.distorted:
+            raise TrackError("the tracker renders pinhole cameras: the sequence's images must be rectified")
+        n = len(seq)
+        image_size = (rig.left.width, rig.left.height)
+        seg_size = segmenter.output_size(image_size)
+        if resolution == "low":
+            rig = rig.scaled(*seg_size)
+        elif resolution != "full":
+            raise TrackError(f"unknown resolution {resolution!r}; use full or low")
+        size = (rig.left.width, rig.left.height)
+        q = seq.joint_positions_for(robot.joint_names)
+        order = range(n - 1, -1, -1) if reverse else range(n)
+        budget = threads if threads is not None else torch.get_num_threads()
+        if budget < 1:
+            raise TrackError(f"threads must be at least 1, got {budget}")
+        asynchronous = bool(getattr(segmenter, "asynchronous", False))
+        mode: PipelineMode = "sequential" if not pipeline else ("cuda-streams" if asynchronous else "threads")
+        per_stage = stage_threads(budget, light_segmenter=not segmenter.needs_images or asynchronous)
+        intra = per_stage if mode != "sequential" else budget
+
+        def convert(pair: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+            for view, prob in zip(("left", "right"), pair, strict=True):
+                if prob.dtype != np.uint8 or prob.shape != (seg_size[1], seg_size[0]):
+                    raise TrackError(
+                        f"{segmenter.spec}: {view} probabilities are {prob.shape} {prob.dtype}, "
+                        f"expected ({seg_size[1]}, {seg_size[0]}) uint8"
+                    )
+            return probabilities(pair[0], size), probabilities(pair[1], size)
+
         try:
-            seg_left, seg_right = source.read("left", i, size), source.read("right", i, size)
-        except MaskError as err:
+            tracker = StereoTracker(robot, rig, T_init, config, occluders=occluders)
+        except ValueError as err:
             raise TrackError(str(err)) from err
-        r = tracker.step(seg_left, seg_right, q[i])
-        poses[i] = r.T_cam_base
-        for key in diagnostics:
-            diagnostics[key][i] = getattr(r, key)
-        held += r.held
-        if progress is not None:
-            progress(k + 1, n)
-    source.close()
-    diagnostics["loss"] = [None if not np.isfinite(v) else v for v in diagnostics["loss"]]
-    table = poses_table(np.arange(n), seq.stamps_ns, poses, diagnostics)
-    seconds = time.perf_counter() - t0
-    meta = {
-        "format": "rtd-track",
-        "tracker": "rtd stereo differentiable rendering",
-        "rtd_version": __version__,
-        "sequence": str(seq.path),
-        "reverse": reverse,
-        "resolution": resolution,
-        "render_size": list(size),
-        "masks": str(masks),
-        "config": asdict(config),
-        "robot": robot.describe(),
-        "T_cam_base_init": np.asarray(T_init).tolist(),
-        "frames": n,
-        "held_frames": held,
-        "seconds": seconds,
-    }
-    out = write_track(seq.path / "tracks" / name, table, meta, force=force)
-    regimes: dict[str, int] = {}
-    for reg in diagnostics["regime"]:
-        regimes[reg] = regimes.get(reg, 0) + 1
-    return TrackRunResult(out, n, seconds, regimes, held)
+        diagnostics: dict[str, list] = {k: [None] * n for k in DIAGNOSTICS}
+        poses = np.empty((n, 4, 4))
+        held = 0
+        done = 0
+
+        def optimise(frame, segs):
+            return tracker.step(segs[0], segs[1], q[frame.frame_index])
+
+        def on_frame(frame, r, timing: FrameTiming) -> None:
+            nonlocal held, done
+            i = frame.frame_index
+            poses[i] = r.T_cam_base
+            for key in DIAGNOSTICS:
+                if hasattr(r, key):
+                    diagnostics[key][i] = getattr(r, key)
+            diagnostics["decode_ms"][i] = timing.decode_ms
+            diagnostics["segment_ms"][i] = timing.segment_ms
+            diagnostics["latency_ms"][i] = timing.latency_ms
+            held += r.held
+            done += 1
+            if progress is not None:
+                progress(done, n)
+
+        frames = sequence_frames(seq, segmenter, order)
+        t_loop = time.perf_counter()
+        with intra_op_threads(intra):
+            run_pipeline(
+                frames,
+                lambda frame: convert(segmenter.segment(frame)),
+                optimise,
+                mode=mode,
+                depth=queue_depth,
+                submit=getattr(segmenter, "submit", None),
+                finish=lambda pending: convert(pending.result()),
+                on_frame=on_frame,
+            )
+        loop_s = time.perf_counter() - t_loop
+        if done != n:
+            raise TrackError(f"the pipeline delivered {done} of {n} frames")
+        diagnostics["loss"] = [None if not np.isfinite(v) else v for v in diagnostics["loss"]]
+        table = poses_table(np.arange(n), seq.stamps_ns, poses, diagnostics)
+        seconds = time.perf_counter() - t0
+
+        def mean(key: str) -> float:
+            return float(np.mean(diagnostics[key]))
+
+        meta = {
+            "format": "rtd-track",
+            "tracker": "rtd stereo differentiable rendering",
+            "rtd_version": __version__,
+            "sequence": str(seq.path),
+            "reverse": reverse,
+            "resolution": resolution,
+            "render_size": list(size),
+            "masks": segmenter.describe().get("path") if not segmenter.needs_images else None,
+            "segmenter": segmenter.describe(),
+            "pipeline": {
+                "mode": mode,
+                "queue_depth": queue_depth,
+                "thread_budget": budget,
+                "intra_op_threads": intra,
+                "frames_per_s": n / loop_s if loop_s > 0 else None,
+                "decode_ms_mean": mean("decode_ms"),
+                "segment_ms_mean": mean("segment_ms"),
+                "optimise_ms_mean": mean("ms"),
+                "latency_ms_mean": mean("latency_ms"),
+            },
+            "config": asdict(config),
+            "robot": robot.describe(),
+            "occluders": [occ.describe() for occ in occluders],
+            "T_cam_base_init": np.asarray(T_init).tolist(),
+            "frames": n,
+            "held_frames": held,
+            "seconds": seconds,
+        }
+        out = write_track(seq.path / "tracks" / name, table, meta, force=force)
+        regimes: dict[str, int] = {}
+        for reg in diagnostics["regime"]:
+            regimes[reg] = regimes.get(reg, 0) + 1
+        fps = n / loop_s if loop_s > 0 else float("nan")
+        return TrackRunResult(out, n, seconds, regimes, held, mode, fps, meta["pipeline"])
+    finally:
+        if owned:
+            segmenter.close()

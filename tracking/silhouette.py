@@ -31,10 +31,12 @@ __all__ = [
     "FaceTopology",
     "Roi",
     "antialias",
+    "closed_outward",
     "coverage",
     "mesh_roi",
     "neighbours",
     "project_torch",
+    "render_occluded_silhouette",
     "render_silhouette",
     "shift_intrinsics",
     "supersampled_coverage",
@@ -176,6 +178,8 @@ class _Antialias(torch.autograd.Function):
 def antialias(uv: Tensor, face_id: np.ndarray, faces: np.ndarray, nbr: np.ndarray, usable: np.ndarray) -> Tensor:
     """Antialiased silhouette ``(H, W)`` from the hard face ids ``(H, W)`` and projected vertices ``uv (V, 2)``.
 
+    ``face_id`` is -1 where empty and -2 where an occluder is visible (the edge next to it stays hard).
+
     ``faces`` ``(F, 3)`` int64; ``nbr`` ``(F, 3)`` is ``neighbours(faces).nbr``; ``usable`` ``(V,)`` bool, True for
     vertices at or beyond the near plane. Differentiable in ``uv``.
     """
@@ -204,6 +208,25 @@ def neighbours(faces: np.ndarray | Tensor | FaceTopology) -> FaceTopology:
         raise RenderError(f"faces must be an integer (F, 3) array, got {f.shape} {f.dtype}")
     f = np.ascontiguousarray(f, dtype=np.int64)
     return FaceTopology(faces=f, nbr=_edges.face_neighbours(f))
+
+
+def closed_outward(vertices: np.ndarray, faces: np.ndarray) -> bool:
+    """True if the mesh ``(V, 3)``, ``(F, 3)`` is closed and consistently wound with outward normals: every
+    directed edge ``a -> b`` has exactly one twin ``b -> a``, and the signed volume is positive. Back-face
+    culling then leaves its silhouette unchanged."""
+    f = np.asarray(faces, dtype=np.int64)
+    if f.ndim != 2 or f.shape[1] != 3 or len(f) == 0:
+        return False
+    a = f.reshape(-1)
+    b = f[:, [1, 2, 0]].reshape(-1)
+    n = int(f.max()) + 1
+    forward = np.sort(a * n + b)
+    backward = np.sort(b * n + a)
+    if not np.array_equal(forward, backward) or np.any(forward[1:] == forward[:-1]):
+        return False
+    v = np.asarray(vertices, dtype=np.float64)
+    p0, p1, p2 = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    return bool(np.einsum("ij,ij->i", p0, np.cross(p1, p2)).sum() > 0.0)
 
 
 def render_silhouette(
@@ -237,6 +260,47 @@ def render_silhouette(
         ``(H, W)`` (or ``(h, w)``) tensor in ``[0, 1]`` with the dtype of ``verts_cam``: 1 inside, 0 outside,
         fractional along the silhouette; gradients flow to ``verts_cam`` through the silhouette edges only.
     """
+    mask, _ = _render(verts_cam, faces, K, width, height, roi, n_threads, cull_backfaces, None)
+    return mask
+
+
+def render_occluded_silhouette(
+    verts_cam: Tensor,
+    faces: np.ndarray | Tensor | FaceTopology,
+    n_silhouette_faces: int,
+    K: np.ndarray | Tensor,
+    width: int,
+    height: int,
+    *,
+    roi: Roi | tuple[int, int, int, int] | None = None,
+    n_threads: int | None = 1,
+    cull_backfaces: bool = False,
+) -> tuple[Tensor, np.ndarray]:
+    """The silhouette of the first ``n_silhouette_faces`` faces, hidden where the other faces (occluders:
+    bodies that are in the scene but not in the segmentation, like a tag plate on the flange) are in front.
+
+    Arguments as :func:`render_silhouette`. Pixels next to a visible occluder keep a hard edge (no gradient
+    there): what lies under an occluder is unknown to the segmentation, so the caller should leave the
+    occluded pixels out of the loss.
+
+    Returns:
+        ``(mask, occluded)``: the silhouette ``(H, W)`` (or ``(h, w)``) and a bool array of the same shape,
+        True where an occluder is the visible surface.
+    """
+    return _render(verts_cam, faces, K, width, height, roi, n_threads, cull_backfaces, int(n_silhouette_faces))
+
+
+def _render(
+    verts_cam: Tensor,
+    faces: np.ndarray | Tensor | FaceTopology,
+    K: np.ndarray | Tensor,
+    width: int,
+    height: int,
+    roi: Roi | tuple[int, int, int, int] | None,
+    n_threads: int | None,
+    cull_backfaces: bool,
+    n_silhouette_faces: int | None,
+) -> tuple[Tensor, np.ndarray]:
     if not isinstance(verts_cam, Tensor) or verts_cam.ndim != 2 or verts_cam.shape[1] != 3:
         raise RenderError("verts_cam must be a (V, 3) torch tensor")
     r = _as_roi(roi, width, height)
@@ -246,6 +310,13 @@ def render_silhouette(
     faces_np = topo.faces
     verts_np = verts_cam.detach().cpu().numpy().astype(np.float64)
     face_id = coverage(verts_np, faces_np, K_roi, r.width, r.height, n_threads=n_threads, cull_backfaces=cull_backfaces)
+    if n_silhouette_faces is None:
+        occluded = np.zeros(face_id.shape, dtype=bool)
+    else:
+        if not 0 <= n_silhouette_faces <= faces_np.shape[0]:
+            raise RenderError(f"n_silhouette_faces {n_silhouette_faces} outside [0, {faces_np.shape[0]}]")
+        occluded = face_id >= n_silhouette_faces
+        face_id[occluded] = -2
     usable = verts_np[:, 2] >= _NEAR
     uv = project_torch(verts_cam, K_roi)
-    return antialias(uv, face_id, faces_np, topo.nbr, usable)
+    return antialias(uv, face_id, faces_np, topo.nbr, usable), occluded

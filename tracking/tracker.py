@@ -25,29 +25,26 @@ import numpy as np
 import torch
 
 from robotrack_data.camera import StereoRig
-from robotrack_data.geometry import se3_torch
 from robotrack_data.robot import RobotModel
+from tracking.config import TrackerConfig
 from tracking.losses import tversky_loss
-from tracking.motion import Mode, classify, dilated_roi, hyperparameters, motion_cues
-from tracking.silhouette import FaceTopology, mesh_roi, neighbours, render_silhouette
+from tracking.motion import ROI_PAD_PX, classify, dilated_roi, hyperparameters, motion_cues
+from tracking.occluders import Occluder
+from tracking.silhouette import FaceTopology, Roi, closed_outward, mesh_roi, neighbours, render_occluded_silhouette
 
 VIEWS = ("left", "right")
 
 
-@dataclass(frozen=True)
-class TrackerConfig:
-    """Tracker parameters (recorded in a run's meta.json)."""
+def _generators() -> torch.Tensor:
+    """``(6, 4, 4)``: the se(3) generators, ``hat(xi) = sum_i xi_i G_i`` for ``xi = (v, ω)``."""
+    G = torch.zeros(6, 4, 4, dtype=torch.float64)
+    G[0, 0, 3] = G[1, 1, 3] = G[2, 2, 3] = 1.0
+    for i, (a, b) in enumerate(((2, 1), (0, 2), (1, 0))):  # ω_x, ω_y, ω_z
+        G[3 + i, a, b], G[3 + i, b, a] = 1.0, -1.0
+    return G
 
-    iters: int = 5
-    mode: Mode = "adaptive"
-    alpha: float = 0.7
-    beta: float = 0.3
-    eps: float = 1e-6
 
-    def __post_init__(self) -> None:
-        if self.iters < 1:
-            raise ValueError("iters must be at least 1")
-        hyperparameters(self.mode, "stable")  # validates the mode
+_SE3_GENERATORS = _generators()  # exp(hat(xi)) by torch.linalg.matrix_exp: one op, 3x cheaper than Rodrigues
 
 
 @dataclass(frozen=True)
@@ -65,20 +62,45 @@ class FrameResult:
     held: bool  # the result was not finite: the previous pose was kept
 
 
-def _hard_iou(mask: np.ndarray, seg: np.ndarray) -> float:
-    a, b = mask > 0.5, seg > 0.5
-    union = np.count_nonzero(a | b)
-    return float(np.count_nonzero(a & b) / union) if union else 1.0
+def _window(roi: Roi | None, width: int, height: int, pad: int = 0) -> Roi:
+    """``roi`` (``None``: the whole image) grown by ``pad`` pixels and clipped to the image."""
+    if roi is None:
+        return Roi(0, 0, width, height)
+    u0, v0 = max(0, roi.u0 - pad), max(0, roi.v0 - pad)
+    u1, v1 = min(width, roi.u0 + roi.width + pad), min(height, roi.v0 + roi.height + pad)
+    return Roi(u0, v0, u1 - u0, v1 - v0)
+
+
+def _crop(image: np.ndarray, r: Roi) -> np.ndarray:
+    return image[r.v0 : r.v0 + r.height, r.u0 : r.u0 + r.width]
 
 
 class StereoTracker:
     """Tracks ``T_cam_base`` over a stereo sequence of segmentation probabilities.
 
-    ``rig``: the cameras at the render resolution (segmentations are given at that size).
+    ``rig``: the cameras at the render resolution (segmentations are given at that size). ``occluders``:
+    rigid bodies on robot links that hide the robot but are not robot in the segmentation (the tag plate);
+    they are rendered with the robot and the pixels they cover are left out of the loss.
     """
 
-    def __init__(self, robot: RobotModel, rig: StereoRig, T_cam_base: np.ndarray, config: TrackerConfig | None = None):
+    def __init__(
+        self,
+        robot: RobotModel,
+        rig: StereoRig,
+        T_cam_base: np.ndarray,
+        config: TrackerConfig | None = None,
+        *,
+        occluders: tuple[Occluder, ...] | list[Occluder] = (),
+    ):
         self.robot = robot
+        self.occluders = tuple(occluders)
+        for occ in self.occluders:
+            if occ.link not in robot.links:
+                raise ValueError(f"occluder {occ.name!r} is on link {occ.link!r}, not a link of {robot.name}")
+        # back-face culling halves the rasterising and leaves the silhouette of closed, outward-wound meshes
+        self.cull_backfaces = all(closed_outward(m.vertices, m.faces) for m in robot.meshes) and all(
+            closed_outward(o.vertices, o.faces) for o in self.occluders
+        )
         self.rig = rig
         self.config = config or TrackerConfig()
         self.T_ref = torch.as_tensor(np.asarray(T_cam_base, dtype=np.float64))
@@ -89,7 +111,9 @@ class StereoTracker:
         self._q: np.ndarray | None = None
         self._verts_base: torch.Tensor | None = None
         self._topology: FaceTopology | None = None
+        self._n_robot_faces = 0
         self._prev_seg: np.ndarray | None = None
+        self._T_prev: torch.Tensor | None = None  # the pose of the frame before the previous one
         self.regime = "stable" if self.config.mode == "adaptive" else self.config.mode
 
     # -- scene --------------------------------------------------------------------------------------
@@ -99,9 +123,18 @@ class StereoTracker:
         if self._q is not None and np.array_equal(q, self._q):
             return
         posed = self.robot.posed_mesh(q)
-        self._verts_base = torch.as_tensor(posed.vertices, dtype=torch.float64)
-        if self._topology is None or not np.array_equal(self._topology.faces, posed.faces):
-            self._topology = neighbours(np.asarray(posed.faces))
+        verts, faces = [np.asarray(posed.vertices, dtype=np.float64)], [np.asarray(posed.faces, dtype=np.int64)]
+        self._n_robot_faces = len(faces[0])
+        if self.occluders:
+            T_base_link = self.robot.fk(q)
+            for occ in self.occluders:
+                T = T_base_link[occ.link]
+                faces.append(np.asarray(occ.faces, dtype=np.int64) + sum(len(v) for v in verts))
+                verts.append(occ.vertices_link() @ T[:3, :3].T + T[:3, 3])
+        all_faces = np.concatenate(faces)
+        self._verts_base = torch.as_tensor(np.concatenate(verts), dtype=torch.float64)
+        if self._topology is None or not np.array_equal(self._topology.faces, all_faces):
+            self._topology = neighbours(all_faces)
         self._q = q.copy()
 
     def _views(self, T_cam_base: torch.Tensor) -> dict[str, torch.Tensor]:
@@ -111,44 +144,81 @@ class StereoTracker:
         Rr, tr = self.T_right_left[:3, :3], self.T_right_left[:3, 3]
         return {"left": left, "right": left @ Rr.T + tr}
 
-    def render(self, T_cam_base: torch.Tensor, segs: dict[str, np.ndarray] | None = None):
-        """Silhouettes of both views (inside each view's ROI) and, with ``segs``, the stereo loss."""
+    def render(
+        self,
+        T_cam_base: torch.Tensor,
+        segs: dict[str, np.ndarray] | None = None,
+        seg_sums: dict[str, float] | None = None,
+    ):
+        """Silhouettes of both views (inside each view's ROI) and, with ``segs``, the stereo loss.
+
+        ``seg_sums``: ``|S|`` of each full segmentation, if already known (computed otherwise)."""
         cams = {"left": self.rig.left, "right": self.rig.right}
         out = {}
         loss = torch.zeros((), dtype=torch.float64)
         for view, verts in self._views(T_cam_base).items():
             cam = cams[view]
             roi = mesh_roi(verts, cam.K, cam.width, cam.height)
-            mask = render_silhouette(verts, self._topology, cam.K, cam.width, cam.height, roi=roi, cull_backfaces=False)
+            mask, occluded = render_occluded_silhouette(
+                verts,
+                self._topology,
+                self._n_robot_faces,
+                cam.K,
+                cam.width,
+                cam.height,
+                roi=roi,
+                n_threads=None,  # numba's thread count: the rasteriser's row bands in parallel
+                cull_backfaces=self.cull_backfaces,
+            )
             out[view] = (mask, roi)
             if segs is not None:
                 seg = segs[view]
                 crop = seg if roi is None else seg[roi.v0 : roi.v0 + roi.height, roi.u0 : roi.u0 + roi.width]
+                seg_sum = float(seg.sum()) if seg_sums is None else seg_sums[view]
+                if occluded.any():  # what an occluder hides is unknown: out of the loss
+                    seg_sum -= float(crop[occluded].sum())
+                    crop = np.where(occluded, 0.0, crop)
                 loss = loss + tversky_loss(
                     mask,
                     torch.as_tensor(crop, dtype=torch.float64),
                     self.config.alpha,
                     self.config.beta,
                     self.config.eps,
-                    seg_sum=float(seg.sum()),
+                    seg_sum=seg_sum,
                 )
         return out, loss
 
-    def _full(self, mask: torch.Tensor, roi, view: str) -> np.ndarray:
+    def full_image(self, mask: torch.Tensor, roi: Roi | None, view: str) -> np.ndarray:
+        """A view's silhouette ``(H, W)`` from its ROI render ``(mask, roi)`` (as :meth:`render` returns it)."""
         cam = self.rig.left if view == "left" else self.rig.right
-        full = np.zeros((cam.height, cam.width))
         m = mask.detach().numpy()
         if roi is None:
             return m
-        full[roi.v0 : roi.v0 + roi.height, roi.u0 : roi.u0 + roi.width] = m
+        full = np.zeros((cam.height, cam.width))
+        _crop(full, roi)[...] = m
         return full
+
+    def _hard_iou(self, mask: torch.Tensor, roi: Roi | None, view: str, seg: np.ndarray, n_seg: int) -> float:
+        """IoU of ``render > 0.5`` and ``seg > 0.5`` (``n_seg`` pixels in the whole image), from the ROI."""
+        cam = self.rig.left if view == "left" else self.rig.right
+        a = mask.detach().numpy() > 0.5
+        inter = np.count_nonzero(a & (_crop(seg, _window(roi, cam.width, cam.height)) > 0.5))
+        union = np.count_nonzero(a) + n_seg - inter
+        return float(inter / union) if union else 1.0
 
     # -- tracking -----------------------------------------------------------------------------------
     def _choose_hyper(self, seg_left: np.ndarray, stale_left: tuple[torch.Tensor, Any]) -> None:
         """Set the AdamW settings; ``stale_left`` is the left render (mask, roi) of the frame's start pose."""
         if self.config.mode == "adaptive" and self._prev_seg is not None:
-            stale = self._full(*stale_left, "left")
-            self.regime = classify(motion_cues(self._prev_seg, seg_left, dilated_roi(stale)))
+            mask, roi = stale_left
+            cam = self.rig.left
+            w = _window(roi, cam.width, cam.height, ROI_PAD_PX)  # the dilated render lies inside
+            stale = np.zeros((w.height, w.width))
+            r = _window(roi, cam.width, cam.height)
+            stale[r.v0 - w.v0 : r.v0 - w.v0 + r.height, r.u0 - w.u0 : r.u0 - w.u0 + r.width] = mask.detach().numpy()
+            diagonal = math.hypot(cam.width, cam.height)
+            cues = motion_cues(_crop(self._prev_seg, w), _crop(seg_left, w), dilated_roi(stale), diagonal=diagonal)
+            self.regime = classify(cues)
         hp = hyperparameters(self.config.mode, self.regime)
         for group in self.optimizer.param_groups:
             group["lr"], group["betas"], group["weight_decay"] = hp.lr, hp.betas, hp.weight_decay
@@ -167,12 +237,23 @@ class StereoTracker:
         t0 = time.perf_counter()
         self.set_joints(q)
         segs = {"left": seg_left, "right": seg_right}
+        sums = {view: float(seg.sum()) for view, seg in segs.items()}
         best: tuple[float, torch.Tensor, dict] | None = None
+        T_last = self.T_ref.clone()
+        if self.config.predict == "constant-velocity" and self._T_prev is not None:
+            with torch.no_grad():
+                views, loss = self.render(self.T_ref, segs, sums)
+                self._choose_hyper(seg_left, views["left"])
+                best = (float(loss), self.T_ref.clone(), views)
+                T_pred = self.T_ref @ torch.linalg.inv(self._T_prev) @ self.T_ref
+                if float(self.render(T_pred, segs, sums)[1]) < best[0]:
+                    self.T_ref = T_pred
         pivot = self._pivot()
+        start = torch.linalg.inv(pivot) @ self.T_ref  # constant over the frame's iterations
         for k in range(self.config.iters + 1):
-            T = pivot @ se3_torch.se3_exp(self.xi) @ torch.linalg.inv(pivot) @ self.T_ref
-            views, loss = self.render(T, segs)
-            if k == 0:  # the first iterate is the start pose: its render is the stale render
+            T = pivot @ torch.linalg.matrix_exp(torch.tensordot(self.xi, _SE3_GENERATORS, 1)) @ start
+            views, loss = self.render(T, segs, sums)
+            if k == 0 and best is None:  # the first iterate is the start pose: its render is the stale render
                 self._choose_hyper(seg_left, views["left"])
             value = float(loss.detach())
             if math.isfinite(value) and (best is None or value < best[0]):
@@ -187,14 +268,15 @@ class StereoTracker:
             self.optimizer.step()
         held = best is None or not bool(torch.isfinite(best[1]).all())
         if held:  # hold the previous pose, forget the increment
-            T_best, value, views = self.T_ref.clone(), math.nan, self.render(self.T_ref)[0]
+            T_best, value, views = T_last.clone(), math.nan, self.render(T_last)[0]
         else:
             value, T_best, views = best  # type: ignore[misc]
         with torch.no_grad():  # continue from the best iterate
+            self._T_prev = T_last
             self.T_ref = T_best
             self.xi.zero_()
         self._prev_seg = seg_left
-        ious = {v: _hard_iou(self._full(*views[v], v), segs[v]) for v in VIEWS}
+        ious = {v: self._hard_iou(*views[v], v, segs[v], int(np.count_nonzero(segs[v] > 0.5))) for v in VIEWS}
         return FrameResult(
             T_cam_base=T_best.numpy().copy(),
             loss=value,

@@ -8,9 +8,14 @@ from __future__ import annotations
 import click
 
 from robotrack_data import __version__
+from robotrack_data.cli.calibrate import calibrate
 from robotrack_data.cli.ingest import ingest
 from robotrack_data.cli.reference import ee_tag, reference
+from robotrack_data.cli.release import release, verify
+from robotrack_data.cli.report import overlay, report
+from robotrack_data.cli.run import run, status
 from robotrack_data.cli.score import export_poses, import_poses, score
+from robotrack_data.cli.segment import segment
 from robotrack_data.cli.synth import synth
 from robotrack_data.cli.track import track
 
@@ -34,10 +39,18 @@ cli.add_command(synth)
 cli.add_command(ingest)
 cli.add_command(reference)
 cli.add_command(ee_tag)
+cli.add_command(segment)
 cli.add_command(track)
+cli.add_command(calibrate)
 cli.add_command(import_poses)
 cli.add_command(export_poses)
 cli.add_command(score)
+cli.add_command(run)
+cli.add_command(status)
+cli.add_command(release)
+cli.add_command(verify)
+cli.add_command(overlay)
+cli.add_command(report)
 
 if __name__ == "__main__":
     cli()

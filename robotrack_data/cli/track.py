@@ -7,6 +7,8 @@ from pathlib import Path
 import click
 
 from robotrack_data.cli.common import progress_bar, reports_errors, robot_options, robot_spec
+from robotrack_data.cli.segment import SEGMENTER_HELP, build_segmenter, segmenter_options
+from tracking.config import DEFAULT_PLATE_SIZE_M, DEFAULT_PLATE_THICKNESS_M, TRACKER_DEFAULTS
 
 
 @click.command()
@@ -14,9 +16,19 @@ from robotrack_data.cli.common import progress_bar, reports_errors, robot_option
 @click.option(
     "--masks",
     type=click.Path(path_type=Path, file_okay=False, exists=True),
-    required=True,
-    help="Segmentation probabilities: DIR/left/NNNNNN.png and DIR/right/NNNNNN.png (8-bit, by frame_index).",
+    default=None,
+    help="Precomputed segmentation probabilities (8-bit, by frame_index): DIR/left/NNNNNN.png and "
+    "DIR/right/NNNNNN.png, or DIR/left.mp4 and DIR/right.mp4 as `rtd segment` writes them. "
+    "Default: SEQDIR/masks when it exists and no --segmenter is given.",
 )
+@click.option(
+    "--segmenter",
+    "spec",
+    default=None,
+    metavar="SPEC",
+    help="Segment inline instead of reading --masks. " + SEGMENTER_HELP,
+)
+@segmenter_options
 @click.option(
     "--init",
     "init",
@@ -39,15 +51,76 @@ from robotrack_data.cli.common import progress_bar, reports_errors, robot_option
     type=click.Choice(["full", "low"]),
     default="full",
     show_default=True,
-    help="Render at the image resolution, or at the masks' resolution.",
+    help="Render at the image resolution, or at the masks' (the segmenter's output) resolution.",
 )
 @click.option("--reverse", is_flag=True, help="Play the sequence backwards (from the last frame).")
+@click.option(
+    "--alpha",
+    type=click.FloatRange(0.0, 1.0),
+    default=TRACKER_DEFAULTS.alpha,
+    show_default=True,
+    help="Tversky weight of false positives (rendered robot where the segmentation says background).",
+)
+@click.option(
+    "--beta",
+    type=click.FloatRange(0.0, 1.0),
+    default=TRACKER_DEFAULTS.beta,
+    show_default=True,
+    help="Tversky weight of false negatives (segmented robot that the render misses).",
+)
+@click.option(
+    "--predict",
+    type=click.Choice(["none", "constant-velocity"]),
+    default=TRACKER_DEFAULTS.predict,
+    show_default=True,
+    help="Start each frame from the previous pose (the paper), or also try the constant-velocity "
+    "prediction from the last two poses and keep the start with the lower loss.",
+)
+@click.option(
+    "--tag-plate",
+    type=click.Path(path_type=Path, dir_okay=False, exists=True),
+    default=None,
+    help="An `rtd ee-tag` JSON (T_ee_tag): render the tag's plate on the flange as an occluder, so that "
+    "the robot pixels it hides (segmented as background) are left out of the loss.",
+)
+@click.option(
+    "--plate-size",
+    type=click.FloatRange(min=0.0, min_open=True),
+    default=DEFAULT_PLATE_SIZE_M,
+    show_default=True,
+    help="Side of the square tag plate, metres.",
+)
+@click.option(
+    "--plate-thickness",
+    type=click.FloatRange(min=0.0, min_open=True),
+    default=DEFAULT_PLATE_THICKNESS_M,
+    show_default=True,
+    help="Thickness of the tag plate (behind the printed face), metres.",
+)
+@click.option(
+    "--pipeline/--no-pipeline",
+    default=True,
+    show_default=True,
+    help="Overlap decoding, segmentation and optimisation of consecutive frames (CPU threads with bounded "
+    "queues; two CUDA streams for a TorchScript segmenter on CUDA), or run them one after the other. "
+    "The poses are the same either way (bit-identical on CPU).",
+)
+@click.option(
+    "--threads",
+    type=click.IntRange(min=1),
+    default=None,
+    help="CPU thread budget (default: torch's, i.e. the cores). A pipelined run gives torch and OpenCV half "
+    "of it each for segmenting and optimising (all of it when the masks are precomputed).",
+)
+@click.option("--queue-depth", default=2, show_default=True, type=click.IntRange(min=1), help="Frames between stages.")
 @click.option("--name", default=None, help="Run name (default: <mode>-<iters>it-<resolution>[-rev]).")
 @click.option("--force", is_flag=True, help="Replace an existing run of that name.")
 @reports_errors
 def track(
     seqdir: Path,
-    masks: Path,
+    masks: Path | None,
+    spec: str | None,
+    seg_options: tuple[str, ...],
     init: Path,
     robot: str,
     urdf: str | None,
@@ -57,40 +130,84 @@ def track(
     mode: str,
     resolution: str,
     reverse: bool,
+    alpha: float,
+    beta: float,
+    predict: str,
+    tag_plate: Path | None,
+    plate_size: float,
+    plate_thickness: float,
+    pipeline: bool,
+    threads: int | None,
+    queue_depth: int,
     name: str | None,
     force: bool,
 ) -> None:
     """Track T_cam_base (left camera <- robot base) frame by frame into SEQDIR/tracks/<name>/.
 
     Each frame starts from the previous frame's pose and takes --iters AdamW steps on a stereo Tversky
-    loss between the rendered robot silhouettes and the masks; the best iterate is kept and non-finite
-    results hold the previous pose. Writes poses.parquet (pose, loss, IoU per view, regime, lr,
-    iterations, ms) and meta.json (every parameter).
+    loss between the rendered robot silhouettes and the segmentation; the best iterate is kept and
+    non-finite results hold the previous pose. The segmentation is read from --masks (default
+    SEQDIR/masks) or computed inline by --segmenter, pipelined with the optimisation unless
+    --no-pipeline. Writes poses.parquet (pose, loss, IoU per view, regime, lr, iterations, per-stage ms)
+    and meta.json (every parameter, the segmenter, the pipeline's timings).
+
+    Live tracking of a bag being recorded (--follow) is not part of this command yet.
     """
+    from robotrack_data.errors import RtdError
     from robotrack_data.robot import load_robot, parse_package_paths
     from robotrack_data.sequence import Sequence
     from tracking.run import read_init, track_sequence
     from tracking.tracker import TrackerConfig
 
+    if masks is not None and spec is not None:
+        raise RtdError("give either --masks DIR or --segmenter SPEC, not both")
+    if seg_options and spec is None:
+        raise RtdError("--seg-option needs --segmenter")
+    if masks is None and spec is None:
+        if not (seqdir / "masks").is_dir():
+            raise RtdError(f"no segmentation: give --masks DIR or --segmenter SPEC (or run rtd segment {seqdir} first)")
+        masks = seqdir / "masks"
     seq = Sequence.open(seqdir)
     model = load_robot(robot_spec(robot, urdf), ee_link=ee_link, package_paths=parse_package_paths(package_paths))
-    config = TrackerConfig(iters=iters, mode=mode)  # type: ignore[arg-type]
+    config = TrackerConfig(iters=iters, mode=mode, alpha=alpha, beta=beta, predict=predict)  # type: ignore[arg-type]
+    occluders = ()
+    if tag_plate is not None:
+        from tracking.occluders import read_tag_plate
+
+        plate = read_tag_plate(tag_plate, default_link=model.ee_link, size_m=plate_size, thickness_m=plate_thickness)
+        occluders = (plate,)
     run = name or f"{mode}-{iters}it-{resolution}" + ("-rev" if reverse else "")
-    with progress_bar(f"track {seq.name}", len(seq)) as progress:
-        result = track_sequence(
-            seq,
-            masks,
-            read_init(init, reverse=reverse),
-            model,
-            config,
-            name=run,
-            reverse=reverse,
-            resolution=resolution,
-            force=force,
-            progress=progress,
-        )  # type: ignore[arg-type]
+    T_init = read_init(init, reverse=reverse)
+    source = build_segmenter(spec, seg_options) if spec is not None else masks
+    try:
+        with progress_bar(f"track {seq.name}", len(seq)) as progress:
+            result = track_sequence(
+                seq,
+                source,
+                T_init,
+                model,
+                config,
+                name=run,
+                reverse=reverse,
+                resolution=resolution,  # type: ignore[arg-type]
+                pipeline=pipeline,
+                threads=threads,
+                queue_depth=queue_depth,
+                occluders=occluders,
+                force=force,
+                progress=progress,
+            )
+    finally:
+        if spec is not None:
+            source.close()  # type: ignore[union-attr]
     click.echo(
         f"wrote {result.out_dir}: {result.n_frames} frames in {result.seconds:.1f} s "
         f"({result.fps:.1f} frames/s, {result.fps * iters:.0f} stereo iterations/s)"
     )
     click.echo(f"  regimes {result.regimes}; held (non-finite) {result.held}")
+    p = result.stages
+    click.echo(
+        f"  {result.pipeline}: {result.loop_fps:.1f} frames/s; per frame decode {p['decode_ms_mean']:.1f} ms, "
+        f"segment {p['segment_ms_mean']:.1f} ms, optimise {p['optimise_ms_mean']:.1f} ms, "
+        f"latency {p['latency_ms_mean']:.1f} ms"
+    )

@@ -81,3 +81,59 @@ def plot_violin(err_3d_cm: Mapping[str, np.ndarray], path: str | Path, *, clip_c
     ax.set_ylabel(f"3D error cm (clipped at {clip_cm:g})")
     ax.grid(alpha=0.3, axis="y")
     return _save(fig, Path(path))
+
+
+REGIME_COLORS = {"stable": "#2ca02c", "rotation": "#ff7f0e", "translation": "#1f77b4"}
+
+
+def _regime_spans(frame_index: np.ndarray, regimes: list[str | None]) -> list[tuple[float, float, str]]:
+    """Contiguous runs of one regime as ``(first - 0.5, last + 0.5, regime)`` in frame-index units."""
+    spans: list[tuple[float, float, str]] = []
+    for i, reg in zip(frame_index.tolist(), regimes, strict=True):
+        if reg is None:
+            continue
+        if spans and spans[-1][2] == reg and spans[-1][1] == i - 0.5:
+            spans[-1] = (spans[-1][0], i + 0.5, reg)
+        else:
+            spans.append((i - 0.5, i + 0.5, reg))
+    return spans
+
+
+def plot_error_over_time(
+    errors: FrameErrors, path: str | Path, *, regimes: list[str | None] | None = None, title: str = ""
+) -> Path:
+    """3D error and signed per-axis error (cm, tracker − reference) over frames, motion regimes shaded.
+
+    ``regimes`` (one per frame of ``errors``, e.g. the ``regime`` column of ``poses.parquet``: stable / rotation /
+    translation, None where unknown) shade the frames' background; frames without a valid reference are gaps.
+    """
+    from matplotlib.patches import Patch
+
+    fi = np.asarray(errors.frame_index)
+    if regimes is not None and len(regimes) != len(fi):
+        raise ValueError(f"regimes: expected {len(fi)} values, got {len(regimes)}")
+    fig, axes = _subplots(2, 1, figsize=(9, 5.5), sharex=True)
+    spans = _regime_spans(fi, list(regimes)) if regimes is not None else []
+    for ax in axes:
+        for lo, hi, reg in spans:
+            ax.axvspan(lo, hi, color=REGIME_COLORS.get(reg, "#999999"), alpha=0.15, lw=0)
+        ax.grid(alpha=0.3)
+    axes[0].plot(fi, 100 * errors.err_3d, "-o", color="black", ms=3, lw=1.2, label="3D error")
+    axes[0].set_ylabel("3D error cm")
+    axes[0].set_ylim(bottom=0)
+    for k, name in enumerate(("x", "y", "z")):
+        axes[1].plot(fi, 100 * errors.err[:, k], "-", lw=1.1, marker=".", ms=3, label=name)
+    axes[1].axhline(0.0, color="grey", lw=0.8)
+    axes[1].set_ylabel("signed error cm")
+    axes[1].set_xlabel("frame index")
+    axes[1].legend(loc="best", fontsize=8, ncol=3)
+    present = [r for r in REGIME_COLORS if any(s[2] == r for s in spans)]
+    present += sorted({s[2] for s in spans} - set(REGIME_COLORS))
+    if present:
+        handles = [Patch(color=REGIME_COLORS.get(r, "#999999"), alpha=0.3, label=r) for r in present]
+        axes[0].legend(handles=[*axes[0].get_legend_handles_labels()[0], *handles], loc="best", fontsize=8)
+    else:
+        axes[0].legend(loc="best", fontsize=8)
+    if title:
+        axes[0].set_title(title)
+    return _save(fig, Path(path))

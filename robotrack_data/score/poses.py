@@ -42,7 +42,18 @@ from robotrack_data.tables import build_table, column_matrices, read_table, writ
 
 FORMATS = ("foundationpose", "tum", "roboreg")
 RIGID_ATOL = 1e-4
-DIAGNOSTICS = ("loss", "iou_left", "iou_right", "regime", "lr", "iterations", "ms")
+DIAGNOSTICS = (
+    "loss",
+    "iou_left",
+    "iou_right",
+    "regime",
+    "lr",
+    "iterations",
+    "ms",
+    "decode_ms",
+    "segment_ms",
+    "latency_ms",
+)
 _INDEX_RE = re.compile(r"^\d+$")
 
 

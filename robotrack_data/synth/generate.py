@@ -32,7 +32,7 @@ from robotrack_data.geometry import invert
 from robotrack_data.robot import load_robot
 from robotrack_data.synth.bag import SynthBagWriter
 from robotrack_data.synth.config import SynthConfig
-from robotrack_data.synth.noise import segmentation_probabilities, sensor_image
+from robotrack_data.synth.noise import MaskEpochs, segmentation_probabilities, sensor_image
 from robotrack_data.synth.scene import CellScene
 from robotrack_data.synth.setup import choose_setup
 from robotrack_data.tables import write_table
@@ -42,7 +42,7 @@ VIEWS = ("left", "right")
 _PNG = [cv2.IMWRITE_PNG_COMPRESSION, 1]
 
 # random streams
-_SCENE, _MOTION, _IMAGE, _MASK, _TIMING = range(5)
+_SCENE, _MOTION, _IMAGE, _MASK, _TIMING, _MASK_PERSISTENT = range(6)
 _JOINT_LATENCY_NS = 1_000_000
 
 
@@ -159,6 +159,7 @@ def synthesize(
             t0 = config.start_ns
             bag.write_tf_static(t0, t0, rig.left.frame_id, rig.right.frame_id, T_left_right)
             zeros = np.zeros(len(robot.joint_names))
+            epochs = {view: MaskEpochs(config.mask) for view in VIEWS}
             for i in range(config.frames):
                 stamp = t0 + i * period_ns
                 T_world_base = plan.T_world_base(i)
@@ -177,7 +178,10 @@ def synthesize(
                     )
                     silhouette = render.labels >= 0
                     prob = segmentation_probabilities(
-                        silhouette, np.random.default_rng([config.seed, _MASK, i, v]), config.mask
+                        silhouette,
+                        np.random.default_rng([config.seed, _MASK, i, v]),
+                        config.mask,
+                        np.random.default_rng([config.seed, _MASK_PERSISTENT, v, epochs[view].update(silhouette)]),
                     )
                     _write_png(tmp / "masks" / view / f"{i:06d}.png", prob)
                     _write_png(tmp / "silhouettes" / view / f"{i:06d}.png", (render.labels + 1).astype(np.uint8))

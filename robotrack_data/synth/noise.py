@@ -17,8 +17,18 @@ clean visible-robot silhouette in five documented steps, each with its parameter
    ``fp_radius`` (fraction of the image diagonal), peak probability drawn from ``fp_prob``;
 4. holes: Poisson(``holes``) ellipses centred on robot pixels whose probability is multiplied by
    (1 − depth), depth drawn from ``hole_depth``;
-5. probability noise: Gaussian of ``prob_noise`` on the probabilities, then clipping to [0, 1] and
-   8-bit quantisation (255 = certainly robot).
+5. probability noise: Gaussian of ``prob_noise`` · 4p(1 − p) on the probabilities p (a network is noisy
+   where it is unsure, not where it is saturated), then clipping to [0, 1] and 8-bit quantisation
+   (255 = certainly robot).
+
+Temporal coherence: a network's errors follow the image, so on a still scene consecutive masks are almost
+identical, and they change when the robot moves. A fraction ``temporal_coherence`` = c of the noise persists
+(drawn from a generator of the current *epoch*, :class:`MaskEpochs`: a new epoch begins when the robot's
+silhouette has moved by ``refresh_shift`` of the image diagonal or changed its area by ``refresh_area`` since
+the epoch began): the jitter field is ``sqrt(c)`` · the epoch's field + ``sqrt(1 − c)`` · a fresh one, and of
+the blobs and holes a Poisson(c · rate) set persists — placed relative to the robot's bounding box, so they
+move with the robot — and a Poisson((1 − c) · rate) set is new each frame. c = 0 gives masks that are
+independent from frame to frame.
 """
 
 from __future__ import annotations
@@ -58,9 +68,42 @@ class MaskNoise:
     hole_radius: tuple[float, float] = (0.003, 0.012)
     hole_depth: tuple[float, float] = (0.4, 0.9)
     prob_noise: float = 0.02
+    temporal_coherence: float = 0.998
+    refresh_shift: float = 0.01
+    refresh_area: float = 0.03
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.temporal_coherence <= 1.0:
+            raise ValueError(f"temporal_coherence must be in [0, 1], got {self.temporal_coherence}")
 
     def to_dict(self) -> dict[str, object]:
         return asdict(self)
+
+
+class MaskEpochs:
+    """Counts the epochs of the persistent mask noise of one view (see the module docstring)."""
+
+    def __init__(self, params: MaskNoise) -> None:
+        self.params = params
+        self.epoch = 0
+        self._anchor: tuple[float, float, float] | None = None
+
+    def update(self, silhouette: np.ndarray) -> int:
+        """The epoch of this frame's clean boolean silhouette ``(H, W)``."""
+        ys, xs = np.nonzero(silhouette)
+        if len(xs) == 0:
+            return self.epoch
+        now = (float(xs.mean()), float(ys.mean()), float(len(xs)))
+        if self._anchor is None:
+            self._anchor = now
+            return self.epoch
+        diag = float(np.hypot(*silhouette.shape))
+        shift = np.hypot(now[0] - self._anchor[0], now[1] - self._anchor[1]) / diag
+        area = abs(now[2] / self._anchor[2] - 1.0)
+        if shift > self.params.refresh_shift or area > self.params.refresh_area:
+            self.epoch += 1
+            self._anchor = now
+        return self.epoch
 
 
 def _smooth_field(shape: tuple[int, int], scale_px: float, rng: np.random.Generator) -> np.ndarray:
@@ -130,14 +173,45 @@ def _ellipse(
     )
 
 
-def segmentation_probabilities(silhouette: np.ndarray, rng: np.random.Generator, params: MaskNoise) -> np.ndarray:
-    """Noisy robot probabilities ``(H, W)`` uint8 from a clean boolean silhouette ``(H, W)``."""
+def _jitter_field(
+    shape: tuple[int, int], params: MaskNoise, rng: np.random.Generator, persistent: np.random.Generator | None
+) -> np.ndarray:
+    field = _smooth_field(shape, params.edge_jitter_scale_px, rng)
+    if persistent is not None and params.temporal_coherence > 0:
+        c = params.temporal_coherence
+        persistent_field = _smooth_field(shape, params.edge_jitter_scale_px, persistent)
+        field = np.float32(np.sqrt(c)) * persistent_field + np.float32(np.sqrt(1 - c)) * field
+    return field * np.float32(params.edge_jitter_px)
+
+
+def _event_counts(
+    rate: float, params: MaskNoise, rng: np.random.Generator, persistent: np.random.Generator | None
+) -> list[np.random.Generator]:
+    """One generator per blob / hole of this frame: persistent ones first (drawn identically every frame)."""
+    c = params.temporal_coherence if persistent is not None else 0.0
+    out: list[np.random.Generator] = []
+    if c > 0:
+        out += [persistent] * int(persistent.poisson(c * rate))  # type: ignore[list-item]
+    return out + [rng] * int(rng.poisson((1 - c) * rate))
+
+
+def segmentation_probabilities(
+    silhouette: np.ndarray,
+    rng: np.random.Generator,
+    params: MaskNoise,
+    persistent: np.random.Generator | None = None,
+) -> np.ndarray:
+    """Noisy robot probabilities ``(H, W)`` uint8 from a clean boolean silhouette ``(H, W)``.
+
+    ``rng`` draws this frame's noise; ``persistent`` (a generator seeded per sequence and view, created
+    afresh with the same seed for every frame) the part that persists (``params.temporal_coherence``).
+    """
     h, w = silhouette.shape
     diag = float(np.hypot(h, w))
     prob = silhouette.astype(np.float32)
     if params.edge_jitter_px > 0:
-        dx = _smooth_field((h, w), params.edge_jitter_scale_px, rng) * params.edge_jitter_px
-        dy = _smooth_field((h, w), params.edge_jitter_scale_px, rng) * params.edge_jitter_px
+        dx = _jitter_field((h, w), params, rng, persistent)
+        dy = _jitter_field((h, w), params, rng, persistent)
         xx, yy = _pixel_grid(h, w)
         prob = cv2.remap(
             prob, xx + dx, yy + dy, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0.0
@@ -150,21 +224,21 @@ def segmentation_probabilities(silhouette: np.ndarray, rng: np.random.Generator,
         x0, x1, y0, y1 = xs.min(), xs.max(), ys.min(), ys.max()
         cx, cy, half_w, half_h = (x0 + x1) / 2, (y0 + y1) / 2, (x1 - x0) * 0.75 + 5, (y1 - y0) * 0.75 + 5
         blobs = np.zeros((h, w), dtype=np.float32)
-        for _ in range(rng.poisson(params.fp_blobs)):
-            centre = (cx + rng.uniform(-half_w, half_w), cy + rng.uniform(-half_h, half_h))
-            _ellipse(blobs, centre, rng.uniform(*params.fp_radius) * diag, rng, rng.uniform(*params.fp_prob))
+        for g in _event_counts(params.fp_blobs, params, rng, persistent):
+            centre = (cx + g.uniform(-half_w, half_w), cy + g.uniform(-half_h, half_h))
+            _ellipse(blobs, centre, g.uniform(*params.fp_radius) * diag, g, g.uniform(*params.fp_prob))
         if blobs.any():
             blobs = cv2.GaussianBlur(blobs, (0, 0), max(1.0, params.edge_softness_px * 2))
             prob = np.maximum(prob, blobs)
         holes = np.zeros((h, w), dtype=np.float32)
-        for _ in range(rng.poisson(params.holes)):
-            k = int(rng.integers(len(xs)))
-            _ellipse(
-                holes, (xs[k], ys[k]), rng.uniform(*params.hole_radius) * diag, rng, rng.uniform(*params.hole_depth)
-            )
+        for g in _event_counts(params.holes, params, rng, persistent):
+            # centred on the robot pixel nearest to a point drawn in the bounding box (moves with the robot)
+            px, py = x0 + g.uniform() * (x1 - x0), y0 + g.uniform() * (y1 - y0)
+            k = int(np.argmin((xs - px) ** 2 + (ys - py) ** 2))
+            _ellipse(holes, (xs[k], ys[k]), g.uniform(*params.hole_radius) * diag, g, g.uniform(*params.hole_depth))
         if holes.any():
             holes = cv2.GaussianBlur(holes, (0, 0), max(1.0, params.edge_softness_px))
             prob *= 1.0 - holes
-    if params.prob_noise > 0:
-        prob += params.prob_noise * rng.standard_normal(prob.shape, dtype=np.float32)
+    if params.prob_noise > 0:  # where the network is unsure: none where it is saturated at 0 or 1
+        prob += params.prob_noise * 4.0 * prob * (1.0 - prob) * rng.standard_normal(prob.shape, dtype=np.float32)
     return np.clip(np.rint(prob * 255.0), 0, 255).astype(np.uint8)

@@ -143,7 +143,20 @@ def read_table(path: str | os.PathLike[str], schema_name: str) -> pa.Table:
         raise SchemaError(f"{path}: bad schema version {version!r}") from err
     if major != schema.major_minor[0] or minor > schema.major_minor[1]:
         raise SchemaError(f"{path}: schema {name} {version} is not readable by this rtd (knows {schema.version})")
+    if minor < schema.major_minor[1]:
+        table = _add_later_columns(table, schema, (major, minor))
     return validate_table(table, schema, source=str(path))
+
+
+def _add_later_columns(table: pa.Table, schema: TableSchema, version: tuple[int, int]) -> pa.Table:
+    """Null columns for the (nullable) columns that a file of an older minor ``version`` predates."""
+    for col in schema.columns:
+        if col.since is None or col.name in table.column_names:
+            continue
+        if tuple(int(x) for x in col.since.split(".")[:2]) > version:
+            field = pa.field(col.name, col.arrow_type, nullable=True)
+            table = table.append_column(field, pa.nulls(table.num_rows, col.arrow_type))
+    return table
 
 
 def column_vectors(table: pa.Table, name: str) -> np.ndarray:

@@ -11,10 +11,12 @@ Column types: ``int64 int32 int16 uint8 float64 float32 bool string`` (scalars),
 homogeneous matrix stored as a fixed-size list of 16 float64, row-major), ``float64[N]`` (fixed-size
 list of N), ``float64[]`` / ``string[]`` / ``int64[]`` (variable-length lists). Optional column keys:
 ``nullable`` (default false), ``finite`` (floats only, default true: NaN/inf rejected),
-``unit`` (SI unit of the stored values, e.g. ``"m"``, ``"rad"``, ``"ns"``, ``"px"``).
+``unit`` (SI unit of the stored values, e.g. ``"m"``, ``"rad"``, ``"ns"``, ``"px"``), ``since`` (the
+schema version that added the column; it must then be nullable).
 
 Versions follow semver: a reader accepts files with the same major version and a minor version not
-newer than its own schema.
+newer than its own schema. Minor versions only add nullable columns (``since``): a file of an older minor
+version is read with the columns it predates filled with nulls.
 """
 
 from __future__ import annotations
@@ -67,6 +69,7 @@ class Column:
     unit: str | None = None
     nullable: bool = False
     finite: bool = True
+    since: str | None = None
 
     @property
     def arrow_type(self) -> pa.DataType:
@@ -126,6 +129,7 @@ def parse_schema(doc: dict[str, Any]) -> TableSchema:
                 unit=c.get("unit"),
                 nullable=bool(c.get("nullable", False)),
                 finite=bool(c.get("finite", True)),
+                since=c.get("since"),
             )
             for c in doc["columns"]
         )
@@ -141,6 +145,12 @@ def parse_schema(doc: dict[str, Any]) -> TableSchema:
     _parse_version(schema.version)
     for col in columns:
         arrow_type(col.type)
+        if col.since is not None:
+            since = _parse_version(col.since)
+            if not col.nullable:
+                raise SchemaError(f"schema {schema.name!r}: column {col.name!r} added in {col.since} must be nullable")
+            if since[0] != _parse_version(schema.version)[0] or since > _parse_version(schema.version):
+                raise SchemaError(f"schema {schema.name!r}: column {col.name!r} since {col.since} is not in this major")
     names = schema.column_names
     if len(set(names)) != len(names):
         raise SchemaError(f"schema {schema.name!r} repeats a column name")

@@ -1,0 +1,156 @@
+"""Where stage commands run: ``local`` (subprocesses on this machine) or ``ray`` (Ray tasks).
+
+Every stage runs as a subprocess of its command line, with the dataset folder as working directory and its
+output in a log file. ``rtd ...`` runs as ``<this python> -m robotrack_data.cli.main ...`` and ``python ...`` as
+``<this python> ...``, so a stage always uses the rtd (and the version) that the runner checks against the lock.
+Subprocesses rather than in-process calls: a stage that crashes, leaks memory or is killed cannot take the runner
+(and the lock) down with it; torch, numba and video threads live and die with the stage; the command that ran is
+exactly the one a user can copy, the one the lock records and the one a DVC export or a Ray worker runs.
+
+An executor only runs commands; the runner hashes inputs and outputs and keeps the lock. New executors register
+in :data:`EXECUTORS`.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
+from robotrack_data.pipeline.errors import PipelineError
+from robotrack_data.pipeline.plan import StageInstance
+
+
+@dataclass(frozen=True)
+class CommandResult:
+    returncode: int
+    seconds: float
+
+
+def resolve_argv(argv: Sequence[str], python: str | None = None) -> list[str]:
+    """The argv to execute: ``rtd`` and ``python`` map to the running interpreter (``python``)."""
+    python = python or sys.executable
+    if not argv:
+        raise PipelineError("empty command")
+    head, rest = argv[0], list(argv[1:])
+    if head == "rtd":
+        return [python, "-m", "robotrack_data.cli.main", *rest]
+    if head == "python":
+        return [python, *rest]
+    return list(argv)
+
+
+def run_command(argv: Sequence[str], env: Mapping[str, str], cwd: str, log: str) -> CommandResult:
+    """Run one stage command to completion; stdout and stderr go to ``log``."""
+    full_env = {**os.environ, "PYTHONUNBUFFERED": "1", **env}
+    Path(log).parent.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    with open(log, "wb") as out:
+        out.write(f"$ {' '.join(argv)}\n".encode())
+        out.flush()
+        try:
+            proc = subprocess.run(
+                resolve_argv(argv), cwd=cwd, env=full_env, stdout=out, stderr=subprocess.STDOUT, check=False
+            )
+        except OSError as err:
+            out.write(f"cannot start the command: {err}\n".encode())
+            return CommandResult(127, time.perf_counter() - t0)
+    return CommandResult(proc.returncode, time.perf_counter() - t0)
+
+
+class Executor(Protocol):
+    """Runs one stage instance's command (blocking; the runner calls it from up to ``parallel`` threads)."""
+
+    name: str
+    parallel: int
+
+    def validate(self, instances: Sequence[StageInstance]) -> None:
+        """Raise :class:`PipelineError` before anything runs when an instance can never be scheduled."""
+        ...
+
+    def run(self, inst: StageInstance, cwd: Path, log: Path) -> CommandResult: ...
+
+    def close(self) -> None: ...
+
+
+class LocalExecutor:
+    """Up to ``jobs`` stage subprocesses at once on this machine (resources are not checked; --jobs is the cap)."""
+
+    name = "local"
+
+    def __init__(self, jobs: int = 1) -> None:
+        if jobs < 1:
+            raise PipelineError(f"--jobs must be at least 1, got {jobs}")
+        self.parallel = jobs
+
+    def validate(self, instances: Sequence[StageInstance]) -> None:
+        pass  # resources are requests for Ray; locally a stage that wants a GPU looks for one itself
+
+    def run(self, inst: StageInstance, cwd: Path, log: Path) -> CommandResult:
+        return run_command(inst.argv, inst.env, str(cwd), str(log))
+
+    def close(self) -> None:
+        pass
+
+
+def _ray_run(argv: list[str], env: dict[str, str], cwd: str, log: str) -> CommandResult:
+    return run_command(argv, env, cwd, log)
+
+
+class RayExecutor:
+    """Each stage instance is a Ray task asking for its ``resources`` (``num_cpus``, ``num_gpus``).
+
+    Connects to ``address`` (or ``RAY_ADDRESS``), or starts a local Ray when there is none and no Ray is
+    initialised yet. The dataset (and sources) must be on a file system every Ray node sees at the same path.
+    ``jobs`` caps the tasks in flight (Ray also queues by resources).
+    """
+
+    name = "ray"
+
+    def __init__(self, jobs: int = 64, address: str | None = None) -> None:
+        try:
+            import ray
+        except ImportError as err:
+            raise PipelineError("--executor ray needs Ray: pip install 'rtd[ray]'") from err
+        self._ray = ray
+        self._started = False
+        if not ray.is_initialized():
+            ray.init(address=address or os.environ.get("RAY_ADDRESS"), include_dashboard=False)
+            self._started = True
+        self._remote = ray.remote(_ray_run)
+        self.parallel = max(1, jobs)
+
+    def validate(self, instances: Sequence[StageInstance]) -> None:
+        """Refuse requests no node of the cluster can meet (Ray would queue them forever)."""
+        total = self._ray.cluster_resources()
+        for inst in instances:
+            for key, wanted in (("CPU", inst.resources.cpus), ("GPU", inst.resources.gpus)):
+                if wanted > total.get(key, 0.0):
+                    raise PipelineError(
+                        f"{inst.id} asks for {wanted:g} {key}s (stage {inst.stage!r}, key 'resources'); the Ray "
+                        f"cluster has {total.get(key, 0.0):g}"
+                    )
+
+    def run(self, inst: StageInstance, cwd: Path, log: Path) -> CommandResult:
+        task = self._remote.options(
+            num_cpus=inst.resources.cpus, num_gpus=inst.resources.gpus, name=inst.id, max_retries=0
+        )
+        return self._ray.get(task.remote(list(inst.argv), dict(inst.env), str(cwd), str(log)))
+
+    def close(self) -> None:
+        if self._started:
+            self._ray.shutdown()
+
+
+EXECUTORS: dict[str, Callable[..., Executor]] = {"local": LocalExecutor, "ray": RayExecutor}
+
+
+def make_executor(name: str, *, jobs: int, **options: object) -> Executor:
+    if name not in EXECUTORS:
+        raise PipelineError(f"unknown executor {name!r} (known: {', '.join(EXECUTORS)})")
+    return EXECUTORS[name](jobs=jobs, **options)

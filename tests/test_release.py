@@ -1,0 +1,211 @@
+"""rtd release / rtd verify: the release folder, its metadata, hash and schema checks, safe extraction."""
+
+from __future__ import annotations
+
+import io
+import json
+import shutil
+import tarfile
+from pathlib import Path
+
+import pytest
+import yaml
+from click.testing import CliRunner
+
+from robotrack_data.cli.main import cli
+from robotrack_data.pipeline import LocalExecutor, build_plan, load_pipeline, run_plan
+from robotrack_data.release import ReleaseError, make_release, safe_extract, verify_release
+
+INGEST_ONLY = """
+rtd_pipeline: 1
+name: ingest-only
+sources: {dir: sources, require: ["${seq}"]}
+stages:
+  ingest:
+    cmd: rtd ingest ${source}/${seq} --out ${seqdir} --force
+    inputs: ["${source}/${seq}"]
+    outputs: ["${seqdir}/meta.json", "${seqdir}/frames.parquet", "${seqdir}/video/left.mp4",
+              "${seqdir}/video/right.mp4", "${seqdir}/calibration.parquet"]
+"""
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory) -> Path:
+    """A one-sequence dataset (8 stereo frames, 64x48) ingested through `rtd run` (a real `rtd` stage subprocess)."""
+    from tests.bagfactory import write_bag
+
+    root = tmp_path_factory.mktemp("release")
+    (root / "data" / "sources" / "s1").mkdir(parents=True)
+    write_bag(root / "data" / "sources" / "s1" / "s1", frames=8)
+    (root / "ingest.yaml").write_text(INGEST_ONLY)
+    report = run_plan(build_plan(load_pipeline(root / "ingest.yaml"), root / "data"), LocalExecutor(jobs=1))
+    assert report.ok, report.failed
+    scores = root / "data" / "scores"
+    scores.mkdir()
+    (scores / "tables.md").write_text(
+        "# Dataset scores\n\n## Static endpoint error\n\n| a | b |\n|---|---|\n| 1 | 2 |\n"
+    )
+    return root / "data"
+
+
+def test_release_metadata_and_verify(dataset, tmp_path):
+    out = tmp_path / "rel"
+    res = CliRunner().invoke(
+        cli, ["release", str(dataset), "--version", "1.2.3", "--out", str(out), "--author", "Doe, Jane"]
+    )
+    assert res.exit_code == 0, res.output
+    assert (out / "sequences" / "s1.tar.gz").is_file() and (out / "provenance" / "rtd.lock").is_file()
+
+    sums = dict(reversed(line.split("  ", 1)) for line in (out / "SHA256SUMS").read_text().splitlines())
+    on_disk = {p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file()} - {"SHA256SUMS"}
+    assert set(sums) == on_disk
+
+    package = json.loads((out / "datapackage.json").read_text())
+    assert package["version"] == "1.2.3" and package["contributors"][0]["title"] == "Doe, Jane"
+    by_path = {r["path"]: r for r in package["resources"]}
+    archive = by_path["sequences/s1.tar.gz"]
+    assert archive["hash"] == f"sha256:{sums['sequences/s1.tar.gz']}" and archive["bytes"] > 0
+    members = {m["path"]: m for m in archive["rtd:members"]}
+    assert set(members) == {"s1/video/left.mp4", "s1/video/right.mp4"}  # the media; tables lie beside it
+    assert all(m["hash"].startswith("sha256:") and m["bytes"] > 0 for m in members.values())
+    frames = by_path["sequences/s1/frames.parquet"]
+    assert frames["type"] == "table" and (out / "sequences" / "s1" / "frames.parquet").is_file()
+    fields = {f["name"]: f for f in frames["schema"]["fields"]}
+    assert fields["frame_index"]["type"] == "integer" and frames["schema"]["primaryKey"] == ["frame_index"]
+    assert fields["stamp_ns"]["rtd:unit"] == "ns"
+    calib = {f["name"]: f for f in by_path["sequences/s1/calibration.parquet"]["schema"]["fields"]}
+    assert calib["T_cam_left"]["type"] == "any" and calib["T_cam_left"]["rtd:type"] == "transform"
+    assert all(r["hash"].startswith("sha256:") and "bytes" in r for r in package["resources"])
+    assert "sequences/s1/video/left.mp4" not in by_path
+
+    crois = json.loads((out / "croissant.json").read_text())
+    assert crois["conformsTo"] == "http://mlcommons.org/croissant/1.0" and crois["@type"] == "sc:Dataset"
+    objects = {d["@id"]: d for d in crois["distribution"]}
+    assert objects["sequences/s1.tar.gz"]["sha256"] == sums["sequences/s1.tar.gz"]
+    assert objects["frames-files"]["includes"] == ["sequences/*/frames.parquet"]
+    assert objects["videos"]["containedIn"] == [{"@id": "sequences/s1.tar.gz"}]
+    record_sets = {r["name"]: r for r in crois["recordSet"]}
+    assert {"frames", "calibration", "joints"} <= set(record_sets)
+    assert record_sets["frames"]["field"][0]["source"]["extract"] == {"column": "frame_index"}
+
+    card = (out / "README.md").read_text()
+    front = yaml.safe_load(card.split("---")[1])
+    assert front["license"] == "cc-by-4.0" and front["size_categories"] == ["n<1K"]
+    assert "| s1 | 8 |" in card and "## Dataset tables" in card
+    cff = yaml.safe_load((out / "CITATION.cff").read_text())
+    assert cff["cff-version"] == "1.2.0" and cff["version"] == "1.2.3"
+    assert cff["authors"] == [{"family-names": "Doe", "given-names": "Jane"}]
+
+    report = verify_release(out)
+    assert report.ok, [str(f) for f in report.failures]
+    assert report.sequences == 1 and report.videos == 2 and report.tables >= 5
+    res = CliRunner().invoke(cli, ["verify", str(out)])
+    assert res.exit_code == 0 and "OK" in res.output
+
+
+def _flip(path: Path, offset: int) -> None:
+    data = bytearray(path.read_bytes())
+    data[offset] ^= 0x01
+    path.write_bytes(bytes(data))
+
+
+def test_one_flipped_byte_fails_verify_naming_the_file(dataset, tmp_path):
+    out = tmp_path / "rel"
+    make_release(dataset, "1.0.0", out, layout="folders")
+    assert verify_release(out).ok
+    video = out / "sequences" / "s1" / "video" / "right.mp4"
+    _flip(video, video.stat().st_size // 2)
+    res = CliRunner().invoke(cli, ["verify", str(out)])
+    assert res.exit_code == 1
+    fails = [line for line in res.output.splitlines() if line.startswith("FAIL")]
+    assert "FAIL sequences/s1/video/right.mp4: sha256 mismatch" in fails[0]
+    assert all("right.mp4" in line for line in fails), fails  # only the damaged file is named
+
+    archived = tmp_path / "rel2"
+    make_release(dataset, "1.0.0", archived)
+    _flip(archived / "sequences" / "s1.tar.gz", (archived / "sequences" / "s1.tar.gz").stat().st_size // 2)
+    failures = [str(f) for f in verify_release(archived).failures]
+    assert any(f.startswith("sequences/s1.tar.gz: sha256 mismatch") for f in failures), failures
+
+    table = tmp_path / "rel3"
+    make_release(dataset, "1.0.0", table, layout="folders")
+    (table / "sequences" / "s1" / "extra.txt").write_text("not in the release\n")
+    shutil.copy(dataset / "sequences" / "s1" / "calibration.parquet", table / "sequences" / "s1" / "frames.parquet")
+    failures = [str(f) for f in verify_release(table).failures]
+    assert "sequences/s1/extra.txt: not listed in SHA256SUMS" in failures
+    assert any(f.startswith("sequences/s1/frames.parquet: sha256 mismatch") for f in failures), failures
+    assert any(f.startswith("sequences/s1/frames.parquet: table does not match schema frames") for f in failures)
+
+
+def _crafted(path: Path, member: tarfile.TarInfo, data: bytes = b"x") -> Path:
+    with tarfile.open(path, "w:gz") as tar:
+        ok = tarfile.TarInfo("seq/fine.txt")
+        ok.size = 2
+        tar.addfile(ok, io.BytesIO(b"ok"))
+        member.size = len(data) if member.isfile() else 0
+        tar.addfile(member, io.BytesIO(data) if member.isfile() else None)
+    return path
+
+
+def _link(name: str, target: str, kind: bytes) -> tarfile.TarInfo:
+    info = tarfile.TarInfo(name)
+    info.type = kind
+    info.linkname = target
+    return info
+
+
+@pytest.mark.parametrize(
+    ("member", "why"),
+    [
+        (tarfile.TarInfo("seq/../../evil.txt"), "'..' in the path"),
+        (tarfile.TarInfo("../evil.txt"), "'..' in the path"),
+        (tarfile.TarInfo("/tmp/rtd-evil.txt"), "absolute path"),
+        (_link("seq/link", "../../outside", tarfile.SYMTYPE), "points outside"),
+        (_link("seq/abs", "/etc/passwd", tarfile.SYMTYPE), "link to an absolute path"),
+        (_link("seq/hard", "../outside", tarfile.LNKTYPE), "points outside"),
+    ],
+)
+def test_crafted_archive_is_refused(tmp_path, member, why):
+    archive = _crafted(tmp_path / "bad.tar.gz", member)
+    target = tmp_path / "target" / "inner"
+    with pytest.raises(ReleaseError) as err:
+        safe_extract(archive, target)
+    assert repr(member.name) in str(err.value) and why in str(err.value)
+    assert not target.exists(), "nothing is extracted from an archive with one bad member"
+    assert not (tmp_path / "target" / "evil.txt").exists() and not (tmp_path / "evil.txt").exists()
+
+
+def test_verify_names_a_crafted_archive(dataset, tmp_path):
+    out = tmp_path / "rel"
+    make_release(dataset, "1.0.0", out)
+    _crafted(out / "sequences" / "s1.tar.gz", tarfile.TarInfo("../evil.txt"))
+    failures = [str(f) for f in verify_release(out).failures]
+    assert any(f.startswith("sequences/s1.tar.gz: refused member '../evil.txt'") for f in failures), failures
+    assert not (out / "evil.txt").exists()
+
+
+def test_release_refuses_bad_versions_and_existing_output(dataset, tmp_path):
+    with pytest.raises(ReleaseError, match=r"MAJOR\.MINOR\.PATCH"):
+        make_release(dataset, "v1", tmp_path / "x")
+    (tmp_path / "exists").mkdir()
+    res = CliRunner().invoke(cli, ["release", str(dataset), "--version", "1.0.0", "--out", str(tmp_path / "exists")])
+    assert res.exit_code == 1 and "--force" in res.output
+
+
+def test_verify_names_a_video_shorter_than_its_frames_table(dataset, tmp_path):
+    from robotrack_data.video import VideoReader, VideoWriter
+
+    data = tmp_path / "data"
+    shutil.copytree(dataset / "sequences", data / "sequences")
+    video = data / "sequences" / "s1" / "video" / "right.mp4"
+    with VideoReader(video) as reader:
+        frames = [reader.read(i) for i in range(5)]
+        width, height = reader.width, reader.height
+    video.unlink()
+    with VideoWriter(video, width, height, fps=10.0) as writer:
+        for frame in frames:
+            writer.write(frame)
+    out = tmp_path / "rel"
+    make_release(data, "1.0.0", out)
+    failures = [str(f) for f in verify_release(out).failures]
+    assert failures == ["sequences/s1.tar.gz:s1/video/right.mp4: decodes to 5 frames; frames.parquet has 8"]

@@ -1,0 +1,245 @@
+"""Decode -> segment -> optimise, sequentially or overlapped across consecutive frames.
+
+The optimiser is stateful (each frame starts from the previous frame's pose), so it runs frames strictly
+in order in the calling thread; what can overlap is the work on *later* frames:
+
+* ``sequential``: per frame decode, segment, optimise — ``t_seq = t_dec + t_seg + t_opt``.
+* ``threads`` (CPU): a decode thread and a segment thread feed the optimiser through bounded queues
+  (``depth`` frames each, so memory stays bounded and a slow optimiser throttles the others). torch, numba's
+  rasteriser entry points, OpenCV and PyAV release the GIL in their kernels, so the stages run in parallel;
+  per frame ``t ≈ max(t_dec, t_seg, t_opt)`` when the cores allow it. The intra-op thread pools of torch
+  and OpenCV are process-wide (``torch.set_num_threads`` / ``cv2.setNumThreads`` are not per thread), so
+  a pipelined run sets them once to the per-stage share of the budget (:func:`stage_threads`) and restores
+  them afterwards.
+* ``cuda-streams``: for a segmenter with ``asynchronous = True`` (TorchScript on CUDA): frame N+1's
+  segmentation is launched on the other of two CUDA streams as soon as frame N's is done, and frame N is
+  optimised while it runs; an event per stream tells when a segmentation is complete (the paper's
+  ``stream_current`` / ``stream_next`` ping-pong). Decoding stays in its own thread. Written, not run here
+  (no GPU on rtd's machines).
+
+Each stage's time is measured on its own thread, per frame (:class:`FrameTiming`); ``latency_ms`` runs from
+the start of the frame's decode to the end of its optimisation.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from typing import Any, Literal
+
+from robotrack_data.frames import StereoFrame
+
+Mode = Literal["sequential", "threads", "cuda-streams"]
+Segs = Any
+_END = object()
+_POLL_S = 0.05
+
+
+@dataclass(frozen=True)
+class FrameTiming:
+    """Milliseconds spent on one frame by each stage (measured on the stage's own thread)."""
+
+    decode_ms: float
+    segment_ms: float
+    optimise_ms: float
+    latency_ms: float
+
+
+@dataclass(frozen=True)
+class _Failed:
+    error: BaseException
+
+
+def stage_threads(budget: int, *, light_segmenter: bool) -> int:
+    """Intra-op threads of torch / OpenCV during a pipelined run with ``budget`` threads in all.
+
+    Two compute stages (segment, optimise) share the budget evenly; a segmenter that only reads files
+    (``light_segmenter``) leaves the whole budget to the optimiser.
+    """
+    return max(1, budget if light_segmenter else budget // 2)
+
+
+@contextmanager
+def intra_op_threads(n: int) -> Iterator[None]:
+    """Set torch's and OpenCV's (process-wide) intra-op thread counts to ``n`` for the block."""
+    import cv2
+    import torch
+
+    old_torch, old_cv = torch.get_num_threads(), cv2.getNumThreads()
+    torch.set_num_threads(n)
+    cv2.setNumThreads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(old_torch)
+        cv2.setNumThreads(old_cv)
+
+
+def _put(q: queue.Queue, item: Any, stop: threading.Event) -> bool:
+    while not stop.is_set():
+        try:
+            q.put(item, timeout=_POLL_S)
+            return True
+        except queue.Full:
+            continue
+    return False
+
+
+def _get(q: queue.Queue, stop: threading.Event) -> Any:
+    while not stop.is_set():
+        try:
+            return q.get(timeout=_POLL_S)
+        except queue.Empty:
+            continue
+    return None
+
+
+def _decode_worker(frames: Iterator[StereoFrame], out: queue.Queue, stop: threading.Event) -> None:
+    try:
+        while not stop.is_set():
+            t0 = time.perf_counter()
+            try:
+                frame = next(frames)
+            except StopIteration:
+                break
+            if not _put(out, (frame, t0, 1000 * (time.perf_counter() - t0)), stop):
+                return
+    except BaseException as err:  # handed to the consumer, which re-raises it
+        _put(out, _Failed(err), stop)
+        return
+    _put(out, _END, stop)
+
+
+def _segment_worker(
+    segment: Callable[[StereoFrame], Segs], inq: queue.Queue, out: queue.Queue, stop: threading.Event
+) -> None:
+    try:
+        while True:
+            item = _get(inq, stop)
+            if item is None:
+                return
+            if item is _END or isinstance(item, _Failed):
+                _put(out, item, stop)
+                return
+            frame, t0, decode_ms = item
+            t1 = time.perf_counter()
+            segs = segment(frame)
+            if not _put(out, (frame, t0, decode_ms, 1000 * (time.perf_counter() - t1), segs), stop):
+                return
+    except BaseException as err:
+        _put(out, _Failed(err), stop)
+
+
+def run_pipeline(
+    frames: Iterator[StereoFrame],
+    segment: Callable[[StereoFrame], Segs],
+    optimise: Callable[[StereoFrame, Segs], Any],
+    *,
+    mode: Mode = "threads",
+    depth: int = 2,
+    submit: Callable[[StereoFrame], Any] | None = None,
+    finish: Callable[[Any], Segs] | None = None,
+    on_frame: Callable[[StereoFrame, Any, FrameTiming], None] | None = None,
+) -> None:
+    """Run every frame of ``frames`` through ``segment`` then ``optimise`` (in order), calling ``on_frame``.
+
+    ``mode="cuda-streams"`` needs ``submit(frame) -> pending`` (launches the segmentation, returns at once)
+    and ``finish(pending) -> segs`` (waits for it) instead of ``segment``. Exceptions of any stage are
+    raised here; the stage threads are stopped and joined before this returns.
+    """
+    if depth < 1:
+        raise ValueError("queue depth must be at least 1")
+    emit = on_frame or (lambda frame, result, timing: None)
+    if mode == "sequential":
+        while True:
+            t0 = time.perf_counter()
+            try:
+                frame = next(frames)
+            except StopIteration:
+                return
+            t1 = time.perf_counter()
+            segs = segment(frame)
+            t2 = time.perf_counter()
+            result = optimise(frame, segs)
+            t3 = time.perf_counter()
+            emit(frame, result, FrameTiming(1000 * (t1 - t0), 1000 * (t2 - t1), 1000 * (t3 - t2), 1000 * (t3 - t0)))
+    if mode not in ("threads", "cuda-streams"):
+        raise ValueError(f"unknown pipeline mode {mode!r}")
+    if mode == "cuda-streams" and (submit is None or finish is None):
+        raise ValueError("cuda-streams needs submit and finish")
+
+    stop = threading.Event()
+    decoded: queue.Queue = queue.Queue(maxsize=depth)
+    workers = [threading.Thread(target=_decode_worker, args=(frames, decoded, stop), name="rtd-decode", daemon=True)]
+    if mode == "threads":
+        segmented: queue.Queue = queue.Queue(maxsize=depth)
+        workers.append(
+            threading.Thread(
+                target=_segment_worker, args=(segment, decoded, segmented, stop), name="rtd-segment", daemon=True
+            )
+        )
+    for w in workers:
+        w.start()
+    try:
+        if mode == "threads":
+            _consume_threads(segmented, optimise, emit, stop)
+        else:
+            _consume_streams(decoded, submit, finish, optimise, emit, stop)  # type: ignore[arg-type]
+    finally:
+        stop.set()
+        for w in workers:
+            w.join()
+        close = getattr(frames, "close", None)
+        if close is not None:
+            close()
+
+
+def _next_item(q: queue.Queue, stop: threading.Event) -> Any:
+    item = _get(q, stop)
+    if isinstance(item, _Failed):
+        raise item.error
+    return item
+
+
+def _consume_threads(segmented: queue.Queue, optimise, emit, stop: threading.Event) -> None:
+    while True:
+        item = _next_item(segmented, stop)
+        if item is _END or item is None:
+            return
+        frame, t0, decode_ms, segment_ms, segs = item
+        t1 = time.perf_counter()
+        result = optimise(frame, segs)
+        t2 = time.perf_counter()
+        emit(frame, result, FrameTiming(decode_ms, segment_ms, 1000 * (t2 - t1), 1000 * (t2 - t0)))
+
+
+def _consume_streams(decoded: queue.Queue, submit, finish, optimise, emit, stop: threading.Event) -> None:
+    """Ping-pong: wait for segmentation N, launch N+1 (other stream), optimise N while N+1 runs."""
+    item = _next_item(decoded, stop)
+    if item is _END or item is None:
+        return
+    frame, t0, decode_ms = item
+    ts = time.perf_counter()
+    pending = submit(frame)
+    launch_ms = 1000 * (time.perf_counter() - ts)
+    while True:
+        tw = time.perf_counter()
+        segs = finish(pending)
+        segment_ms = launch_ms + 1000 * (time.perf_counter() - tw)  # host time: launch + wait (overlap hidden)
+        nxt = _next_item(decoded, stop)
+        if nxt is not _END and nxt is not None:
+            ts = time.perf_counter()
+            pending = submit(nxt[0])  # frame N+1 segments on the other stream while frame N optimises
+            next_launch_ms = 1000 * (time.perf_counter() - ts)
+        t1 = time.perf_counter()
+        result = optimise(frame, segs)
+        t2 = time.perf_counter()
+        emit(frame, result, FrameTiming(decode_ms, segment_ms, 1000 * (t2 - t1), 1000 * (t2 - t0)))
+        if nxt is _END or nxt is None:
+            return
+        frame, t0, decode_ms = nxt
+        launch_ms = next_launch_ms
