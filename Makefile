@@ -45,6 +45,8 @@ bench: $(STAMP)
 	$(BIN)/python bench/reference.py
 	$(BIN)/python bench/silhouette.py
 	$(BIN)/python bench/track.py
+	$(BIN)/python bench/pipeline.py
+	$(BIN)/python bench/calibrate.py
 	$(BIN)/python bench/score.py
 
 clean:

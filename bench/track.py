@@ -8,12 +8,15 @@ of ``T_cam_base`` against the truth:
 * from the truth initial pose: mean and max over all frames, the mean signed depth error (z, camera frame);
 * from a start perturbed by 1 cm / 0.5° (random direction): the error at the final static frame.
 
+Bias (``--part bias``): where the loss's minimum lies for a still robot, per Tversky alpha (beta = 1 − alpha):
+the error after converging from the truth on static frames.
+
 Speed (``--part speed``): stereo iterations/s and frames/s of ``StereoTracker.step`` at ``--iters`` on a
 static synthetic frame at 960x540 and 1920x1080 with the built-in Med 7 and, when present, the real LBR
 Med 7 (``$RTD_MED7_DIR``; 73k triangles, and decimated variants), median over frames after warm-up, with a
 per-stage profile of one iteration.
 
-    .venv/bin/python bench/track.py [--part accuracy|speed|all] [--resolution 960x540] [--frames 40]
+    .venv/bin/python bench/track.py [--part accuracy|bias|speed|all] [--resolution 960x540] [--frames 40]
         [--seeds 3] [--modes adaptive,fixed,fixed-aggressive] [--predict none] [--alpha 0.7 --beta 0.3]
         [--no-plate] [--out bench/results/track.json]
 """
@@ -121,6 +124,40 @@ def accuracy(args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
     return {"runs": runs, "summary": summary}
 
 
+def bias(args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
+    """Where the loss's minimum lies for a still robot: from the truth, 12 frames x ``--iters`` steps (mode
+    fixed) on each of the first 4 (static) frames of a sequence per kind, for each Tversky alpha
+    (beta = 1 - alpha); the converged error against the truth, mean over frames and sequences."""
+    width, height = (int(x) for x in args.resolution.split("x"))
+    out: dict[str, Any] = {}
+    for alpha in (float(a) for a in args.alphas.split(",")):
+        errs = []
+        for kind in args.kinds.split(","):
+            seq = tmp / f"bias_{kind}"
+            if not seq.exists():
+                synthesize(seq, SynthConfig(frames=args.frames, width=width, height=height, seed=7, kind=kind))
+            meta = json.loads((seq / "synth.json").read_text())
+            T_true = column_matrices(read_table(seq / "truth.parquet", "truth"), "T_cam_base")
+            q = np.array(meta["joint_positions_rad"])
+            robot = load_robot("med7")
+            occluders = [tag_plate(np.array(meta["T_ee_tag"]), robot.ee_link)] if args.plate else []
+            masks = open_masks(seq / "masks")
+            for i in range(4):
+                config = TrackerConfig(iters=args.iters, mode="fixed", alpha=alpha, beta=1.0 - alpha)
+                tracker = StereoTracker(robot, zed2i_like(width, height), T_true[i], config, occluders=occluders)
+                segs = masks.read("left", i), masks.read("right", i)
+                for _ in range(12):
+                    r = tracker.step(*segs, q)
+                errs.append(r.T_cam_base[:3, 3] - T_true[i][:3, 3])
+        e = 100 * np.array(errs)
+        out[f"alpha={alpha:g}"] = {
+            "mean_error_cm": round(float(np.linalg.norm(e, axis=1).mean()), 3),
+            "mean_signed_xyz_cm": [round(float(x), 3) for x in e.mean(axis=0)],
+        }
+        print(f"alpha {alpha:.2f} beta {1 - alpha:.2f}: still-robot error {out[f'alpha={alpha:g}']}", flush=True)
+    return out
+
+
 def _static_frame(tmp: Path, width: int, height: int) -> tuple[Path, dict[str, Any]]:
     seq = tmp / f"speed_{width}x{height}"
     if not seq.exists():
@@ -186,7 +223,8 @@ def speed(args: argparse.Namespace, tmp: Path) -> list[dict[str, Any]]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--part", choices=["accuracy", "speed", "all"], default="all")
+    parser.add_argument("--part", choices=["accuracy", "bias", "speed", "all"], default="all")
+    parser.add_argument("--alphas", default="0.3,0.5,0.6,0.7", help="Tversky alphas of --part bias")
     parser.add_argument("--resolution", default="960x540")
     parser.add_argument("--frames", type=int, default=40)
     parser.add_argument("--seeds", type=int, default=3)
@@ -211,6 +249,8 @@ def main() -> None:
             results["accuracy"] = accuracy(args, Path(tmp))
             for key, row in results["accuracy"]["summary"].items():
                 print(f"{key:40s} {row}")
+        if args.part in ("bias", "all"):
+            results["bias"] = bias(args, Path(tmp))
         if args.part in ("speed", "all"):
             results["speed"] = speed(args, Path(tmp))
     args.out.parent.mkdir(parents=True, exist_ok=True)

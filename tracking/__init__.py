@@ -1,6 +1,14 @@
-"""The stereo differentiable-rendering tracker (``rtd track``).
+"""The stereo differentiable-rendering tracker and what it needs (``rtd track``, ``rtd segment``,
+``rtd calibrate``).
 
-Filled by the tracker issue: differentiable silhouette renderer, Tversky/Dice/distance losses, SE(3)
-pose increments and the motion-adaptive AdamW tracker. It builds on :mod:`robotrack_data.robot`,
-:mod:`robotrack_data.geometry` and :mod:`robotrack_data.camera`.
+* :mod:`tracking.silhouette` (+ ``_edges``): the CPU differentiable silhouette renderer (exact coverage,
+  edge antialiasing gradients), with known occluders (:mod:`tracking.occluders`);
+* :mod:`tracking.losses`: Tversky, soft Dice, the distance-transform loss;
+* :mod:`tracking.motion`: the paper's motion-adaptive regimes; :mod:`tracking.config`: tracker parameters;
+* :mod:`tracking.tracker`: :class:`~tracking.tracker.StereoTracker` (AdamW steps per frame on ``T_cam_base``);
+* :mod:`tracking.run` + :mod:`tracking.pipeline`: a whole sequence, decode / segment / optimise overlapped;
+* :mod:`tracking.masks`, :mod:`tracking.segment`: segmentation probabilities on disk and segmenters;
+* :mod:`tracking.calibrate`: static registration from depth (ICP) refined by differentiable rendering.
+
+It builds on :mod:`robotrack_data.robot`, :mod:`robotrack_data.geometry` and :mod:`robotrack_data.camera`.
 """

@@ -251,14 +251,16 @@ class StereoTracker:
         pivot = self._pivot()
         start = torch.linalg.inv(pivot) @ self.T_ref  # constant over the frame's iterations
         for k in range(self.config.iters + 1):
-            T = pivot @ torch.linalg.matrix_exp(torch.tensordot(self.xi, _SE3_GENERATORS, 1)) @ start
-            views, loss = self.render(T, segs, sums)
+            last = k == self.config.iters
+            with torch.set_grad_enabled(not last):  # the last iterate is only evaluated
+                T = pivot @ torch.linalg.matrix_exp(torch.tensordot(self.xi, _SE3_GENERATORS, 1)) @ start
+                views, loss = self.render(T, segs, sums)
             if k == 0 and best is None:  # the first iterate is the start pose: its render is the stale render
                 self._choose_hyper(seg_left, views["left"])
             value = float(loss.detach())
             if math.isfinite(value) and (best is None or value < best[0]):
                 best = (value, T.detach().clone(), views)
-            if k == self.config.iters or not math.isfinite(value):
+            if last or not math.isfinite(value):
                 break
             self.optimizer.zero_grad(set_to_none=True)
             loss.backward()
