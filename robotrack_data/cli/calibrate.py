@@ -60,7 +60,7 @@ _STEPS = {"depth": "depth", "global": "global start", "icp": "ICP", "refine": "r
     "--alpha",
     default=0.5,
     show_default=True,
-    help="Tversky weight of false positives when polishing (the tracker uses 0.7; 0.5 is unbiased here).",
+    help="Tversky weight of false positives when polishing (0.5, as the tracker: unbiased on soft masks).",
 )
 @click.option("--beta", default=0.5, show_default=True, help="Tversky weight of false negatives when polishing.")
 @click.option(

@@ -28,10 +28,13 @@ def cli() -> None:
     Stages: `rtd synth` writes realistic synthetic recordings with exact ground truth (the default
     data of the demo and the tests); `rtd ingest` turns ROS bags into sequence folders (H.264 stereo
     video + parquet tables); `rtd reference` solves AprilTag stereo-PnP reference poses, `rtd ee-tag`
-    the tag mount; `rtd track` runs the stereo differentiable-rendering tracker; `rtd score` compares
-    tracks with the reference (the paper's tables); `rtd import-poses` / `export-poses` exchange tracks
-    with other tools. Conventions: T_a_b maps points in frame b into frame a;
-    cameras are OpenCV optical frames; data in SI units (m, rad, ns).
+    the tag mount; `rtd segment` segments the robot; `rtd calibrate` registers the robot to the camera
+    from static frames; `rtd track` runs the stereo differentiable-rendering tracker; `rtd score`
+    compares tracks with the reference (the paper's tables); `rtd overlay` and `rtd report` show them;
+    `rtd import-poses` / `export-poses` exchange tracks with other tools. `rtd run` / `rtd status`
+    chain the stages through a pipeline file, `rtd release` / `rtd verify` publish a dataset.
+    Conventions: T_a_b maps points in frame b into frame a; cameras are OpenCV optical frames; data in
+    SI units (m, rad, ns).
     """
 
 

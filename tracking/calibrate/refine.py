@@ -12,7 +12,7 @@ over frames and views.
    stopping when it falls below ``min_lr``.
 2. **Polish**: the Tversky loss (:func:`tracking.losses.tversky_loss`, ``alpha`` on false positives,
    ``beta`` on false negatives) for up to ``polish_iterations`` steps from the best stage-1 pose, same
-   schedule from ``polish_lr``. The default is the symmetric ``alpha = beta = 0.5``: the tracker's
+   schedule from ``polish_lr``. The default is the symmetric ``alpha = beta = 0.5`` (as the tracker's):
    ``0.7 / 0.3`` favours a silhouette slightly smaller than soft or noisy masks, a bias that a static
    calibration cannot afford (measured on synthetic masks at 960x540, 3 frames, silhouettes only: 5.5 mm
    and 0.8° off the truth with 0.7 / 0.3, 1.8 mm and 0.5° with 0.5 / 0.5).
