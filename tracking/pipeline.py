@@ -65,18 +65,23 @@ def stage_threads(budget: int, *, light_segmenter: bool) -> int:
 
 @contextmanager
 def intra_op_threads(n: int) -> Iterator[None]:
-    """Set torch's and OpenCV's (process-wide) intra-op thread counts to ``n`` for the block."""
+    """Set torch's and OpenCV's (process-wide) intra-op thread counts to ``n`` for the block, and numba's
+    (the rasteriser's row bands, for the calling thread): a parallel region whose threads have to wait for a
+    core that another stage holds stalls the whole optimiser."""
     import cv2
+    import numba
     import torch
 
-    old_torch, old_cv = torch.get_num_threads(), cv2.getNumThreads()
+    old_torch, old_cv, old_numba = torch.get_num_threads(), cv2.getNumThreads(), numba.get_num_threads()
     torch.set_num_threads(n)
     cv2.setNumThreads(n)
+    numba.set_num_threads(max(1, min(n, numba.config.NUMBA_NUM_THREADS)))
     try:
         yield
     finally:
         torch.set_num_threads(old_torch)
         cv2.setNumThreads(old_cv)
+        numba.set_num_threads(old_numba)
 
 
 def _put(q: queue.Queue, item: Any, stop: threading.Event) -> bool:
