@@ -36,6 +36,7 @@ from robotrack_data.sequence import Sequence  # noqa: E402
 from robotrack_data.synth import SynthConfig, synthesize  # noqa: E402
 from robotrack_data.tables import column_matrices, read_table  # noqa: E402
 from tracking.calibrate import CalibrationConfig, calibrate_sequence, resolve_frames  # noqa: E402
+from tracking.occluders import tag_plate  # noqa: E402
 
 
 def errors(T: np.ndarray, T_true: np.ndarray) -> dict[str, float]:
@@ -55,6 +56,7 @@ def main() -> None:
     ap.add_argument("--ends", default="start,end")
     ap.add_argument("--depth-weight", type=float, default=None, help="Override the refinement's depth weight.")
     ap.add_argument("--depth-term", default="auto", choices=["auto", "on", "off"])
+    ap.add_argument("--no-plate", dest="plate", action="store_false", help="do not model the tag plate")
     ap.add_argument("--work", type=Path, default=None, help="Keep synthetic data here (reused when present).")
     ap.add_argument("--out", type=Path, default=REPO / "bench/results/calibrate.json")
     args = ap.parse_args()
@@ -81,7 +83,9 @@ def main() -> None:
                 if args.depth_weight is not None and config.refine is not None:
                     config = replace(config, refine=replace(config.refine, depth_weight=args.depth_weight))
                 t0 = time.perf_counter()
-                res = calibrate_sequence(seq, raw / "masks", robot, frames, config)
+                meta = json.loads((raw / "synth.json").read_text())
+                occluders = (tag_plate(np.array(meta["T_ee_tag"]), robot.ee_link),) if args.plate else ()
+                res = calibrate_sequence(seq, raw / "masks", robot, frames, config, occluders=occluders)
                 wall = time.perf_counter() - t0
                 assert res.refined is not None
                 run = {
@@ -90,6 +94,7 @@ def main() -> None:
                     "end": end,
                     "frames": list(res.frames),
                     "depth": depth,
+                    "tag_plate": args.plate,
                     "refinement_depth_term": res.depth_term_used,
                     "global_start": errors(res.T_cam_base_global, T_true),
                     "icp": errors(res.icp.T_cam_base, T_true),

@@ -186,10 +186,14 @@ def test_rtd_calibrate_end_to_end_is_usable_by_track_and_score(sequence_with_dep
     out = tmp_path / "calib.json"
     masks = synth.out_dir / "masks"
     args = ["calibrate", str(seqdir), "--masks", str(masks), "--static-count", "2", "--out", str(out)]
-    res = CliRunner().invoke(cli, [*args, "--iters", "60", "--polish-iters", "40"])
+    plate = tmp_path / "ee_tag.json"  # the tag plate on the flange, rendered as an occluder in the refinement
+    T_ee_tag = json.loads((synth.out_dir / "synth.json").read_text())["T_ee_tag"]
+    plate.write_text(json.dumps({"T_ee_tag": T_ee_tag, "ee_link": "lbr_link_ee"}))
+    res = CliRunner().invoke(cli, [*args, "--iters", "60", "--polish-iters", "40", "--tag-plate", str(plate)])
     assert res.exit_code == 0, res.output
     doc = json.loads(out.read_text())
     assert doc["frames"] == [0, 1] and doc["method"]["depth"] == "topic"
+    assert [o["name"] for o in doc["occluders"]] == ["tag_plate"] and doc["occluders"][0]["link"] == "lbr_link_ee"
     assert {"left", "right"} <= set(doc["iou_mean"]) and doc["iou_mean"]["left"] > 0.6
     T_true = column_matrices(read_table(synth.truth_path, "truth"), "T_cam_base")[0]
     T = read_init(out)

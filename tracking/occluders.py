@@ -21,10 +21,11 @@ import trimesh
 
 from robotrack_data.errors import RtdError
 from robotrack_data.geometry import TransformError, check_transform
+from robotrack_data.robot import RobotModel
 from robotrack_data.transform_json import TransformFileError, read_transform_json
 from tracking.config import DEFAULT_PLATE_SIZE_M, DEFAULT_PLATE_THICKNESS_M
 
-__all__ = ["Occluder", "OccluderError", "read_tag_plate", "tag_plate"]
+__all__ = ["Occluder", "OccluderError", "posed_with_occluders", "read_tag_plate", "tag_plate"]
 
 
 class OccluderError(RtdError):
@@ -111,3 +112,25 @@ def read_tag_plate(
     if not isinstance(link, str):
         raise OccluderError(f"{path}: ee_link must be a link name, got {link!r}")
     return tag_plate(T_ee_tag, link, size_m=size_m, thickness_m=thickness_m)
+
+
+def posed_with_occluders(
+    robot: RobotModel, q: np.ndarray, occluders: tuple[Occluder, ...] | list[Occluder] = ()
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """The robot posed at joints ``q`` (J,) with its occluders, in the BASE frame.
+
+    Returns ``(vertices (V, 3) float64, faces (F, 3) int64, n_robot_faces)``: the robot's faces come first,
+    then each occluder's (what :func:`tracking.silhouette.render_occluded_silhouette` expects).
+    """
+    posed = robot.posed_mesh(q)
+    verts = [np.asarray(posed.vertices, dtype=np.float64)]
+    faces = [np.asarray(posed.faces, dtype=np.int64)]
+    if occluders:
+        T_base_link = robot.fk(q)
+        for occ in occluders:
+            if occ.link not in T_base_link:
+                raise OccluderError(f"occluder {occ.name!r} is on link {occ.link!r}, not a link of {robot.name}")
+            T = T_base_link[occ.link]
+            faces.append(np.asarray(occ.faces, dtype=np.int64) + sum(len(v) for v in verts))
+            verts.append(occ.vertices_link() @ T[:3, :3].T + T[:3, 3])
+    return np.concatenate(verts), np.concatenate(faces), len(faces[0])

@@ -29,7 +29,7 @@ from robotrack_data.robot import RobotModel
 from tracking.config import TrackerConfig
 from tracking.losses import tversky_loss
 from tracking.motion import ROI_PAD_PX, classify, dilated_roi, hyperparameters, motion_cues
-from tracking.occluders import Occluder
+from tracking.occluders import Occluder, posed_with_occluders
 from tracking.silhouette import FaceTopology, Roi, closed_outward, mesh_roi, neighbours, render_occluded_silhouette
 
 VIEWS = ("left", "right")
@@ -122,17 +122,8 @@ class StereoTracker:
         q = np.asarray(q, dtype=np.float64)
         if self._q is not None and np.array_equal(q, self._q):
             return
-        posed = self.robot.posed_mesh(q)
-        verts, faces = [np.asarray(posed.vertices, dtype=np.float64)], [np.asarray(posed.faces, dtype=np.int64)]
-        self._n_robot_faces = len(faces[0])
-        if self.occluders:
-            T_base_link = self.robot.fk(q)
-            for occ in self.occluders:
-                T = T_base_link[occ.link]
-                faces.append(np.asarray(occ.faces, dtype=np.int64) + sum(len(v) for v in verts))
-                verts.append(occ.vertices_link() @ T[:3, :3].T + T[:3, 3])
-        all_faces = np.concatenate(faces)
-        self._verts_base = torch.as_tensor(np.concatenate(verts), dtype=torch.float64)
+        verts, all_faces, self._n_robot_faces = posed_with_occluders(self.robot, q, self.occluders)
+        self._verts_base = torch.as_tensor(verts, dtype=torch.float64)
         if self._topology is None or not np.array_equal(self._topology.faces, all_faces):
             self._topology = neighbours(all_faces)
         self._q = q.copy()

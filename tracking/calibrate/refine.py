@@ -40,7 +40,7 @@ from robotrack_data.camera import StereoRig
 from robotrack_data.geometry import se3_torch
 from tracking.calibrate.errors import CalibrationError
 from tracking.losses import distance_loss, distance_weights, soft_dice_loss, tversky_loss
-from tracking.silhouette import FaceTopology, mesh_roi, neighbours, render_silhouette
+from tracking.silhouette import FaceTopology, mesh_roi, neighbours, render_occluded_silhouette
 
 __all__ = ["DepthTerm", "RefineFrame", "RefineOptions", "RefineResult", "refine"]
 
@@ -167,11 +167,13 @@ class _Scene:
             total = total + self.opts.depth_weight * h / sigma**2
         return total
 
-    def set_topology(self, topology: FaceTopology) -> None:
+    def set_topology(self, topology: FaceTopology, n_silhouette_faces: int | None = None) -> None:
         self.topology = topology
+        self.n_silhouette_faces = len(topology.faces) if n_silhouette_faces is None else int(n_silhouette_faces)
 
     def render(self, T: torch.Tensor):
-        """Yield ``(frame, view, mask, roi)`` for every frame and view."""
+        """Yield ``(frame, view, mask, roi, occluded)`` for every frame and view (``occluded``: where an
+        occluder is the visible surface, left out of the loss)."""
         R, t = T[:3, :3], T[:3, 3]
         Rr, tr = self.T_right_left[:3, :3], self.T_right_left[:3, 3]
         for k, vb in enumerate(self.verts):
@@ -179,25 +181,32 @@ class _Scene:
             for view, verts in (("left", left), ("right", left @ Rr.T + tr)):
                 cam = self.cams[view]
                 roi = mesh_roi(verts, cam.K, cam.width, cam.height)
-                mask = render_silhouette(verts, self.topology, cam.K, cam.width, cam.height, roi=roi)
-                yield k, view, mask, roi
+                mask, occluded = render_occluded_silhouette(
+                    verts, self.topology, self.n_silhouette_faces, cam.K, cam.width, cam.height, roi=roi
+                )
+                yield k, view, mask, roi, occluded
 
     def loss(self, T: torch.Tensor, stage: int) -> tuple[torch.Tensor, np.ndarray]:
         o = self.opts
         total = torch.zeros((), dtype=torch.float64)
         iou = np.zeros((len(self.verts), 2))
-        for k, view, mask, roi in self.render(T):
+        for k, view, mask, roi, occluded in self.render(T):
             seg = self.segs[k][view]
             crop_np = _crop(seg, roi)
-            crop = torch.as_tensor(crop_np)
             seg_sum = self.seg_sum[k][view]
+            seg_count = self.seg_count[k][view]
+            if occluded.any():  # what an occluder hides is unknown
+                seg_sum -= float(crop_np[occluded].sum())
+                seg_count -= int(np.count_nonzero(crop_np[occluded] >= 0.5))
+                crop_np = np.where(occluded, 0.0, crop_np)
+            crop = torch.as_tensor(crop_np)
             if stage == 1:
                 w = torch.as_tensor(_crop(self.weights[k][view], roi))
                 total = total + soft_dice_loss(mask, crop, o.eps, seg_sum=seg_sum)
                 total = total + o.distance_weight * distance_loss(mask, w, o.eps)
             else:
                 total = total + tversky_loss(mask, crop, o.alpha, o.beta, o.eps, seg_sum=seg_sum)
-            iou[k, VIEWS.index(view)] = _hard_iou(mask.detach().numpy(), crop_np, self.seg_count[k][view])
+            iou[k, VIEWS.index(view)] = _hard_iou(mask.detach().numpy(), crop_np, seg_count)
         return total + self.depth_loss(T), iou
 
 
@@ -259,12 +268,15 @@ def refine(
     T_cam_base: np.ndarray,
     options: RefineOptions | None = None,
     *,
+    n_silhouette_faces: int | None = None,
     progress: ProgressFn | None = None,
 ) -> RefineResult:
     """Refine ``T_cam_base`` (4, 4) against the masks of ``frames`` (one shared pose, one mesh per frame).
 
     ``faces`` ``(F, 3)`` (shared by every frame's vertices) or their :func:`tracking.silhouette.neighbours`;
-    ``rig`` the cameras at the masks' resolution (pinhole, rectified).
+    ``rig`` the cameras at the masks' resolution (pinhole, rectified). ``n_silhouette_faces``: the robot's
+    faces come first and the rest are occluders (:func:`tracking.occluders.posed_with_occluders`); default:
+    all faces are robot.
     """
     opts = options or RefineOptions()
     if not frames:
@@ -272,7 +284,7 @@ def refine(
     if rig.left.distorted or rig.right.distorted:
         raise CalibrationError("refinement renders pinhole cameras: the images must be rectified")
     scene = _Scene(frames, rig, opts)
-    scene.set_topology(neighbours(faces))
+    scene.set_topology(neighbours(faces), n_silhouette_faces)
     total = opts.iterations + opts.polish_iterations
     done = 0
 

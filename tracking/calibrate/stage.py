@@ -42,6 +42,7 @@ from tracking.calibrate.icp import (
 )
 from tracking.calibrate.refine import DepthTerm, RefineFrame, RefineOptions, RefineResult, refine
 from tracking.masks import MaskError, open_masks
+from tracking.occluders import Occluder, OccluderError, posed_with_occluders
 
 __all__ = [
     "CalibrationConfig",
@@ -110,6 +111,7 @@ class CalibrationResult:
     config: CalibrationConfig
     sequence: Path
     robot: dict[str, Any]
+    occluders: tuple[dict[str, Any], ...] = ()
 
 
 def resolve_frames(spec: str, n_frames: int, static_count: int = 3) -> list[int]:
@@ -173,9 +175,13 @@ def calibrate_sequence(
     config: CalibrationConfig | None = None,
     *,
     bag: str | os.PathLike[str] | None = None,
+    occluders: tuple[Occluder, ...] = (),
     progress: ProgressFn | None = None,
 ) -> CalibrationResult:
     """Calibrate ``T_cam_base`` from ``frames`` of ``seq`` (static camera and base) and the masks at ``masks``.
+
+    ``occluders`` (e.g. the tag plate, :mod:`tracking.occluders`) are rendered with the robot in the
+    refinement and the pixels they cover are left out of its loss.
 
     ``progress(step, done, total)`` is called with step ``depth``, ``global``, ``icp`` and ``refine``.
     """
@@ -275,10 +281,12 @@ def calibrate_sequence(
                     keep = rng.choice(len(p), cfg.refine_depth_points, replace=False)
                     p, m, n = p[keep], m[keep], n[keep]
                 depth_term = DepthTerm(p, m, n, fit.huber_delta_m / 1.345)
-            ref_frames.append(RefineFrame(robot.posed_mesh(q[i]).vertices, s["left"], s["right"], depth_term))
-        refined = refine(
-            ref_frames, robot.posed_mesh(q[frames[0]]).faces, rrig, T, cfg.refine, progress=report("refine")
-        )
+            try:
+                verts, faces, n_robot = posed_with_occluders(robot, q[i], occluders)
+            except OccluderError as err:
+                raise CalibrationError(str(err)) from err
+            ref_frames.append(RefineFrame(verts, s["left"], s["right"], depth_term))
+        refined = refine(ref_frames, faces, rrig, T, cfg.refine, n_silhouette_faces=n_robot, progress=report("refine"))
         T = refined.T_cam_base
         timings["refine"] = time.perf_counter() - t0
     timings["total"] = time.perf_counter() - t_all
@@ -298,6 +306,7 @@ def calibrate_sequence(
         config=cfg,
         sequence=seq.path,
         robot=robot.describe(),
+        occluders=tuple(occ.describe() for occ in occluders),
     )
 
 
@@ -343,6 +352,7 @@ def calibration_document(result: CalibrationResult) -> dict[str, Any]:
         "timings_s": result.timings_s,
         "config": result.config.to_dict(),
         "robot": result.robot,
+        "occluders": list(result.occluders),
     }
     if r is not None:
         doc["refine"] = {
