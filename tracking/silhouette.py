@@ -33,6 +33,7 @@ __all__ = [
     "antialias",
     "closed_outward",
     "coverage",
+    "crop",
     "mesh_roi",
     "neighbours",
     "project_torch",
@@ -53,6 +54,11 @@ class Roi:
     v0: int
     width: int
     height: int
+
+
+def crop(image: Any, roi: Roi | None) -> Any:
+    """The ``roi`` window of an ``(H, W)`` array or tensor (``None``: the whole image, uncopied)."""
+    return image if roi is None else image[roi.v0 : roi.v0 + roi.height, roi.u0 : roi.u0 + roi.width]
 
 
 def _as_roi(roi: Any, width: int, height: int) -> Roi:

@@ -30,7 +30,15 @@ from tracking.config import TrackerConfig
 from tracking.losses import tversky_loss
 from tracking.motion import ROI_PAD_PX, classify, dilated_roi, hyperparameters, motion_cues
 from tracking.occluders import Occluder, posed_with_occluders
-from tracking.silhouette import FaceTopology, Roi, closed_outward, mesh_roi, neighbours, render_occluded_silhouette
+from tracking.silhouette import (
+    FaceTopology,
+    Roi,
+    closed_outward,
+    crop,
+    mesh_roi,
+    neighbours,
+    render_occluded_silhouette,
+)
 
 VIEWS = ("left", "right")
 
@@ -69,10 +77,6 @@ def _window(roi: Roi | None, width: int, height: int, pad: int = 0) -> Roi:
     u0, v0 = max(0, roi.u0 - pad), max(0, roi.v0 - pad)
     u1, v1 = min(width, roi.u0 + roi.width + pad), min(height, roi.v0 + roi.height + pad)
     return Roi(u0, v0, u1 - u0, v1 - v0)
-
-
-def _crop(image: np.ndarray, r: Roi) -> np.ndarray:
-    return image[r.v0 : r.v0 + r.height, r.u0 : r.u0 + r.width]
 
 
 class StereoTracker:
@@ -164,14 +168,14 @@ class StereoTracker:
             out[view] = (mask, roi)
             if segs is not None:
                 seg = segs[view]
-                crop = seg if roi is None else seg[roi.v0 : roi.v0 + roi.height, roi.u0 : roi.u0 + roi.width]
+                seg_crop = crop(seg, roi)
                 seg_sum = float(seg.sum()) if seg_sums is None else seg_sums[view]
                 if occluded.any():  # what an occluder hides is unknown: out of the loss
-                    seg_sum -= float(crop[occluded].sum())
-                    crop = np.where(occluded, 0.0, crop)
+                    seg_sum -= float(seg_crop[occluded].sum())
+                    seg_crop = np.where(occluded, 0.0, seg_crop)
                 loss = loss + tversky_loss(
                     mask,
-                    torch.as_tensor(crop, dtype=torch.float64),
+                    torch.as_tensor(seg_crop, dtype=torch.float64),
                     self.config.alpha,
                     self.config.beta,
                     self.config.eps,
@@ -186,14 +190,14 @@ class StereoTracker:
         if roi is None:
             return m
         full = np.zeros((cam.height, cam.width))
-        _crop(full, roi)[...] = m
+        crop(full, roi)[...] = m
         return full
 
     def _hard_iou(self, mask: torch.Tensor, roi: Roi | None, view: str, seg: np.ndarray, n_seg: int) -> float:
         """IoU of ``render > 0.5`` and ``seg > 0.5`` (``n_seg`` pixels in the whole image), from the ROI."""
         cam = self.rig.left if view == "left" else self.rig.right
         a = mask.detach().numpy() > 0.5
-        inter = np.count_nonzero(a & (_crop(seg, _window(roi, cam.width, cam.height)) > 0.5))
+        inter = np.count_nonzero(a & (crop(seg, _window(roi, cam.width, cam.height)) > 0.5))
         union = np.count_nonzero(a) + n_seg - inter
         return float(inter / union) if union else 1.0
 
@@ -208,7 +212,7 @@ class StereoTracker:
             r = _window(roi, cam.width, cam.height)
             stale[r.v0 - w.v0 : r.v0 - w.v0 + r.height, r.u0 - w.u0 : r.u0 - w.u0 + r.width] = mask.detach().numpy()
             diagonal = math.hypot(cam.width, cam.height)
-            cues = motion_cues(_crop(self._prev_seg, w), _crop(seg_left, w), dilated_roi(stale), diagonal=diagonal)
+            cues = motion_cues(crop(self._prev_seg, w), crop(seg_left, w), dilated_roi(stale), diagonal=diagonal)
             self.regime = classify(cues)
         hp = hyperparameters(self.config.mode, self.regime)
         for group in self.optimizer.param_groups:

@@ -7,8 +7,14 @@ from pathlib import Path
 
 import click
 
-from robotrack_data.cli.common import progress_bar, reports_errors, robot_options, robot_spec
-from tracking.config import DEFAULT_PLATE_SIZE_M, DEFAULT_PLATE_THICKNESS_M
+from robotrack_data.cli.common import (
+    progress_bar,
+    reports_errors,
+    robot_options,
+    robot_spec,
+    tag_plate_occluders,
+    tag_plate_options,
+)
 
 _STEPS = {"depth": "depth", "global": "global start", "icp": "ICP", "refine": "refine"}
 
@@ -79,27 +85,7 @@ _STEPS = {"depth": "depth", "global": "global start", "icp": "ICP", "refine": "r
     show_default=True,
     help="Render at the image resolution, or at the masks' resolution (faster with small masks).",
 )
-@click.option(
-    "--tag-plate",
-    type=click.Path(path_type=Path, dir_okay=False, exists=True),
-    default=None,
-    help="An `rtd ee-tag` JSON (T_ee_tag): render the tag's plate on the flange as an occluder in the "
-    "refinement, so that the robot pixels it hides (segmented as background) are left out of the loss.",
-)
-@click.option(
-    "--plate-size",
-    type=click.FloatRange(min=0.0, min_open=True),
-    default=DEFAULT_PLATE_SIZE_M,
-    show_default=True,
-    help="Side of the square tag plate, metres.",
-)
-@click.option(
-    "--plate-thickness",
-    type=click.FloatRange(min=0.0, min_open=True),
-    default=DEFAULT_PLATE_THICKNESS_M,
-    show_default=True,
-    help="Thickness of the tag plate, metres.",
-)
+@tag_plate_options
 @click.option(
     "--out",
     type=click.Path(path_type=Path, dir_okay=False),
@@ -182,14 +168,7 @@ def calibrate(
                 bars[step] = stack.enter_context(progress_bar(f"calibrate {seq.name}: {_STEPS[step]}", total))
             bars[step](done, total)  # type: ignore[operator]
 
-        occluders = ()
-        if tag_plate is not None:
-            from tracking.occluders import read_tag_plate
-
-            plate = read_tag_plate(
-                tag_plate, default_link=model.ee_link, size_m=plate_size, thickness_m=plate_thickness
-            )
-            occluders = (plate,)
+        occluders = tag_plate_occluders(model, tag_plate, plate_size, plate_thickness)
         result = calibrate_sequence(seq, masks, model, frames, config, bag=bag, occluders=occluders, progress=progress)
     write_calibration(out, result, force=force)
     t = result.T_cam_base[:3, 3]

@@ -1,4 +1,4 @@
-"""Shared CLI plumbing: turning library errors into one-line messages, progress bars."""
+"""Shared CLI plumbing: one-line error messages, progress bars, the robot and tag-plate options."""
 
 from __future__ import annotations
 
@@ -6,6 +6,7 @@ import functools
 import sys
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from pathlib import Path
 from typing import Any, TypeVar
 
 import click
@@ -114,3 +115,44 @@ def robot_spec(robot: str, urdf: str | None) -> str:
     if robot != "med7":
         raise RtdError(f"unknown built-in robot {robot!r} (built in: med7); give other robots with --urdf PATH")
     return robot
+
+
+def tag_plate_options(func: F) -> F:
+    """``--tag-plate EE_TAG.json`` with ``--plate-size`` / ``--plate-thickness`` on a command."""
+    from tracking.config import DEFAULT_PLATE_SIZE_M, DEFAULT_PLATE_THICKNESS_M
+
+    options = [
+        click.option(
+            "--tag-plate",
+            type=click.Path(path_type=Path, dir_okay=False, exists=True),
+            default=None,
+            help="An `rtd ee-tag` JSON (T_ee_tag): render the tag's plate on the flange as an occluder, so that "
+            "the robot pixels it hides (segmented as background) are left out of the loss.",
+        ),
+        click.option(
+            "--plate-size",
+            type=click.FloatRange(min=0.0, min_open=True),
+            default=DEFAULT_PLATE_SIZE_M,
+            show_default=True,
+            help="Side of the square tag plate, metres.",
+        ),
+        click.option(
+            "--plate-thickness",
+            type=click.FloatRange(min=0.0, min_open=True),
+            default=DEFAULT_PLATE_THICKNESS_M,
+            show_default=True,
+            help="Thickness of the tag plate (behind the printed face), metres.",
+        ),
+    ]
+    for option in reversed(options):
+        func = option(func)
+    return func
+
+
+def tag_plate_occluders(robot: Any, tag_plate: Path | None, plate_size: float, plate_thickness: float) -> tuple:
+    """The occluders of ``--tag-plate`` (none without it), on the file's ``ee_link`` or the robot's."""
+    if tag_plate is None:
+        return ()
+    from tracking.occluders import read_tag_plate
+
+    return (read_tag_plate(tag_plate, default_link=robot.ee_link, size_m=plate_size, thickness_m=plate_thickness),)

@@ -6,9 +6,16 @@ from pathlib import Path
 
 import click
 
-from robotrack_data.cli.common import progress_bar, reports_errors, robot_options, robot_spec
+from robotrack_data.cli.common import (
+    progress_bar,
+    reports_errors,
+    robot_options,
+    robot_spec,
+    tag_plate_occluders,
+    tag_plate_options,
+)
 from robotrack_data.cli.segment import SEGMENTER_HELP, build_segmenter, segmenter_options
-from tracking.config import DEFAULT_PLATE_SIZE_M, DEFAULT_PLATE_THICKNESS_M, TRACKER_DEFAULTS
+from tracking.config import TRACKER_DEFAULTS
 
 
 @click.command()
@@ -76,27 +83,7 @@ from tracking.config import DEFAULT_PLATE_SIZE_M, DEFAULT_PLATE_THICKNESS_M, TRA
     help="Start each frame from the previous pose (the paper), or also try the constant-velocity "
     "prediction from the last two poses and keep the start with the lower loss.",
 )
-@click.option(
-    "--tag-plate",
-    type=click.Path(path_type=Path, dir_okay=False, exists=True),
-    default=None,
-    help="An `rtd ee-tag` JSON (T_ee_tag): render the tag's plate on the flange as an occluder, so that "
-    "the robot pixels it hides (segmented as background) are left out of the loss.",
-)
-@click.option(
-    "--plate-size",
-    type=click.FloatRange(min=0.0, min_open=True),
-    default=DEFAULT_PLATE_SIZE_M,
-    show_default=True,
-    help="Side of the square tag plate, metres.",
-)
-@click.option(
-    "--plate-thickness",
-    type=click.FloatRange(min=0.0, min_open=True),
-    default=DEFAULT_PLATE_THICKNESS_M,
-    show_default=True,
-    help="Thickness of the tag plate (behind the printed face), metres.",
-)
+@tag_plate_options
 @click.option(
     "--pipeline/--no-pipeline",
     default=True,
@@ -170,12 +157,7 @@ def track(
     seq = Sequence.open(seqdir)
     model = load_robot(robot_spec(robot, urdf), ee_link=ee_link, package_paths=parse_package_paths(package_paths))
     config = TrackerConfig(iters=iters, mode=mode, alpha=alpha, beta=beta, predict=predict)  # type: ignore[arg-type]
-    occluders = ()
-    if tag_plate is not None:
-        from tracking.occluders import read_tag_plate
-
-        plate = read_tag_plate(tag_plate, default_link=model.ee_link, size_m=plate_size, thickness_m=plate_thickness)
-        occluders = (plate,)
+    occluders = tag_plate_occluders(model, tag_plate, plate_size, plate_thickness)
     run = name or f"{mode}-{iters}it-{resolution}" + ("-rev" if reverse else "")
     T_init = read_init(init, reverse=reverse)
     source = build_segmenter(spec, seg_options) if spec is not None else masks

@@ -40,7 +40,7 @@ from robotrack_data.camera import StereoRig
 from robotrack_data.geometry import se3_torch
 from tracking.calibrate.errors import CalibrationError
 from tracking.losses import distance_loss, distance_weights, soft_dice_loss, tversky_loss
-from tracking.silhouette import FaceTopology, mesh_roi, neighbours, render_occluded_silhouette
+from tracking.silhouette import FaceTopology, crop, mesh_roi, neighbours, render_occluded_silhouette
 
 __all__ = ["DepthTerm", "RefineFrame", "RefineOptions", "RefineResult", "refine"]
 
@@ -123,10 +123,6 @@ def _depth_tensors(term: DepthTerm | None) -> tuple[torch.Tensor, torch.Tensor, 
     return p, m, n, float(term.sigma_m)
 
 
-def _crop(img: np.ndarray | torch.Tensor, roi) -> np.ndarray | torch.Tensor:
-    return img if roi is None else img[roi.v0 : roi.v0 + roi.height, roi.u0 : roi.u0 + roi.width]
-
-
 class _Scene:
     def __init__(self, frames: Sequence[RefineFrame], rig: StereoRig, options: RefineOptions) -> None:
         self.rig = rig
@@ -192,20 +188,20 @@ class _Scene:
         iou = np.zeros((len(self.verts), 2))
         for k, view, mask, roi, occluded in self.render(T):
             seg = self.segs[k][view]
-            crop_np = _crop(seg, roi)
+            crop_np = crop(seg, roi)
             seg_sum = self.seg_sum[k][view]
             seg_count = self.seg_count[k][view]
             if occluded.any():  # what an occluder hides is unknown
                 seg_sum -= float(crop_np[occluded].sum())
                 seg_count -= int(np.count_nonzero(crop_np[occluded] >= 0.5))
                 crop_np = np.where(occluded, 0.0, crop_np)
-            crop = torch.as_tensor(crop_np)
+            seg_t = torch.as_tensor(crop_np)
             if stage == 1:
-                w = torch.as_tensor(_crop(self.weights[k][view], roi))
-                total = total + soft_dice_loss(mask, crop, o.eps, seg_sum=seg_sum)
+                w = torch.as_tensor(crop(self.weights[k][view], roi))
+                total = total + soft_dice_loss(mask, seg_t, o.eps, seg_sum=seg_sum)
                 total = total + o.distance_weight * distance_loss(mask, w, o.eps)
             else:
-                total = total + tversky_loss(mask, crop, o.alpha, o.beta, o.eps, seg_sum=seg_sum)
+                total = total + tversky_loss(mask, seg_t, o.alpha, o.beta, o.eps, seg_sum=seg_sum)
             iou[k, VIEWS.index(view)] = _hard_iou(mask.detach().numpy(), crop_np, seg_count)
         return total + self.depth_loss(T), iou
 
