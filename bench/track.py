@@ -13,8 +13,10 @@ the error after converging from the truth on static frames.
 
 Speed (``--part speed``): stereo iterations/s and frames/s of ``StereoTracker.step`` at ``--iters`` on a
 static synthetic frame at 960x540 and 1920x1080 with the built-in Med 7 and, when present, the real LBR
-Med 7 (``$RTD_MED7_DIR``; 73k triangles, and decimated variants), median over frames after warm-up, with a
-per-stage profile of one iteration.
+Med 7 (``$RTD_MED7_DIR``; 73k triangles, and decimated variants): ``--speed-rounds`` rounds of
+``--speed-frames`` frames after warm-up, the median frame time of each round; the best round is the headline
+figure and the worst is reported beside it (the benchmark machines are shared, and rounds differ by up to
+1.5x). With a profile of one frame.
 
     .venv/bin/python bench/track.py [--part accuracy|bias|speed|all] [--resolution 960x540] [--frames 40]
         [--seeds 3] [--modes adaptive,fixed,fixed-aggressive] [--predict none] [--alpha 0.7 --beta 0.3]
@@ -34,6 +36,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numba
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
@@ -165,7 +168,11 @@ def _static_frame(tmp: Path, width: int, height: int) -> tuple[Path, dict[str, A
     return seq, json.loads((seq / "synth.json").read_text())
 
 
-def speed_one(robot: RobotModel, seq: Path, meta: dict[str, Any], iters: int, frames: int) -> dict[str, Any]:
+def speed_one(
+    robot: RobotModel, seq: Path, meta: dict[str, Any], iters: int, frames: int, rounds: int
+) -> dict[str, Any]:
+    """``rounds`` rounds of ``frames`` tracked frames; the median per round (the machine is shared: rounds
+    differ), the best and worst round, and a profile of one frame."""
     cams = meta["cameras"]["left"]
     T0 = column_matrices(read_table(seq / "truth.parquet", "truth"), "T_cam_base")[0]
     q = np.array(meta["joint_positions_rad"])
@@ -173,8 +180,10 @@ def speed_one(robot: RobotModel, seq: Path, meta: dict[str, Any], iters: int, fr
     segs = masks.read("left", 0), masks.read("right", 0)
     rig = zed2i_like(cams["width"], cams["height"])
     tracker = StereoTracker(robot, rig, perturbed(T0, np.random.default_rng(0)), TrackerConfig(iters=iters))
-    ms = [tracker.step(*segs, q).ms for _ in range(frames + 2)][2:]  # the first frames JIT-compile
-    median = float(np.median(ms))
+    for _ in range(3):  # the first frames JIT-compile
+        tracker.step(*segs, q)
+    medians = [float(np.median([tracker.step(*segs, q).ms for _ in range(frames)])) for _ in range(rounds)]
+    best, worst = min(medians), max(medians)
     profiler = cProfile.Profile()
     profiler.enable()
     tracker.step(*segs, q)
@@ -193,9 +202,13 @@ def speed_one(robot: RobotModel, seq: Path, meta: dict[str, Any], iters: int, fr
         "width": cams["width"],
         "height": cams["height"],
         "iters": iters,
-        "ms_per_frame": round(median, 2),
-        "frames_per_s": round(1000 / median, 2),
-        "stereo_iterations_per_s": round(1000 * iters / median, 1),
+        "backface_culled_face_fraction": round(float(tracker.cull_faces.mean()), 3),
+        "numba_threads": numba.get_num_threads(),
+        "round_medians_ms_per_frame": [round(m, 2) for m in medians],
+        "ms_per_frame": round(best, 2),
+        "frames_per_s": round(1000 / best, 2),
+        "stereo_iterations_per_s": round(1000 * iters / best, 1),
+        "worst_round_stereo_iterations_per_s": round(1000 * iters / worst, 1),
         "profile_one_frame": profile,
     }
 
@@ -211,11 +224,12 @@ def speed(args: argparse.Namespace, tmp: Path) -> list[dict[str, Any]]:
     for width, height in ((960, 540), (1920, 1080)):
         seq, meta = _static_frame(tmp, width, height)
         for label, robot in robots:
-            r = {"variant": label, **speed_one(robot, seq, meta, args.iters, args.speed_frames)}
+            r = {"variant": label, **speed_one(robot, seq, meta, args.iters, args.speed_frames, args.speed_rounds)}
             out.append(r)
             print(
                 f"{label:22s} {r['faces']:6d} faces {width}x{height}: {r['ms_per_frame']:7.1f} ms/frame, "
-                f"{r['stereo_iterations_per_s']:6.1f} stereo it/s",
+                f"{r['stereo_iterations_per_s']:6.1f} stereo it/s "
+                f"(worst round {r['worst_round_stereo_iterations_per_s']:.1f})",
                 flush=True,
             )
     return out
@@ -235,7 +249,8 @@ def main() -> None:
     parser.add_argument("--alpha", type=float, default=TrackerConfig.alpha, help="Tversky weight of false positives")
     parser.add_argument("--beta", type=float, default=TrackerConfig.beta, help="Tversky weight of false negatives")
     parser.add_argument("--no-plate", dest="plate", action="store_false", help="do not model the tag plate")
-    parser.add_argument("--speed-frames", type=int, default=12)
+    parser.add_argument("--speed-frames", type=int, default=30, help="frames per speed round")
+    parser.add_argument("--speed-rounds", type=int, default=3, help="speed rounds (best and worst reported)")
     parser.add_argument("--out", type=Path, default=Path("bench/results/track.json"))
     args = parser.parse_args()
     results: dict[str, Any] = {

@@ -134,19 +134,23 @@ class Sequence:
             raise SequenceError(f"the sequence's joint states lack the robot's joints {missing} (have {list(names)})")
         return q[:, [names.index(n) for n in joint_names]]
 
-    def _video(self, view: str) -> Any:
+    def _video(self, view: str, threads: int | None = None) -> Any:
         from robotrack_data.video import VideoReader
 
-        return VideoReader(self.path / "video" / f"{view}.mp4")
+        return VideoReader(self.path / "video" / f"{view}.mp4", threads=threads)
 
-    def frames(self, start: int = 0, stop: int | None = None) -> Iterator[StereoFrame]:
-        """Stereo frames ``start <= i < stop`` in order, decoded sequentially (bounded memory)."""
+    def frames(
+        self, start: int = 0, stop: int | None = None, *, decode_threads: int | None = None
+    ) -> Iterator[StereoFrame]:
+        """Stereo frames ``start <= i < stop`` in order, decoded sequentially (bounded memory).
+
+        ``decode_threads``: threads of each view's decoder (``None``: one per core)."""
         n = len(self)
         stop = n if stop is None else min(stop, n)
         if not 0 <= start <= stop:
             raise SequenceError(f"bad frame range {start}:{stop} for {n} frames")
         stamps = self.stamps_ns
-        left_reader, right_reader = self._video("left"), self._video("right")
+        left_reader, right_reader = self._video("left", decode_threads), self._video("right", decode_threads)
         with left_reader, right_reader:
             for i in range(start, stop):
                 yield StereoFrame(i, int(stamps[i]), left_reader.read(i), right_reader.read(i))

@@ -277,6 +277,34 @@ def test_se3_exp_pure_translation() -> None:
     np.testing.assert_array_equal(geo.se3_exp(np.r_[1.0, 2.0, 3.0, 0, 0, 0]), geo.make_T(np.eye(3), [1, 2, 3]))
 
 
+def _hat_twist(xi: np.ndarray) -> np.ndarray:
+    out = np.zeros((4, 4))
+    out[:3, :3], out[:3, 3] = geo.hat(xi[3:]), xi[:3]
+    return out
+
+
+@FAST
+@given(arrays(np.float64, (6,), elements=st.floats(-1.5, 1.5)), arrays(np.float64, (6,), elements=st.floats(-1, 1)))
+def test_se3_adjoint_is_the_lie_bracket(a: np.ndarray, b: np.ndarray) -> None:
+    A, B = _hat_twist(a), _hat_twist(b)
+    np.testing.assert_allclose(_hat_twist(geo.se3_adjoint_twist(a) @ b), A @ B - B @ A, atol=1e-12)
+
+
+@pytest.mark.parametrize("scale", [0.0, 1e-6, 1e-2, 0.3, 1.0, 2.5])
+def test_se3_right_jacobian_is_the_derivative_of_exp(scale: float) -> None:
+    rng = np.random.default_rng(int(1e3 * scale) + 1)
+    xi = rng.normal(size=6) * scale
+    J = geo.se3_right_jacobian(xi)
+    E = geo.se3_exp(xi)
+    h = 1e-6
+    for i, e in enumerate(np.eye(6)):
+        fd = (scipy.linalg.expm(_hat_twist(xi + h * e)) - scipy.linalg.expm(_hat_twist(xi - h * e))) / (2 * h)
+        np.testing.assert_allclose(E @ _hat_twist(J[:, i]), fd, atol=1e-8)
+    batch = geo.se3_right_jacobian(np.stack([xi, 2 * xi, np.zeros(6)]))
+    np.testing.assert_allclose(batch[0], J, atol=1e-15)
+    np.testing.assert_allclose(batch[2], np.eye(6), atol=0)
+
+
 COEFF_ANGLES = [0.0, 1e-8, 1e-4, 1e-2, 0.1, SERIES_ANGLE_RAD * (1 - 1e-9), SERIES_ANGLE_RAD * (1 + 1e-9)]
 
 

@@ -184,20 +184,48 @@ def test_stage_errors_surface_and_leave_nothing(case, pipeline):
     assert not (seq.path / "tracks" / "bad").exists()
 
 
-def test_pipeline_keeps_order_under_uneven_stage_times():
+@pytest.mark.parametrize("decode_thread", [True, False])
+def test_pipeline_keeps_order_under_uneven_stage_times(decode_thread):
     import time
 
     from robotrack_data.frames import StereoFrame
 
-    frames = (StereoFrame(i, i, np.zeros((1, 1, 3), np.uint8), np.zeros((1, 1, 3), np.uint8)) for i in range(20))
-    seen = []
+    def decoded():
+        for i in range(20):
+            time.sleep(0.003 if i % 4 == 1 else 0.0)
+            yield StereoFrame(i, i, np.zeros((1, 1, 3), np.uint8), np.zeros((1, 1, 3), np.uint8))
+
+    seen, timings = [], []
 
     def segment(frame):
         time.sleep(0.004 if frame.frame_index % 3 else 0.0)
         return frame.frame_index
 
-    run_pipeline(frames, segment, lambda f, s: (f.frame_index, s), on_frame=lambda f, r, t: seen.append(r), depth=1)
+    def on_frame(frame, result, timing):
+        seen.append(result)
+        timings.append(timing)
+
+    run_pipeline(
+        decoded(), segment, lambda f, s: (f.frame_index, s), on_frame=on_frame, depth=1, decode_thread=decode_thread
+    )
     assert seen == [(i, i) for i in range(20)]
+    assert timings[1].decode_ms >= 2.5 and timings[2].segment_ms >= 3.5  # each stage timed on its own
+
+
+@pytest.mark.parametrize("decode_thread", [True, False])
+def test_decode_errors_surface_with_or_without_a_decode_thread(decode_thread):
+    from robotrack_data.frames import StereoFrame
+
+    def broken():
+        yield StereoFrame(0, 0, np.zeros((1, 1, 3), np.uint8), np.zeros((1, 1, 3), np.uint8))
+        raise OSError("the video ends early")
+
+    seen = []
+    before = threading.active_count()
+    with pytest.raises(OSError, match="ends early"):
+        run_pipeline(broken(), lambda f: 0, lambda f, s: seen.append(f.frame_index), decode_thread=decode_thread)
+    assert seen == [0]
+    assert threading.active_count() == before
 
 
 def test_stream_schedule_launches_the_next_frame_before_optimising():

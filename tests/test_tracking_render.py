@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -12,7 +14,7 @@ from robotrack_data.render.raster import rasterize
 from robotrack_data.robot import load_robot
 from tracking._edges import boundary_pairs, face_neighbours
 from tracking.losses import tversky_loss
-from tracking.silhouette import mesh_roi, neighbours, render_silhouette, supersampled_coverage
+from tracking.silhouette import closed_outward, mesh_roi, neighbours, render_silhouette, supersampled_coverage
 
 W, H = 160, 120
 K = np.array([[150.0, 0.0, 79.5], [0.0, 150.0, 59.5], [0.0, 0.0, 1.0]])
@@ -261,3 +263,45 @@ def test_rejects_bad_input():
         render_silhouette(torch.zeros(5, 2), faces, K, W, H)
     with pytest.raises(RenderError):
         render_silhouette(torch.zeros(5, 3), faces.astype(np.float64), K, W, H)
+
+
+def _tetra() -> tuple[np.ndarray, np.ndarray]:
+    """A tetrahedron with outward faces and its edge (0, 1) on the x axis."""
+    p = np.array([[0.0, 0.0, 0.0], [0.04, 0.0, 0.0], [0.0, 0.04, 0.0], [0.0, 0.0, 0.04]])
+    return p, np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]], dtype=np.int64)
+
+
+def test_closed_outward_meshes():
+    p, f = _ellipsoid()
+    assert closed_outward(p, f)
+    assert not closed_outward(p, f[:, ::-1]), "inward normals"
+    assert not closed_outward(p, f[1:]), "a hole"
+    assert not closed_outward(p, np.zeros((0, 3), dtype=np.int64))
+    # two tetrahedra touching along one edge (four faces on it): closed, as CAD meshes often are
+    p, f = _tetra()
+    turned = p[2:] * [1.0, -1.0, -1.0]  # the same tetrahedron turned 180 degrees about the x axis
+    pinched = np.concatenate([p, turned])
+    assert closed_outward(pinched, np.concatenate([f, np.where(f >= 2, f + 2, f)]))  # vertices 0, 1 shared
+
+
+def test_per_link_culling_leaves_the_real_med7_render_unchanged():
+    """The real LBR Med 7 has links whose meshes are pinched at a few edges; culling per link (every link
+    closed and outward) must render exactly what drawing both sides renders."""
+    urdf = Path(__file__).resolve().parents[2] / "shared/robots/lbr_med7/lbr_med7.urdf"
+    if not urdf.is_file():
+        pytest.skip("the real Med 7 description is not here")
+    robot = load_robot(str(urdf))
+    cull = np.concatenate([np.full(len(m.faces), closed_outward(m.vertices, m.faces)) for m in robot.meshes])
+    assert cull.all()
+    rng = np.random.default_rng(4)
+    for _ in range(3):
+        pm = robot.posed_mesh(rng.uniform(-1.0, 1.0, size=7))
+        T = _random_pose(rng, 2.0)
+        verts = _apply(T, pm.vertices - pm.vertices.mean(axis=0))
+        both = rasterize(verts, pm.faces, K, W, H)
+        culled = rasterize(verts, pm.faces, K, W, H, cull_backfaces=cull)
+        assert (both.face_id >= 0).sum() > 500
+        np.testing.assert_array_equal(culled.face_id >= 0, both.face_id >= 0)
+        assert np.mean(culled.face_id != both.face_id) < 1e-3  # visible faces (ties aside)
+    with pytest.raises(RenderError, match="bool array"):
+        rasterize(verts, pm.faces, K, W, H, cull_backfaces=cull[:-1])

@@ -129,6 +129,17 @@ def test_random_access_equals_sequential(gop5_video: tuple[Path, list[np.ndarray
         assert all(np.array_equal(a, sequential[i]) for i, a in zip([3, 1, 3, 17], many, strict=True))
 
 
+def test_one_decoder_thread_decodes_the_same_frames(gop5_video: tuple[Path, list[np.ndarray]]) -> None:
+    path, sequential = gop5_video
+    with VideoReader(path, threads=1) as video:
+        assert video.threads == 1
+        assert all(np.array_equal(frame, sequential[i]) for i, _, frame in video)
+        assert np.array_equal(video.read(7), sequential[7])
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(VideoError, match="decoder threads"):
+            VideoReader(path, threads=bad)  # type: ignore[arg-type]
+
+
 def test_forward_reads_do_not_seek(gop5_video: tuple[Path, list[np.ndarray]]) -> None:
     path, sequential = gop5_video
     with VideoReader(path) as video:

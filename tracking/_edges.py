@@ -10,7 +10,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["antialias_backward", "antialias_forward", "boundary_pairs", "face_neighbours"]
+__all__ = ["antialias_backward", "antialias_forward", "boundary_pairs", "face_neighbours", "pair_crossing"]
 
 
 @numba.njit(cache=True)
@@ -133,6 +133,76 @@ def _exit_edge(
 
 
 @numba.njit(cache=True)
+def pair_crossing(
+    face_id: np.ndarray,
+    width: int,
+    p_in: int,
+    p_out: int,
+    axis: int,
+    faces: np.ndarray,
+    nbr: np.ndarray,
+    uv: np.ndarray,
+    usable: np.ndarray,
+) -> tuple[int, int, float, float, float, float, float]:
+    """The silhouette edge that one boundary pair crosses (see :func:`antialias_forward`).
+
+    Returns ``(ka, kb, t, d0, d1, d2, d3)``: the edge's vertex indices, the crossing ``t`` in ``[0, 1]`` and
+    ``dt / d(u_a, v_a, u_b, v_b)``; ``ka = -1`` if the pair is not blended (next to an occluder, degenerate
+    face, an edge with a vertex in front of the near plane, or an edge handled by the other pair direction).
+    """
+    f = face_id[p_in]
+    if f < 0 or face_id[p_out] < -1:  # an occluder hides c_out: a hard edge, no gradient
+        return -1, -1, 0.0, 0.0, 0.0, 0.0, 0.0
+    x0 = float(p_in % width)
+    y0 = float(p_in // width)
+    x1 = float(p_out % width)
+    y1 = float(p_out // width)
+    sgn = _orientation(uv, faces, f)
+    if sgn == 0.0:
+        return -1, -1, 0.0, 0.0, 0.0, 0.0, 0.0
+    k, t = _exit_edge(uv, faces, f, sgn, x0, y0, x1, y1, -1)
+    if k < 0:
+        return -1, -1, 0.0, 0.0, 0.0, 0.0, 0.0
+    for _ in range(8):
+        g = nbr[f, k]
+        if g < 0 or _orientation(uv, faces, g) != sgn:
+            break
+        a = faces[f, k]
+        b = faces[f, (k + 1) % 3]
+        skip = -1
+        for kk in range(3):
+            ga = faces[g, kk]
+            gb = faces[g, (kk + 1) % 3]
+            if (ga == a and gb == b) or (ga == b and gb == a):
+                skip = kk
+        k2, t2 = _exit_edge(uv, faces, g, sgn, x0, y0, x1, y1, skip)
+        if k2 < 0 or t2 < t:
+            break
+        f, k, t = g, k2, t2
+    ka = faces[f, k]
+    kb = faces[f, (k + 1) % 3]
+    if not (usable[ka] and usable[kb]):
+        return -1, -1, 0.0, 0.0, 0.0, 0.0, 0.0
+    t = min(max(t, 0.0), 1.0)
+    ax, ay = uv[ka, 0], uv[ka, 1]
+    bx, by = uv[kb, 0], uv[kb, 1]
+    # each edge is handled by the pairs it crosses most steeply (rows for a mostly vertical edge,
+    # columns for a mostly horizontal one): the other direction would count its motion twice
+    if (axis == 0) != (abs(by - ay) >= abs(bx - ax)):
+        return -1, -1, 0.0, 0.0, 0.0, 0.0, 0.0
+    if axis == 0:  # crossing x* = ax + (y0 - ay) * m on row y0; t = (x* - x0) * d
+        d = x1 - x0
+        s = (y0 - ay) / (by - ay)
+        m = (bx - ax) / (by - ay)
+        return ka, kb, t, d * (1.0 - s), -d * m * (1.0 - s), d * s, -d * m * s
+    # crossing y* = ay + (x0 - ax) * m on column x0; t = (y* - y0) * d
+    d = y1 - y0
+    s = (x0 - ax) / (bx - ax)
+    m = (by - ay) / (bx - ax)
+    return ka, kb, t, -d * m * (1.0 - s), d * (1.0 - s), -d * m * s, d * s
+
+
+@numba.njit(cache=True)
 def antialias_forward(
     image: np.ndarray,
     face_id: np.ndarray,
@@ -181,68 +251,18 @@ def antialias_forward(
     for i in range(n):
         p_in = pairs[i, 0]
         p_out = pairs[i, 1]
-        axis = pairs[i, 2]
-        f = face_id[p_in]
-        if f < 0 or face_id[p_out] < -1:  # an occluder hides c_out: a hard edge, no gradient
+        ka, kb, t, d0, d1, d2, d3 = pair_crossing(face_id, width, p_in, p_out, pairs[i, 2], faces, nbr, uv, usable)
+        if ka < 0:
             continue
-        x0 = float(p_in % width)
-        y0 = float(p_in // width)
-        x1 = float(p_out % width)
-        y1 = float(p_out // width)
-        sgn = _orientation(uv, faces, f)
-        if sgn == 0.0:
-            continue
-        k, t = _exit_edge(uv, faces, f, sgn, x0, y0, x1, y1, -1)
-        if k < 0:
-            continue
-        for _ in range(8):
-            g = nbr[f, k]
-            if g < 0 or _orientation(uv, faces, g) != sgn:
-                break
-            a = faces[f, k]
-            b = faces[f, (k + 1) % 3]
-            skip = -1
-            for kk in range(3):
-                ga = faces[g, kk]
-                gb = faces[g, (kk + 1) % 3]
-                if (ga == a and gb == b) or (ga == b and gb == a):
-                    skip = kk
-            k2, t2 = _exit_edge(uv, faces, g, sgn, x0, y0, x1, y1, skip)
-            if k2 < 0 or t2 < t:
-                break
-            f, k, t = g, k2, t2
-        ka = faces[f, k]
-        kb = faces[f, (k + 1) % 3]
-        if not (usable[ka] and usable[kb]):
-            continue
-        t = min(max(t, 0.0), 1.0)
-        ax, ay = uv[ka, 0], uv[ka, 1]
-        bx, by = uv[kb, 0], uv[kb, 1]
-        # each edge is handled by the pairs it crosses most steeply (rows for a mostly vertical edge,
-        # columns for a mostly horizontal one): the other direction would count its motion twice
-        if (axis == 0) != (abs(by - ay) >= abs(bx - ax)):
-            continue
-        if axis == 0:  # crossing x* = ax + (y0 - ay) * m on row y0; t = (x* - x0) * d
-            d = x1 - x0
-            s = (y0 - ay) / (by - ay)
-            m = (bx - ax) / (by - ay)
-            dt[i, 0] = d * (1.0 - s)
-            dt[i, 1] = -d * m * (1.0 - s)
-            dt[i, 2] = d * s
-            dt[i, 3] = -d * m * s
-        else:  # crossing y* = ay + (x0 - ax) * m on column x0; t = (y* - y0) * d
-            d = y1 - y0
-            s = (x0 - ax) / (bx - ax)
-            m = (by - ay) / (bx - ax)
-            dt[i, 0] = -d * m * (1.0 - s)
-            dt[i, 1] = d * (1.0 - s)
-            dt[i, 2] = -d * m * s
-            dt[i, 3] = d * s
         target = p_in if t < 0.5 else p_out
         image[target] += t - 0.5
         pix[i] = target
         ia[i] = ka
         ib[i] = kb
+        dt[i, 0] = d0
+        dt[i, 1] = d1
+        dt[i, 2] = d2
+        dt[i, 3] = d3
         ok[i] = True
     return pix, ia, ib, dt, ok
 

@@ -119,12 +119,26 @@ def _decode_worker(frames: Iterator[StereoFrame], out: queue.Queue, stop: thread
     _put(out, _END, stop)
 
 
+def _decoder(frames: Iterator[StereoFrame]) -> Callable[[], Any]:
+    """``next`` of ``frames`` as the decode queue would give it: ``(frame, t0, decode_ms)``, then ``_END``."""
+
+    def source() -> Any:
+        t0 = time.perf_counter()
+        try:
+            frame = next(frames)
+        except StopIteration:
+            return _END
+        return frame, t0, 1000 * (time.perf_counter() - t0)
+
+    return source
+
+
 def _segment_worker(
-    segment: Callable[[StereoFrame], Segs], inq: queue.Queue, out: queue.Queue, stop: threading.Event
+    segment: Callable[[StereoFrame], Segs], source: Callable[[], Any], out: queue.Queue, stop: threading.Event
 ) -> None:
     try:
         while True:
-            item = _get(inq, stop)
+            item = source()
             if item is None:
                 return
             if item is _END or isinstance(item, _Failed):
@@ -146,6 +160,7 @@ def run_pipeline(
     *,
     mode: Mode = "threads",
     depth: int = 2,
+    decode_thread: bool = True,
     submit: Callable[[StereoFrame], Any] | None = None,
     finish: Callable[[Any], Segs] | None = None,
     on_frame: Callable[[StereoFrame, Any, FrameTiming], None] | None = None,
@@ -153,7 +168,8 @@ def run_pipeline(
     """Run every frame of ``frames`` through ``segment`` then ``optimise`` (in order), calling ``on_frame``.
 
     ``mode="cuda-streams"`` needs ``submit(frame) -> pending`` (launches the segmentation, returns at once)
-    and ``finish(pending) -> segs`` (waits for it) instead of ``segment``. Exceptions of any stage are
+    and ``finish(pending) -> segs`` (waits for it) instead of ``segment``. ``decode_thread=False`` (threads
+    mode) decodes in the segment thread: two compute threads, for two cores. Exceptions of any stage are
     raised here; the stage threads are stopped and joined before this returns.
     """
     if depth < 1:
@@ -179,12 +195,17 @@ def run_pipeline(
 
     stop = threading.Event()
     decoded: queue.Queue = queue.Queue(maxsize=depth)
-    workers = [threading.Thread(target=_decode_worker, args=(frames, decoded, stop), name="rtd-decode", daemon=True)]
+    workers = []
+    if mode == "cuda-streams" or decode_thread:
+        workers.append(
+            threading.Thread(target=_decode_worker, args=(frames, decoded, stop), name="rtd-decode", daemon=True)
+        )
     if mode == "threads":
         segmented: queue.Queue = queue.Queue(maxsize=depth)
+        source = (lambda: _get(decoded, stop)) if decode_thread else _decoder(frames)
         workers.append(
             threading.Thread(
-                target=_segment_worker, args=(segment, decoded, segmented, stop), name="rtd-segment", daemon=True
+                target=_segment_worker, args=(segment, source, segmented, stop), name="rtd-segment", daemon=True
             )
         )
     for w in workers:

@@ -190,7 +190,8 @@ def track_sequence(
             if progress is not None:
                 progress(done, n)
 
-        frames = sequence_frames(seq, segmenter, order)
+        # pipelined, the decoder gets one thread per view: FFmpeg's one-per-core would take the other stages' cores
+        frames = sequence_frames(seq, segmenter, order, decode_threads=None if mode == "sequential" else 1)
         t_loop = time.perf_counter()
         with intra_op_threads(intra):
             run_pipeline(
@@ -199,6 +200,7 @@ def track_sequence(
                 optimise,
                 mode=mode,
                 depth=queue_depth,
+                decode_thread=budget > 2,  # on two cores, two compute threads: decode where it segments
                 submit=getattr(segmenter, "submit", None),
                 finish=lambda pending: convert(pending.result()),
                 on_frame=on_frame,

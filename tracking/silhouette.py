@@ -130,7 +130,7 @@ def coverage(
     height: int,
     *,
     n_threads: int | None = 1,
-    cull_backfaces: bool = False,
+    cull_backfaces: bool | np.ndarray = False,
 ) -> np.ndarray:
     """``(H, W)`` int32 visible face id per pixel (-1 where empty) of the exact hard rasteriser."""
     return rasterize(
@@ -217,18 +217,21 @@ def neighbours(faces: np.ndarray | Tensor | FaceTopology) -> FaceTopology:
 
 
 def closed_outward(vertices: np.ndarray, faces: np.ndarray) -> bool:
-    """True if the mesh ``(V, 3)``, ``(F, 3)`` is closed and consistently wound with outward normals: every
-    directed edge ``a -> b`` has exactly one twin ``b -> a``, and the signed volume is positive. Back-face
-    culling then leaves its silhouette unchanged."""
+    """True if the mesh ``(V, 3)``, ``(F, 3)`` is closed and consistently wound with outward normals, so that
+    back-face culling leaves its render unchanged (from a camera outside it).
+
+    Closed and consistent: every directed edge ``a -> b`` occurs as often as ``b -> a`` (an edge where two
+    parts of the surface touch, shared by four faces, is allowed: CAD meshes have them). Outward: the signed
+    volume is positive. Then a ray from outside enters the solid through a front face before it can leave
+    through a back face, so the nearest surface is always a front face.
+    """
     f = np.asarray(faces, dtype=np.int64)
     if f.ndim != 2 or f.shape[1] != 3 or len(f) == 0:
         return False
     a = f.reshape(-1)
     b = f[:, [1, 2, 0]].reshape(-1)
     n = int(f.max()) + 1
-    forward = np.sort(a * n + b)
-    backward = np.sort(b * n + a)
-    if not np.array_equal(forward, backward) or np.any(forward[1:] == forward[:-1]):
+    if not np.array_equal(np.sort(a * n + b), np.sort(b * n + a)):
         return False
     v = np.asarray(vertices, dtype=np.float64)
     p0, p1, p2 = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
@@ -244,7 +247,7 @@ def render_silhouette(
     *,
     roi: Roi | tuple[int, int, int, int] | None = None,
     n_threads: int | None = 1,
-    cull_backfaces: bool = False,
+    cull_backfaces: bool | np.ndarray = False,
 ) -> Tensor:
     """Differentiable silhouette of a triangle mesh.
 
@@ -260,7 +263,8 @@ def render_silhouette(
         n_threads: rasteriser row bands (``None``: all numba threads); the result does not depend on it.
         cull_backfaces: skip faces whose normal ``(v1 - v0) x (v2 - v0)`` points away from the camera. For a
             closed mesh with outward normals the silhouette is unchanged and rasterising is ~2x faster; leave it
-            off for meshes with open or inconsistently oriented parts.
+            off for meshes with open or inconsistently oriented parts, or give an ``(F,)`` bool array that culls
+            only the faces of the closed parts.
 
     Returns:
         ``(H, W)`` (or ``(h, w)``) tensor in ``[0, 1]`` with the dtype of ``verts_cam``: 1 inside, 0 outside,
@@ -280,7 +284,7 @@ def render_occluded_silhouette(
     *,
     roi: Roi | tuple[int, int, int, int] | None = None,
     n_threads: int | None = 1,
-    cull_backfaces: bool = False,
+    cull_backfaces: bool | np.ndarray = False,
 ) -> tuple[Tensor, np.ndarray]:
     """The silhouette of the first ``n_silhouette_faces`` faces, hidden where the other faces (occluders:
     bodies that are in the scene but not in the segmentation, like a tag plate on the flange) are in front.
@@ -304,7 +308,7 @@ def _render(
     height: int,
     roi: Roi | tuple[int, int, int, int] | None,
     n_threads: int | None,
-    cull_backfaces: bool,
+    cull_backfaces: bool | np.ndarray,
     n_silhouette_faces: int | None,
 ) -> tuple[Tensor, np.ndarray]:
     if not isinstance(verts_cam, Tensor) or verts_cam.ndim != 2 or verts_cam.shape[1] != 3:

@@ -7,7 +7,9 @@ about the camera's own origin would swing the robot metres away and couple rotat
 becomes ``T_ref`` and ``xi`` is reset, while the one AdamW instance (and its moments) is kept across frames. The right
 view is rendered through ``T_right_left``. The robot is posed by forward kinematics once per joint
 configuration (cached while the joints do not change). Loss: Tversky (α on false positives, β on false
-negatives) summed over both views, rendered inside the robot's ROI of each view.
+negatives) summed over both views, rendered inside the robot's ROI of each view. The loss and its gradient in
+``T_cam_base`` come from the compiled :class:`tracking.objective.StereoObjective` (both views concurrently);
+autograd only chains that gradient through the 4 x 4 pose to ``xi``, and AdamW steps ``xi``.
 
 Per frame: choose the hyperparameters (:mod:`tracking.motion`: adaptive regimes or a fixed mode), run
 ``iters`` AdamW steps with gradient clipping, evaluate the final pose too, keep the best iterate, and
@@ -19,17 +21,19 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 import torch
 
 from robotrack_data.camera import StereoRig
 from robotrack_data.robot import RobotModel
+from tracking._twist import pose, twist_gradient
 from tracking.config import TrackerConfig
 from tracking.losses import tversky_loss
 from tracking.motion import ROI_PAD_PX, classify, dilated_roi, hyperparameters, motion_cues
+from tracking.objective import StereoObjective, ViewRender
 from tracking.occluders import Occluder, posed_with_occluders
+from tracking.optim import AdamW, clip_grad_norm
 from tracking.silhouette import (
     FaceTopology,
     Roi,
@@ -41,18 +45,6 @@ from tracking.silhouette import (
 )
 
 VIEWS = ("left", "right")
-
-
-def _generators() -> torch.Tensor:
-    """``(6, 4, 4)``: the se(3) generators, ``hat(xi) = sum_i xi_i G_i`` for ``xi = (v, ω)``."""
-    G = torch.zeros(6, 4, 4, dtype=torch.float64)
-    G[0, 0, 3] = G[1, 1, 3] = G[2, 2, 3] = 1.0
-    for i, (a, b) in enumerate(((2, 1), (0, 2), (1, 0))):  # ω_x, ω_y, ω_z
-        G[3 + i, a, b], G[3 + i, b, a] = 1.0, -1.0
-    return G
-
-
-_SE3_GENERATORS = _generators()  # exp(hat(xi)) by torch.linalg.matrix_exp: one op, 3x cheaper than Rodrigues
 
 
 @dataclass(frozen=True)
@@ -102,22 +94,32 @@ class StereoTracker:
             if occ.link not in robot.links:
                 raise ValueError(f"occluder {occ.name!r} is on link {occ.link!r}, not a link of {robot.name}")
         # back-face culling halves the rasterising and leaves the silhouette of closed, outward-wound meshes
-        self.cull_backfaces = all(closed_outward(m.vertices, m.faces) for m in robot.meshes) and all(
-            closed_outward(o.vertices, o.faces) for o in self.occluders
+        # unchanged: it is applied per mesh (link or occluder), to the faces of the closed ones
+        parts = [(m.vertices, m.faces) for m in robot.meshes] + [(o.vertices, o.faces) for o in self.occluders]
+        self.cull_faces = np.concatenate(
+            [np.full(len(f), closed_outward(v, f)) for v, f in parts] or [np.zeros(0, dtype=bool)]
         )
         self.rig = rig
         self.config = config or TrackerConfig()
-        self.T_ref = torch.as_tensor(np.asarray(T_cam_base, dtype=np.float64))
-        self.xi = torch.zeros(6, dtype=torch.float64, requires_grad=True)
+        self.objective = StereoObjective(
+            rig,
+            alpha=self.config.alpha,
+            beta=self.config.beta,
+            eps=self.config.eps,
+        )
+        self.T_ref = np.array(T_cam_base, dtype=np.float64)  # (4, 4) left camera <- robot base, frame start
+        self.xi = np.zeros(6)  # the increment of the current frame, (v, ω)
         hp = hyperparameters(self.config.mode, "stable")
-        self.optimizer = torch.optim.AdamW([self.xi], lr=hp.lr, betas=hp.betas, weight_decay=hp.weight_decay)
+        self.optimizer = AdamW(self.xi, lr=hp.lr, betas=hp.betas, weight_decay=hp.weight_decay)
+        self._grad_clip = hp.grad_clip
         self.T_right_left = torch.as_tensor(rig.T_right_left, dtype=torch.float64)
         self._q: np.ndarray | None = None
         self._verts_base: torch.Tensor | None = None
+        self._centre_base = np.zeros(3)
         self._topology: FaceTopology | None = None
         self._n_robot_faces = 0
         self._prev_seg: np.ndarray | None = None
-        self._T_prev: torch.Tensor | None = None  # the pose of the frame before the previous one
+        self._T_prev: np.ndarray | None = None  # the pose of the frame before the previous one
         self.regime = "stable" if self.config.mode == "adaptive" else self.config.mode
 
     # -- scene --------------------------------------------------------------------------------------
@@ -128,8 +130,10 @@ class StereoTracker:
             return
         verts, all_faces, self._n_robot_faces = posed_with_occluders(self.robot, q, self.occluders)
         self._verts_base = torch.as_tensor(verts, dtype=torch.float64)
+        self._centre_base = verts.mean(axis=0)
         if self._topology is None or not np.array_equal(self._topology.faces, all_faces):
             self._topology = neighbours(all_faces)
+        self.objective.set_scene(verts, self._topology, self._n_robot_faces, self.cull_faces)
         self._q = q.copy()
 
     def _views(self, T_cam_base: torch.Tensor) -> dict[str, torch.Tensor]:
@@ -145,9 +149,12 @@ class StereoTracker:
         segs: dict[str, np.ndarray] | None = None,
         seg_sums: dict[str, float] | None = None,
     ):
-        """Silhouettes of both views (inside each view's ROI) and, with ``segs``, the stereo loss.
+        """Silhouettes of both views (inside each view's ROI) and, with ``segs``, the stereo loss, through torch
+        autograd (differentiable in ``T_cam_base``).
 
-        ``seg_sums``: ``|S|`` of each full segmentation, if already known (computed otherwise)."""
+        This is the reference path, built from :mod:`tracking.silhouette` and :func:`tracking.losses.tversky_loss`;
+        :meth:`step` evaluates the same loss and gradient with the compiled :attr:`objective` (the tests hold the
+        two to each other). ``seg_sums``: ``|S|`` of each full segmentation, if already known."""
         cams = {"left": self.rig.left, "right": self.rig.right}
         out = {}
         loss = torch.zeros((), dtype=torch.float64)
@@ -163,7 +170,7 @@ class StereoTracker:
                 cam.height,
                 roi=roi,
                 n_threads=None,  # numba's thread count: the rasteriser's row bands in parallel
-                cull_backfaces=self.cull_backfaces,
+                cull_backfaces=self.cull_faces,
             )
             out[view] = (mask, roi)
             if segs is not None:
@@ -183,48 +190,46 @@ class StereoTracker:
                 )
         return out, loss
 
-    def full_image(self, mask: torch.Tensor, roi: Roi | None, view: str) -> np.ndarray:
-        """A view's silhouette ``(H, W)`` from its ROI render ``(mask, roi)`` (as :meth:`render` returns it)."""
+    def full_image(self, mask: torch.Tensor | np.ndarray, roi: Roi | None, view: str) -> np.ndarray:
+        """A view's silhouette ``(H, W)`` from its window render ``(mask, roi)`` (``roi`` None: the whole image)."""
         cam = self.rig.left if view == "left" else self.rig.right
-        m = mask.detach().numpy()
+        m = mask.detach().numpy() if isinstance(mask, torch.Tensor) else np.asarray(mask)
         if roi is None:
             return m
         full = np.zeros((cam.height, cam.width))
         crop(full, roi)[...] = m
         return full
 
-    def _hard_iou(self, mask: torch.Tensor, roi: Roi | None, view: str, seg: np.ndarray, n_seg: int) -> float:
-        """IoU of ``render > 0.5`` and ``seg > 0.5`` (``n_seg`` pixels in the whole image), from the ROI."""
-        cam = self.rig.left if view == "left" else self.rig.right
-        a = mask.detach().numpy() > 0.5
-        inter = np.count_nonzero(a & (crop(seg, _window(roi, cam.width, cam.height)) > 0.5))
+    @staticmethod
+    def _hard_iou(render: ViewRender, seg: np.ndarray, n_seg: int) -> float:
+        """IoU of ``render > 0.5`` and ``seg > 0.5`` (``n_seg`` pixels in the whole image), from the window."""
+        a = render.mask > 0.5
+        inter = np.count_nonzero(a & (crop(seg, render.roi) > 0.5))
         union = np.count_nonzero(a) + n_seg - inter
         return float(inter / union) if union else 1.0
 
     # -- tracking -----------------------------------------------------------------------------------
-    def _choose_hyper(self, seg_left: np.ndarray, stale_left: tuple[torch.Tensor, Any]) -> None:
-        """Set the AdamW settings; ``stale_left`` is the left render (mask, roi) of the frame's start pose."""
+    def _choose_hyper(self, seg_left: np.ndarray, stale_left: ViewRender) -> None:
+        """Set the AdamW settings; ``stale_left`` is the left render of the frame's start pose."""
         if self.config.mode == "adaptive" and self._prev_seg is not None:
-            mask, roi = stale_left
             cam = self.rig.left
+            roi = stale_left.roi
             w = _window(roi, cam.width, cam.height, ROI_PAD_PX)  # the dilated render lies inside
             stale = np.zeros((w.height, w.width))
-            r = _window(roi, cam.width, cam.height)
-            stale[r.v0 - w.v0 : r.v0 - w.v0 + r.height, r.u0 - w.u0 : r.u0 - w.u0 + r.width] = mask.detach().numpy()
+            stale[roi.v0 - w.v0 : roi.v0 - w.v0 + roi.height, roi.u0 - w.u0 : roi.u0 - w.u0 + roi.width] = (
+                stale_left.mask
+            )
             diagonal = math.hypot(cam.width, cam.height)
             cues = motion_cues(crop(self._prev_seg, w), crop(seg_left, w), dilated_roi(stale), diagonal=diagonal)
             self.regime = classify(cues)
         hp = hyperparameters(self.config.mode, self.regime)
-        for group in self.optimizer.param_groups:
-            group["lr"], group["betas"], group["weight_decay"] = hp.lr, hp.betas, hp.weight_decay
+        self.optimizer.lr, self.optimizer.betas, self.optimizer.weight_decay = hp.lr, hp.betas, hp.weight_decay
         self._grad_clip = hp.grad_clip
 
-    def _pivot(self) -> torch.Tensor:
+    def _pivot(self) -> np.ndarray:
         """Translation to the robot's centre in the left camera frame: the increment rotates about it."""
-        assert self._verts_base is not None
-        centre = self._verts_base.mean(dim=0) @ self.T_ref[:3, :3].T + self.T_ref[:3, 3]
-        P = torch.eye(4, dtype=torch.float64)
-        P[:3, 3] = centre
+        P = np.eye(4)
+        P[:3, 3] = self.T_ref[:3, :3] @ self._centre_base + self.T_ref[:3, 3]
         return P
 
     def step(self, seg_left: np.ndarray, seg_right: np.ndarray, q: np.ndarray) -> FrameResult:
@@ -232,55 +237,52 @@ class StereoTracker:
         t0 = time.perf_counter()
         self.set_joints(q)
         segs = {"left": seg_left, "right": seg_right}
-        sums = {view: float(seg.sum()) for view, seg in segs.items()}
-        best: tuple[float, torch.Tensor, dict] | None = None
-        T_last = self.T_ref.clone()
+        stats = {view: self.objective.seg_stats(seg) for view, seg in segs.items()}
+        sums = {view: stat[0] for view, stat in stats.items()}
+        best: tuple[float, np.ndarray, dict[str, ViewRender]] | None = None
+        T_last = self.T_ref.copy()
         if self.config.predict == "constant-velocity" and self._T_prev is not None:
-            with torch.no_grad():
-                views, loss = self.render(self.T_ref, segs, sums)
-                self._choose_hyper(seg_left, views["left"])
-                best = (float(loss), self.T_ref.clone(), views)
-                T_pred = self.T_ref @ torch.linalg.inv(self._T_prev) @ self.T_ref
-                if float(self.render(T_pred, segs, sums)[1]) < best[0]:
-                    self.T_ref = T_pred
+            value, _, views = self.objective(self.T_ref, segs, sums, want_grad=False)
+            self._choose_hyper(seg_left, views["left"])
+            best = (value, self.T_ref.copy(), views)
+            T_pred = self.T_ref @ np.linalg.inv(self._T_prev) @ self.T_ref
+            if self.objective(T_pred, segs, sums, want_grad=False)[0] < value:
+                self.T_ref = T_pred
         pivot = self._pivot()
-        start = torch.linalg.inv(pivot) @ self.T_ref  # constant over the frame's iterations
+        start = np.linalg.inv(pivot) @ self.T_ref  # constant over the frame's iterations
         for k in range(self.config.iters + 1):
-            last = k == self.config.iters
-            with torch.set_grad_enabled(not last):  # the last iterate is only evaluated
-                T = pivot @ torch.linalg.matrix_exp(torch.tensordot(self.xi, _SE3_GENERATORS, 1)) @ start
-                views, loss = self.render(T, segs, sums)
+            last = k == self.config.iters  # the last iterate is only evaluated
+            T = pose(self.xi, pivot, start)
+            value, grad_T, views = self.objective(T, segs, sums, want_grad=not last)
             if k == 0 and best is None:  # the first iterate is the start pose: its render is the stale render
                 self._choose_hyper(seg_left, views["left"])
-            value = float(loss.detach())
             if math.isfinite(value) and (best is None or value < best[0]):
-                best = (value, T.detach().clone(), views)
+                best = (value, T, views)
             if last or not math.isfinite(value):
                 break
-            self.optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            if not bool(torch.isfinite(self.xi.grad).all()):  # type: ignore[arg-type]
+            grad = twist_gradient(self.xi, pivot, start, grad_T)  # T = pivot exp(hat(xi)) start
+            if not np.isfinite(grad).all():
                 break
-            torch.nn.utils.clip_grad_norm_([self.xi], self._grad_clip)
-            self.optimizer.step()
-        held = best is None or not bool(torch.isfinite(best[1]).all())
+            clip_grad_norm(grad, self._grad_clip)
+            self.optimizer.step(grad)
+        held = best is None or not np.isfinite(best[1]).all()
         if held:  # hold the previous pose, forget the increment
-            T_best, value, views = T_last.clone(), math.nan, self.render(T_last)[0]
+            T_best, value = T_last, math.nan
+            views = self.objective(T_last, segs, sums, want_grad=False)[2]
         else:
             value, T_best, views = best  # type: ignore[misc]
-        with torch.no_grad():  # continue from the best iterate
-            self._T_prev = T_last
-            self.T_ref = T_best
-            self.xi.zero_()
+        self._T_prev = T_last
+        self.T_ref = T_best.copy()  # continue from the best iterate
+        self.xi[...] = 0.0
         self._prev_seg = seg_left
-        ious = {v: self._hard_iou(*views[v], v, segs[v], int(np.count_nonzero(segs[v] > 0.5))) for v in VIEWS}
+        ious = {v: self._hard_iou(views[v], segs[v], stats[v][1]) for v in VIEWS}
         return FrameResult(
-            T_cam_base=T_best.numpy().copy(),
+            T_cam_base=T_best.copy(),
             loss=value,
             iou_left=ious["left"],
             iou_right=ious["right"],
             regime=self.regime,
-            lr=float(self.optimizer.param_groups[0]["lr"]),
+            lr=self.optimizer.lr,
             iterations=self.config.iters,
             ms=1000 * (time.perf_counter() - t0),
             held=held,

@@ -343,6 +343,40 @@ def se3_exp(xi: ArrayLike) -> Array:
     return make_T(R, _matvec(V, v))
 
 
+def se3_adjoint_twist(xi: ArrayLike) -> Array:
+    """``ad(xi)`` (..., 6, 6) of a twist ``xi = (v, w)``: ``[[hat(w), hat(v)], [0, hat(w)]]``, so that
+    ``hat(ad(a) b) = hat(a) hat(b) - hat(b) hat(a)`` (the se(3) Lie bracket)."""
+    xi = _as_f64(xi, "xi", (6,))
+    out = np.zeros((*xi.shape[:-1], 6, 6))
+    W = hat(xi[..., 3:])
+    out[..., :3, :3] = W
+    out[..., 3:, 3:] = W
+    out[..., :3, 3:] = hat(xi[..., :3])
+    return out
+
+
+def se3_right_jacobian(xi: ArrayLike, *, tol: float = 1e-17) -> Array:
+    """Right Jacobian ``J_r(xi)`` (..., 6, 6) of :func:`se3_exp`: ``exp(xi + d) = exp(xi) exp(J_r(xi) d)`` to
+    first order in ``d``, so ``d exp(xi) / d xi_i = exp(xi) hat(J_r(xi) e_i)``.
+
+    The series ``sum_k (-ad(xi))^k / (k + 1)!`` (entire: it converges for every twist), by Horner's rule with
+    as many terms as the bound ``a^k / (k + 1)! < tol`` on the remainder needs (``a`` the largest 1-norm of
+    ``ad(xi)`` in the batch): about 20 terms for ``|xi|`` of order 1. Cancellation costs little precision while
+    ``|xi|`` stays below a few units.
+    """
+    A = -se3_adjoint_twist(xi)
+    a = float(np.abs(A).sum(axis=-2).max()) if A.size else 0.0
+    n, bound = 1, a / 2.0  # bound of term n: a^n / (n + 1)!
+    while bound > tol and n < 400:
+        n += 1
+        bound *= a / (n + 1)
+    eye = np.broadcast_to(np.eye(6), A.shape)
+    total = eye.copy()
+    for k in range(n, 0, -1):  # I + A/2 (I + A/3 (I + ... (I + A/(n+1))))
+        total = eye + (A @ total) / (k + 1)
+    return total
+
+
 def se3_log(T: ArrayLike) -> Array:
     """Inverse of :func:`se3_exp`: ``T`` (..., 4, 4) -> twist ``xi = (v, w)`` (..., 6), ``|w| <= pi``."""
     T = _as_f64(T, "T", (4, 4))

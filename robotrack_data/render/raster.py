@@ -25,10 +25,10 @@ import numpy as np
 
 from robotrack_data.errors import RenderError
 
-__all__ = ["Raster", "project_points", "rasterize"]
+__all__ = ["Raster", "cull_faces", "project_points", "rasterize"]
 
 _MAX_SIDE = 1 << 15
-_SPAN_MIN_WIDTH = 8  # bounding boxes at least this wide (pixels) get per-row spans
+_SPAN_MIN_WIDTH = 1  # bounding boxes at least this wide (+1 pixel) get per-row spans (measured: all of them pay)
 _SPAN_EPS = 1e-3  # conservative widening (pixels) of the analytic row span; exact test follows
 
 
@@ -226,10 +226,12 @@ def _setup_triangles(
     near: float,
     width: int,
     height: int,
-    cull: bool,
+    cull: np.ndarray,
     want_bary: bool,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
     """Cull, near-clip, project and orient every face into screen triangles, in face order.
+
+    ``cull`` ``(F,)`` bool: faces that are skipped when they face away from the camera.
 
     Returns ``(txy, tbox, tface, tbary, n)``: the first ``n`` rows are live. ``txy[t]`` holds
     ``(x, y, 1/z)`` of the three vertices (pixels, 1/metres) ordered so the interior has positive
@@ -260,7 +262,7 @@ def _setup_triangles(
         in2 = z2 >= near
         if not (in0 or in1 or in2):
             continue
-        if cull:
+        if cull[f]:
             ex = verts[i1, 0] - verts[i0, 0]
             ey = verts[i1, 1] - verts[i0, 1]
             ez = z1 - z0
@@ -453,7 +455,7 @@ def rasterize(
     height: int,
     *,
     near: float = 1e-3,
-    cull_backfaces: bool = False,
+    cull_backfaces: bool | np.ndarray = False,
     return_barycentric: bool = False,
     n_threads: int | None = 1,
 ) -> Raster:
@@ -468,6 +470,7 @@ def rasterize(
         near: near-plane distance in metres; triangles crossing ``z = near`` are clipped.
         cull_backfaces: skip faces whose right-handed normal ``(v1 - v0) x (v2 - v0)`` points away
             from the camera (or is perpendicular to the viewing ray); otherwise both sides are drawn.
+            A bool for every face, or an ``(F,)`` bool array per face (cull the closed parts of a mesh only).
         return_barycentric: also fill :attr:`Raster.bary` (a little slower).
         n_threads: number of interleaved row bands rasterised in parallel with numba threads
             (``None``: ``numba.get_num_threads()``). The default 1 runs serially, which is safe to
@@ -486,6 +489,7 @@ def rasterize(
     W = _image_side(width, "width")
     H = _image_side(height, "height")
     z_near = _near_plane(near)
+    cull = cull_faces(cull_backfaces, tri.shape[0])
     bands = _bands(n_threads, H)
     depth = np.full((H, W), np.inf, dtype=np.float32)
     face_id = np.full((H, W), -1, dtype=np.int32)
@@ -493,7 +497,7 @@ def rasterize(
     if tri.shape[0]:
         uv = _project_kernel(verts, fx, skew, cx, fy, cy, z_near)
         txy, tbox, tface, tbary, n = _setup_triangles(
-            verts, uv, tri, fx, skew, cx, fy, cy, z_near, W, H, bool(cull_backfaces), bool(return_barycentric)
+            verts, uv, tri, fx, skew, cx, fy, cy, z_near, W, H, cull, bool(return_barycentric)
         )
         want = bool(return_barycentric)
         if bands == 1:
@@ -501,6 +505,16 @@ def rasterize(
         else:
             _raster_parallel(txy, tbox, tface, tbary, n, bands, want, depth, face_id, bary)
     return Raster(depth=depth, face_id=face_id, bary=bary if return_barycentric else None)
+
+
+def cull_faces(cull_backfaces: bool | np.ndarray, n_faces: int) -> np.ndarray:
+    """``(F,)`` bool per-face culling flags from a bool (every face) or a per-face array (checked)."""
+    if isinstance(cull_backfaces, (bool, np.bool_)):
+        return np.full(n_faces, bool(cull_backfaces))
+    arr = np.asarray(cull_backfaces)
+    if arr.dtype != np.bool_ or arr.shape != (n_faces,):
+        raise RenderError(f"cull_backfaces must be a bool or a ({n_faces},) bool array, got {arr.dtype} {arr.shape}")
+    return np.ascontiguousarray(arr)
 
 
 def _bands(n_threads: int | None, height: int) -> int:

@@ -39,11 +39,17 @@ class VideoReader:
                 ...
             frame = video.read(17)  # frame-accurate random access
 
+    ``threads``: the decoder's threads (``None``: FFmpeg's choice, one per core). A pipelined tracker gives
+    decoding one, so that it does not take the cores of the stages beside it.
+
     Raises :class:`VideoError` for a missing file, a file that is not a video or is truncated, and an
     out-of-range index.
     """
 
-    def __init__(self, path: str | os.PathLike[str]) -> None:
+    def __init__(self, path: str | os.PathLike[str], *, threads: int | None = None) -> None:
+        if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
+            raise VideoError(f"decoder threads must be a positive int or None, got {threads!r}")
+        self.threads = threads
         self.path = Path(path)
         if not self.path.is_file():
             raise VideoError(f"video {self.path} does not exist")
@@ -62,6 +68,8 @@ class VideoReader:
             raise VideoError(f"{self.path} has no video stream")
         stream = self._stream = self._container.streams.video[0]
         stream.codec_context.thread_type = "AUTO"
+        if self.threads is not None:
+            stream.codec_context.thread_count = self.threads
         fps = stream.average_rate or stream.guessed_rate or stream.base_rate
         if not fps or stream.time_base is None:
             raise VideoError(f"{self.path} has no frame rate or time base")

@@ -40,10 +40,13 @@ class SegmentRunResult:
         return self.n_frames / self.seconds if self.seconds > 0 else float("nan")
 
 
-def sequence_frames(seq: Sequence, segmenter: Segmenter, order: range | None = None) -> Iterator[StereoFrame]:
+def sequence_frames(
+    seq: Sequence, segmenter: Segmenter, order: range | None = None, *, decode_threads: int | None = None
+) -> Iterator[StereoFrame]:
     """The frames a segmenter needs, in ``order`` (default: forward): decoded images, or index-only frames.
 
     Backward orders decode chunks forward (one keyframe seek each) and hand them out reversed.
+    ``decode_threads``: threads per view's decoder (``None``: one per core).
     """
     n = len(seq)
     order = range(n) if order is None else order
@@ -53,7 +56,7 @@ def sequence_frames(seq: Sequence, segmenter: Segmenter, order: range | None = N
             yield index_frame(i, int(stamps[i]))
         return
     if order.step == 1:
-        yield from seq.frames(order.start, order.stop)
+        yield from seq.frames(order.start, order.stop, decode_threads=decode_threads)
         return
     if order.step != -1:
         raise SegmentError(f"frames are decoded in steps of +1 or -1, not {order.step}")
@@ -61,7 +64,7 @@ def sequence_frames(seq: Sequence, segmenter: Segmenter, order: range | None = N
     stop = order.start + 1
     while stop > order.stop + 1:
         start = max(order.stop + 1, stop - chunk)
-        yield from reversed(list(seq.frames(start, stop)))
+        yield from reversed(list(seq.frames(start, stop, decode_threads=decode_threads)))
         stop = start
 
 

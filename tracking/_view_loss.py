@@ -1,0 +1,244 @@
+"""Numba kernel of the tracker's objective for one view: render, Tversky loss and its pose gradient, fused.
+
+:func:`view_loss` does in one compiled call (the GIL released) what :mod:`tracking.silhouette` and
+:func:`tracking.losses.tversky_loss` do through torch autograd: pose the vertices into the view's camera, find
+the robot's window (ROI), z-buffer it, antialias the silhouette boundary, sum the Tversky terms against the
+segmentation, and, with ``want_grad``, chain ``dL/dM`` through the antialiased boundary pixels and the pinhole
+projection to the view's ``3 x 4`` pose ``[R | t]`` analytically. Only the boundary carries gradient, so the
+backward pass costs a loop over the boundary pairs, not a graph over every pixel and vertex.
+
+Conventions: ``M`` maps robot-base points into the view's OpenCV optical camera frame (``X = R p + t``,
+metres); pixel centres at integer ``(u, v)``; the same near plane, ROI margin, fill rule and boundary
+blending as :func:`tracking.silhouette.render_occluded_silhouette` and :func:`tracking.silhouette.mesh_roi`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from robotrack_data.render.raster import _raster_band, _setup_triangles
+from tracking._edges import _count_pairs, _fill_pairs, pair_crossing
+
+__all__ = ["seg_stats", "view_loss"]
+
+
+@numba.njit(cache=True, nogil=True, fastmath={"reassoc"})
+def seg_stats(seg: np.ndarray) -> tuple[float, int]:
+    """``(|S|, number of pixels with S > 0.5)`` of an ``(H, W)`` segmentation, in one pass (the sum is
+    reassociated into SIMD lanes, like numpy's pairwise sum: as fast, and as exact to rounding)."""
+    total = 0.0
+    above = 0
+    for v in range(seg.shape[0]):
+        for u in range(seg.shape[1]):
+            s = seg[v, u]
+            total += s
+            if s > 0.5:
+                above += 1
+    return total, above
+
+
+@numba.njit(cache=True, nogil=True)
+def _roi(uv: np.ndarray, z_min: float, near: float, width: int, height: int, margin: int) -> tuple[int, int, int, int]:
+    """The window ``(u0, v0, w, h)`` of :func:`tracking.silhouette.mesh_roi` from full-image ``uv``."""
+    if uv.shape[0] == 0 or z_min < near:
+        return 0, 0, width, height
+    umin, umax = uv[0, 0], uv[0, 0]
+    vmin, vmax = uv[0, 1], uv[0, 1]
+    for i in range(1, uv.shape[0]):
+        umin = min(umin, uv[i, 0])
+        umax = max(umax, uv[i, 0])
+        vmin = min(vmin, uv[i, 1])
+        vmax = max(vmax, uv[i, 1])
+    u0 = int(min(max(math.floor(umin) - margin, 0), width - 1))
+    u1 = int(min(max(math.ceil(umax) + margin, 0), width - 1))
+    v0 = int(min(max(math.floor(vmin) - margin, 0), height - 1))
+    v1 = int(min(max(math.ceil(vmax) + margin, 0), height - 1))
+    return u0, v0, max(u1 - u0 + 1, 1), max(v1 - v0 + 1, 1)
+
+
+@numba.njit(cache=True, nogil=True)
+def view_loss(
+    verts_base: np.ndarray,
+    M: np.ndarray,
+    K: np.ndarray,
+    width: int,
+    height: int,
+    faces: np.ndarray,
+    nbr: np.ndarray,
+    n_silhouette_faces: int,
+    cull: np.ndarray,
+    seg: np.ndarray,
+    seg_sum: float,
+    alpha: float,
+    beta: float,
+    eps: float,
+    want_grad: bool,
+    near: float,
+    margin: int,
+) -> tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Tversky loss of one view and its gradient with respect to the view's pose.
+
+    Args:
+        verts_base: ``(V, 3)`` float64 posed robot (and occluder) vertices in the robot base frame.
+        M: ``(3, 4)`` float64 ``[R | t]``, base frame -> the view's camera optical frame.
+        K: ``(3, 3)`` float64 intrinsics of the full ``width x height`` image.
+        width: image width.
+        height: image height.
+        faces: ``(F, 3)`` int64; the first ``n_silhouette_faces`` are the robot's, the rest occluders'.
+        nbr: ``(F, 3)`` int64 face adjacency (:func:`tracking._edges.face_neighbours`).
+        n_silhouette_faces: see ``faces``.
+        cull: ``(F,)`` bool, the faces to skip when they face away (those of closed, outward-wound meshes).
+        seg: ``(H, W)`` float64 segmentation probabilities of the full image.
+        seg_sum: ``|S|`` of ``seg``.
+        alpha: Tversky weight of false positives.
+        beta: Tversky weight of false negatives.
+        eps: Tversky constant.
+        want_grad: also compute the gradient (otherwise it is zeros).
+        near: near plane (metres).
+        margin: ROI margin (pixels) around the projected vertices.
+
+    Returns:
+        ``(loss, grad, mask, face_id, roi)``: the loss; ``(3, 4)`` ``dloss/dM``; the antialiased silhouette of
+        the window ``(h, w)`` float64; its face ids ``(h, w)`` int32 (-1 empty, -2 an occluder is visible);
+        ``roi`` ``(4,)`` int64 ``(u0, v0, w, h)``.
+    """
+    n_v = verts_base.shape[0]
+    cam = np.empty((n_v, 3))
+    uv = np.empty((n_v, 2))
+    usable = np.empty(n_v, dtype=np.bool_)
+    fx, skew, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
+    z_min = np.inf
+    for i in range(n_v):
+        px, py, pz = verts_base[i, 0], verts_base[i, 1], verts_base[i, 2]
+        for r in range(3):
+            cam[i, r] = M[r, 0] * px + M[r, 1] * py + M[r, 2] * pz + M[r, 3]
+        z = cam[i, 2]
+        z_min = min(z_min, z)
+        usable[i] = z >= near
+        zc = max(z, near)
+        xn = cam[i, 0] / zc
+        yn = cam[i, 1] / zc
+        uv[i, 0] = fx * xn + skew * yn + cx
+        uv[i, 1] = fy * yn + cy
+    u0, v0, w, h = _roi(uv, z_min, near, width, height, margin)
+    cxr = cx - u0
+    cyr = cy - v0
+    for i in range(n_v):  # the window's pixel coordinates, as the window's intrinsics give them
+        zc = max(cam[i, 2], near)
+        xn = cam[i, 0] / zc
+        yn = cam[i, 1] / zc
+        uv[i, 0] = fx * xn + skew * yn + cxr
+        uv[i, 1] = fy * yn + cyr
+
+    depth = np.full((h, w), np.inf, dtype=np.float32)
+    fid2 = np.full((h, w), -1, dtype=np.int32)
+    no_bary = np.zeros((1, 1, 3), dtype=np.float32)
+    if faces.shape[0]:
+        txy, tbox, tface, tbary, n_tri = _setup_triangles(
+            cam, uv, faces, fx, skew, cxr, fy, cyr, near, w, h, cull, False
+        )
+        _raster_band(txy, tbox, tface, tbary, n_tri, 0, 1, False, depth, fid2, no_bary)
+    fid = fid2.reshape(-1)
+
+    # hard coverage: |M| and |M S| of the window; what an occluder hides is out of the loss
+    mask = np.zeros(h * w)
+    m_sum = 0.0
+    tp = 0.0
+    s_hidden = 0.0
+    for v in range(h):
+        for u in range(w):
+            p = v * w + u
+            f = fid[p]
+            s = seg[v0 + v, u0 + u]
+            if f >= n_silhouette_faces:
+                fid[p] = -2
+                s_hidden += s
+            elif f >= 0:
+                mask[p] = 1.0
+                m_sum += 1.0
+                tp += s
+
+    # boundary pairs in raster order (tracking._edges.boundary_pairs), each blended by its crossing
+    covered = fid2 >= 0
+    pairs = np.empty((_count_pairs(covered), 3), dtype=np.int64)
+    _fill_pairs(covered, pairs)
+    n_pairs = pairs.shape[0]
+    pix = np.empty(n_pairs, dtype=np.int64)
+    ia = np.empty(n_pairs, dtype=np.int64)
+    ib = np.empty(n_pairs, dtype=np.int64)
+    dt = np.empty((n_pairs, 4))
+    n = 0
+    for i in range(n_pairs):
+        p_in = pairs[i, 0]
+        p_out = pairs[i, 1]
+        ka, kb, t, d0, d1, d2, d3 = pair_crossing(fid, w, p_in, p_out, pairs[i, 2], faces, nbr, uv, usable)
+        if ka < 0:
+            continue
+        target = p_in if t < 0.5 else p_out
+        mask[target] += t - 0.5
+        pix[n] = target
+        ia[n] = ka
+        ib[n] = kb
+        dt[n, 0] = d0
+        dt[n, 1] = d1
+        dt[n, 2] = d2
+        dt[n, 3] = d3
+        n += 1
+
+    # clamp the blended pixels to [0, 1] (once each); a clamped pixel passes no gradient
+    state = np.zeros(h * w, dtype=np.int8)  # 0 untouched, 1 blended, 2 clamped
+    for i in range(n):
+        p = pix[i]
+        if state[p] != 0:
+            continue
+        raw = mask[p]
+        value = min(max(raw, 0.0), 1.0)
+        state[p] = 1 if value == raw else 2
+        base = 1.0 if fid[p] >= 0 else 0.0
+        s = seg[v0 + p // w, u0 + p % w]
+        m_sum += value - base
+        tp += (value - base) * s
+        mask[p] = value
+
+    s_total = seg_sum - s_hidden
+    denom = tp + alpha * (m_sum - tp) + beta * (s_total - tp) + eps
+    loss = 1.0 - tp / denom
+    grad = np.zeros((3, 4))
+    if want_grad and n:
+        # L = 1 - tp / D with D = (1 - a - b) tp + a |M| + b |S| + eps
+        dl_dtp = -1.0 / denom + tp * (1.0 - alpha - beta) / (denom * denom)
+        dl_dm = tp * alpha / (denom * denom)
+        for i in range(n):
+            p = pix[i]
+            if state[p] != 1:
+                continue
+            g = dl_dtp * seg[v0 + p // w, u0 + p % w] + dl_dm
+            if g == 0.0:
+                continue
+            for j in range(2):
+                a = ia[i] if j == 0 else ib[i]
+                gu = g * dt[i, 2 * j]
+                gv = g * dt[i, 2 * j + 1]
+                x, y, z = cam[a, 0], cam[a, 1], cam[a, 2]  # usable: z >= near
+                iz = 1.0 / z
+                gx = gu * fx * iz
+                gy = (gu * skew + gv * fy) * iz
+                gz = -(gu * (fx * x + skew * y) + gv * fy * y) * iz * iz
+                pa0, pa1, pa2 = verts_base[a, 0], verts_base[a, 1], verts_base[a, 2]
+                grad[0, 0] += gx * pa0
+                grad[0, 1] += gx * pa1
+                grad[0, 2] += gx * pa2
+                grad[0, 3] += gx
+                grad[1, 0] += gy * pa0
+                grad[1, 1] += gy * pa1
+                grad[1, 2] += gy * pa2
+                grad[1, 3] += gy
+                grad[2, 0] += gz * pa0
+                grad[2, 1] += gz * pa1
+                grad[2, 2] += gz * pa2
+                grad[2, 3] += gz
+    roi = np.array([u0, v0, w, h], dtype=np.int64)
+    return loss, grad, mask.reshape(h, w), fid2, roi

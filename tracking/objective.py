@@ -1,0 +1,179 @@
+"""The tracker's stereo objective, compiled: Tversky loss of both views and its gradient in ``T_cam_base``.
+
+:class:`StereoObjective` evaluates ``f = f_left + f_right`` (the paper's stereo Tversky loss) with the fused
+kernel :func:`tracking._view_loss.view_loss`: one compiled call per view renders the silhouette inside the
+robot's window, sums the loss and chains the boundary gradient to the view's pose analytically. It computes
+the same values as the differentiable path of :mod:`tracking.silhouette` + :func:`tracking.losses.tversky_loss`
+(the test suite checks loss and gradient against it, and the gradient against finite differences), at a
+fraction of the cost: no autograd graph over pixels and vertices. With two or more numba threads the two
+views are evaluated concurrently (the kernel releases the GIL).
+
+Frames: ``T_cam_base`` maps robot-base points into the LEFT camera's optical frame; the right view is
+``T_right_left @ T_cam_base``. The gradient is ``dL/dT_cam_base`` as a ``(4, 4)`` array (last row zero).
+"""
+
+from __future__ import annotations
+
+import atexit
+import threading
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+from robotrack_data.camera import StereoRig
+from robotrack_data.render.raster import cull_faces
+from tracking._view_loss import seg_stats, view_loss
+from tracking.silhouette import _NEAR, FaceTopology, Roi
+
+__all__ = ["StereoObjective", "ViewRender"]
+
+VIEWS = ("left", "right")
+ROI_MARGIN_PX = 2  # as tracking.silhouette.mesh_roi
+
+_pool: ThreadPoolExecutor | None = None
+_pool_lock = threading.Lock()
+
+
+def _view_pool() -> ThreadPoolExecutor:
+    """One worker thread, shared by every objective, for the second view."""
+    global _pool
+    with _pool_lock:
+        if _pool is None:
+            _pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="rtd-view")
+            atexit.register(_pool.shutdown, wait=False)
+        return _pool
+
+
+@dataclass(frozen=True, eq=False)
+class ViewRender:
+    """One view's render inside its window ``roi`` of the full image.
+
+    Attributes:
+        mask: ``(h, w)`` float64 antialiased silhouette in ``[0, 1]``.
+        face_id: ``(h, w)`` int32 visible robot face, -1 where empty, -2 where an occluder is visible.
+        roi: the window (the whole image when a vertex lies behind the near plane).
+    """
+
+    mask: np.ndarray
+    face_id: np.ndarray
+    roi: Roi
+
+    @property
+    def occluded(self) -> np.ndarray:
+        """``(h, w)`` bool, True where an occluder is the visible surface."""
+        return self.face_id == -2
+
+
+class StereoObjective:
+    """``T_cam_base -> (f_left + f_right, df/dT_cam_base, renders)`` for one stereo rig and posed scene.
+
+    ``rig``: the cameras at the segmentation resolution. ``alpha``, ``beta``, ``eps``: Tversky parameters.
+    Back faces are culled where :meth:`set_scene` says so (only closed, outward-wound meshes: see
+    :func:`tracking.silhouette.closed_outward`).
+    ``threads``: evaluate the views concurrently when >= 2 (``None``: numba's thread count at each call).
+    """
+
+    def __init__(
+        self,
+        rig: StereoRig,
+        *,
+        alpha: float,
+        beta: float,
+        eps: float,
+        threads: int | None = None,
+    ):
+        self.rig = rig
+        self.alpha, self.beta, self.eps = float(alpha), float(beta), float(eps)
+        self.threads = threads
+        self._K = {
+            "left": np.ascontiguousarray(rig.left.K, dtype=np.float64),
+            "right": np.ascontiguousarray(rig.right.K, dtype=np.float64),
+        }
+        self._size = {"left": (rig.left.width, rig.left.height), "right": (rig.right.width, rig.right.height)}
+        self._T_right_left = np.asarray(rig.T_right_left, dtype=np.float64)
+        self._verts: np.ndarray | None = None
+        self._topology: FaceTopology | None = None
+        self._n_silhouette_faces = 0
+        self._cull = np.zeros(0, dtype=bool)
+
+    def set_scene(
+        self,
+        verts_base: np.ndarray,
+        topology: FaceTopology,
+        n_silhouette_faces: int,
+        cull_backfaces: bool | np.ndarray = False,
+    ) -> None:
+        """The posed vertices ``(V, 3)`` in the robot base frame; the first ``n_silhouette_faces`` faces of
+        ``topology`` are the robot's, the rest occluders'. ``cull_backfaces``: a bool for every face or an
+        ``(F,)`` bool array, True for faces of closed, outward-wound meshes (skipped when facing away)."""
+        self._verts = np.ascontiguousarray(verts_base, dtype=np.float64)
+        self._topology = topology
+        self._n_silhouette_faces = int(n_silhouette_faces)
+        self._cull = cull_faces(cull_backfaces, topology.faces.shape[0])
+
+    @staticmethod
+    def seg_stats(seg: np.ndarray) -> tuple[float, int]:
+        """``(|S|, pixels with S > 0.5)`` of a segmentation ``(H, W)``: the per-frame constants of the loss and
+        of the hard IoU."""
+        total, above = seg_stats(np.ascontiguousarray(seg, dtype=np.float64))
+        return float(total), int(above)
+
+    def _one(self, view: str, M: np.ndarray, seg: np.ndarray, seg_sum: float, want_grad: bool):
+        assert self._verts is not None and self._topology is not None
+        width, height = self._size[view]
+        if seg.shape != (height, width):
+            raise ValueError(f"{view} segmentation is {seg.shape[1]}x{seg.shape[0]}, the rig is {width}x{height}")
+        return view_loss(
+            self._verts,
+            M,
+            self._K[view],
+            width,
+            height,
+            self._topology.faces,
+            self._topology.nbr,
+            self._n_silhouette_faces,
+            self._cull,
+            np.ascontiguousarray(seg, dtype=np.float64),
+            float(seg_sum),
+            self.alpha,
+            self.beta,
+            self.eps,
+            bool(want_grad),
+            _NEAR,
+            ROI_MARGIN_PX,
+        )
+
+    def __call__(
+        self,
+        T_cam_base: np.ndarray,
+        segs: dict[str, np.ndarray],
+        seg_sums: dict[str, float] | None = None,
+        *,
+        want_grad: bool = True,
+    ) -> tuple[float, np.ndarray, dict[str, ViewRender]]:
+        """Loss, ``(4, 4)`` gradient (zeros unless ``want_grad``) and both views' renders.
+
+        ``segs``: ``(H, W)`` probabilities per view at the rig's resolution; ``seg_sums``: their sums, if known.
+        """
+        if self._verts is None:
+            raise RuntimeError("StereoObjective.set_scene was not called")
+        T = np.asarray(T_cam_base, dtype=np.float64)
+        M = {"left": np.ascontiguousarray(T[:3, :]), "right": np.ascontiguousarray((self._T_right_left @ T)[:3, :])}
+        sums = {v: float(segs[v].sum()) for v in VIEWS} if seg_sums is None else seg_sums
+        threads = numba.get_num_threads() if self.threads is None else self.threads
+        if threads >= 2:
+            future = _view_pool().submit(self._one, "right", M["right"], segs["right"], sums["right"], want_grad)
+            left = self._one("left", M["left"], segs["left"], sums["left"], want_grad)
+            right = future.result()
+        else:
+            left = self._one("left", M["left"], segs["left"], sums["left"], want_grad)
+            right = self._one("right", M["right"], segs["right"], sums["right"], want_grad)
+        grad = np.zeros((4, 4))
+        grad[:3, :] = left[1] + self._T_right_left[:3, :3].T @ right[1]  # M_right = R_rl M_left + [0 | t_rl]
+        renders = {
+            view: ViewRender(mask=out[2], face_id=out[3], roi=Roi(*(int(x) for x in out[4])))
+            for view, out in (("left", left), ("right", right))
+        }
+        return float(left[0] + right[0]), grad, renders
