@@ -44,11 +44,14 @@ sys.path.insert(0, str(REPO))
 
 from robotrack_data.camera import zed2i_like  # noqa: E402
 from robotrack_data.geometry import axis_angle_to_matrix, make_T, rotation_angle_deg  # noqa: E402
+from robotrack_data.render.raster import project_points  # noqa: E402
 from robotrack_data.robot import RobotModel, load_robot  # noqa: E402
 from robotrack_data.synth import SynthConfig, synthesize  # noqa: E402
 from robotrack_data.tables import column_matrices, read_table  # noqa: E402
+from tracking import _edges  # noqa: E402
 from tracking.masks import open_masks  # noqa: E402
 from tracking.occluders import tag_plate  # noqa: E402
+from tracking.silhouette import Roi, coverage, shift_intrinsics  # noqa: E402
 from tracking.tracker import StereoTracker, TrackerConfig  # noqa: E402
 
 MODES = ("adaptive", "fixed", "fixed-aggressive")
@@ -168,6 +171,50 @@ def _static_frame(tmp: Path, width: int, height: int) -> tuple[Path, dict[str, A
     return seq, json.loads((seq / "synth.json").read_text())
 
 
+def _best_ms(fn, reps: int = 40) -> float:
+    best = float("inf")
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return 1000 * best
+
+
+def view_breakdown(tracker: StereoTracker, T: np.ndarray, seg: np.ndarray) -> dict[str, float]:
+    """Where one view's evaluation goes (best of 40, one thread): the whole compiled call, and its two big
+    parts timed through the library's stand-alone kernels on the same window (z-buffer: projection, triangle
+    setup, rasterising; boundary: finding the boundary pairs and their silhouette crossings)."""
+    objective = tracker.objective
+    M = np.ascontiguousarray(T[:3, :])
+    total = _best_ms(lambda: objective._one("left", M, seg, float(seg.sum()), True))
+    render = objective._one("left", M, seg, float(seg.sum()), True)
+    roi = Roi(*(int(x) for x in render[4]))
+    cam = tracker.rig.left
+    verts = np.ascontiguousarray(objective._verts @ T[:3, :3].T + T[:3, 3])
+    K_roi = shift_intrinsics(cam.K, roi.u0, roi.v0)
+    topo = objective._topology
+    zbuffer = _best_ms(
+        lambda: coverage(verts, topo.faces, K_roi, roi.width, roi.height, cull_backfaces=objective._cull)
+    )
+    fid = render[3]
+    uv = project_points(verts, K_roi)
+    usable = verts[:, 2] >= 1e-3
+
+    def boundary() -> None:
+        pairs = _edges.boundary_pairs(fid >= 0)
+        image = (fid >= 0).reshape(-1).astype(np.float64)
+        _edges.antialias_forward(image, fid.reshape(-1), roi.width, pairs, topo.faces, topo.nbr, uv, usable)
+
+    edges = _best_ms(boundary)
+    return {
+        "window_px": roi.width * roi.height,
+        "view_ms": round(total, 3),
+        "zbuffer_ms": round(zbuffer, 3),
+        "boundary_ms": round(edges, 3),
+        "rest_ms (coverage sums, loss, gradient)": round(max(total - zbuffer - edges, 0.0), 3),
+    }
+
+
 def speed_one(
     robot: RobotModel, seq: Path, meta: dict[str, Any], iters: int, frames: int, rounds: int
 ) -> dict[str, Any]:
@@ -183,6 +230,7 @@ def speed_one(
     for _ in range(3):  # the first frames JIT-compile
         tracker.step(*segs, q)
     medians = [float(np.median([tracker.step(*segs, q).ms for _ in range(frames)])) for _ in range(rounds)]
+    breakdown = view_breakdown(tracker, tracker.T_ref, segs[0])
     best, worst = min(medians), max(medians)
     profiler = cProfile.Profile()
     profiler.enable()
@@ -210,6 +258,7 @@ def speed_one(
         "stereo_iterations_per_s": round(1000 * iters / best, 1),
         "worst_round_stereo_iterations_per_s": round(1000 * iters / worst, 1),
         "profile_one_frame": profile,
+        "one_view_breakdown": breakdown,
     }
 
 
