@@ -101,6 +101,15 @@ def test_without_gradient_the_loss_is_the_same(scene):
     assert not grad.any()
 
 
+def test_a_non_finite_pose_gives_a_nan_loss_not_an_error(scene):
+    tracker, T0, segs = scene
+    T = T0.copy()
+    T[0, 3] = np.nan
+    value, grad, renders = tracker.objective(T, segs)
+    assert np.isnan(value) and not grad.any()
+    assert not (renders["left"].mask > 0).any()
+
+
 def test_seg_stats_and_bad_segmentations(scene):
     tracker, _, segs = scene
     total, above = StereoObjective.seg_stats(segs["left"])

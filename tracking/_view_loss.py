@@ -123,6 +123,8 @@ def view_loss(
         yn = cam[i, 1] / zc
         uv[i, 0] = fx * xn + skew * yn + cx
         uv[i, 1] = fy * yn + cy
+    if not (np.isfinite(cam).all() and np.isfinite(uv).all()):  # a non-finite pose: no render, a NaN loss
+        return np.nan, np.zeros((3, 4)), np.zeros((1, 1)), np.full((1, 1), -1, np.int32), np.array([0, 0, 1, 1])
     u0, v0, w, h = _roi(uv, z_min, near, width, height, margin)
     cxr = cx - u0
     cyr = cy - v0

@@ -5,7 +5,9 @@ in order in the calling thread; what can overlap is the work on *later* frames:
 
 * ``sequential``: per frame decode, segment, optimise — ``t_seq = t_dec + t_seg + t_opt``.
 * ``threads`` (CPU): a decode thread and a segment thread feed the optimiser through bounded queues
-  (``depth`` frames each, so memory stays bounded and a slow optimiser throttles the others). torch, numba's
+  (``depth`` frames each, so memory stays bounded and a slow optimiser throttles the others); with
+  ``decode_thread=False`` the segment thread decodes too (two compute threads for two cores: a third one
+  would take time slices from the optimiser). torch, numba's
   rasteriser entry points, OpenCV and PyAV release the GIL in their kernels, so the stages run in parallel;
   per frame ``t ≈ max(t_dec, t_seg, t_opt)`` when the cores allow it. The intra-op thread pools of torch
   and OpenCV are process-wide (``torch.set_num_threads`` / ``cv2.setNumThreads`` are not per thread), so

@@ -191,7 +191,9 @@ def track_sequence(
                 progress(done, n)
 
         # pipelined, the decoder gets one thread per view: FFmpeg's one-per-core would take the other stages' cores
-        frames = sequence_frames(seq, segmenter, order, decode_threads=None if mode == "sequential" else 1)
+        decode_threads = None if mode == "sequential" else 1
+        decode_thread = budget > 2  # on two cores, two compute threads: decode where it segments
+        frames = sequence_frames(seq, segmenter, order, decode_threads=decode_threads)
         t_loop = time.perf_counter()
         with intra_op_threads(intra):
             run_pipeline(
@@ -200,7 +202,7 @@ def track_sequence(
                 optimise,
                 mode=mode,
                 depth=queue_depth,
-                decode_thread=budget > 2,  # on two cores, two compute threads: decode where it segments
+                decode_thread=decode_thread,
                 submit=getattr(segmenter, "submit", None),
                 finish=lambda pending: convert(pending.result()),
                 on_frame=on_frame,
@@ -230,6 +232,8 @@ def track_sequence(
                 "queue_depth": queue_depth,
                 "thread_budget": budget,
                 "intra_op_threads": intra,
+                "decoder_threads": decode_threads,
+                "decode_thread": mode != "sequential" and decode_thread,
                 "frames_per_s": n / loop_s if loop_s > 0 else None,
                 "decode_ms_mean": mean("decode_ms"),
                 "segment_ms_mean": mean("segment_ms"),

@@ -8,8 +8,9 @@ becomes ``T_ref`` and ``xi`` is reset, while the one AdamW instance (and its mom
 view is rendered through ``T_right_left``. The robot is posed by forward kinematics once per joint
 configuration (cached while the joints do not change). Loss: Tversky (α on false positives, β on false
 negatives) summed over both views, rendered inside the robot's ROI of each view. The loss and its gradient in
-``T_cam_base`` come from the compiled :class:`tracking.objective.StereoObjective` (both views concurrently);
-autograd only chains that gradient through the 4 x 4 pose to ``xi``, and AdamW steps ``xi``.
+``T_cam_base`` come from the compiled :class:`tracking.objective.StereoObjective` (both views concurrently),
+:func:`tracking._twist.twist_gradient` chains that gradient to ``xi``, and :class:`tracking.optim.AdamW`
+steps ``xi``; :meth:`StereoTracker.render` is the torch-autograd reference of the objective.
 
 Per frame: choose the hyperparameters (:mod:`tracking.motion`: adaptive regimes or a fixed mode), run
 ``iters`` AdamW steps with gradient clipping, evaluate the final pose too, keep the best iterate, and
