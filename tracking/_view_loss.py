@@ -20,7 +20,7 @@ import numba
 import numpy as np
 
 from robotrack_data.render.raster import _raster_band, _setup_triangles
-from tracking._edges import _count_pairs, _fill_pairs, pair_crossing
+from tracking._edges import _count_pairs, _fill_pairs, antialias_forward
 
 __all__ = ["seg_stats", "view_loss"]
 
@@ -167,34 +167,14 @@ def view_loss(
     covered = fid2 >= 0
     pairs = np.empty((_count_pairs(covered), 3), dtype=np.int64)
     _fill_pairs(covered, pairs)
-    n_pairs = pairs.shape[0]
-    pix = np.empty(n_pairs, dtype=np.int64)
-    ia = np.empty(n_pairs, dtype=np.int64)
-    ib = np.empty(n_pairs, dtype=np.int64)
-    dt = np.empty((n_pairs, 4))
-    n = 0
-    for i in range(n_pairs):
-        p_in = pairs[i, 0]
-        p_out = pairs[i, 1]
-        ka, kb, t, d0, d1, d2, d3 = pair_crossing(fid, w, p_in, p_out, pairs[i, 2], faces, nbr, uv, usable)
-        if ka < 0:
-            continue
-        target = p_in if t < 0.5 else p_out
-        mask[target] += t - 0.5
-        pix[n] = target
-        ia[n] = ka
-        ib[n] = kb
-        dt[n, 0] = d0
-        dt[n, 1] = d1
-        dt[n, 2] = d2
-        dt[n, 3] = d3
-        n += 1
+    pix, ia, ib, dt, ok = antialias_forward(mask, fid, w, pairs, faces, nbr, uv, usable)
 
     # clamp the blended pixels to [0, 1] (once each); a clamped pixel passes no gradient
     state = np.zeros(h * w, dtype=np.int8)  # 0 untouched, 1 blended, 2 clamped
+    n = pix.shape[0]
     for i in range(n):
         p = pix[i]
-        if state[p] != 0:
+        if not ok[i] or state[p] != 0:
             continue
         raw = mask[p]
         value = min(max(raw, 0.0), 1.0)
@@ -215,7 +195,7 @@ def view_loss(
         dl_dm = tp * alpha / (denom * denom)
         for i in range(n):
             p = pix[i]
-            if state[p] != 1:
+            if not ok[i] or state[p] != 1:
                 continue
             g = dl_dtp * seg[v0 + p // w, u0 + p % w] + dl_dm
             if g == 0.0:
