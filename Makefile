@@ -46,6 +46,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/silhouette.py
 	$(BIN)/python bench/track.py
 	$(BIN)/python bench/pipeline.py
+	$(BIN)/python bench/live.py
 	$(BIN)/python bench/calibrate.py
 	$(BIN)/python bench/score.py
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import click
 
@@ -19,7 +20,39 @@ from tracking.config import TRACKER_DEFAULTS
 
 
 @click.command()
-@click.argument("seqdir", type=click.Path(path_type=Path, file_okay=False, exists=True))
+@click.argument("seqdir", type=click.Path(path_type=Path, file_okay=False, exists=True), required=False)
+@click.option(
+    "--follow",
+    "follow",
+    type=click.Path(path_type=Path),
+    default=None,
+    metavar="BAG",
+    help="Track a recording in progress instead of SEQDIR: an MCAP bag (a rosbag2 folder or a .mcap file, "
+    "waited for if not there yet), read as the recorder writes it, frames tracked as they come; ends when "
+    "the recorder closes the bag or it stops growing for --idle-timeout. Needs --out and --masks or "
+    "--segmenter; reports each frame's latency.",
+)
+@click.option(
+    "--out",
+    "out_dir",
+    type=click.Path(path_type=Path, file_okay=False),
+    default=None,
+    help="With --follow: the folder that gets tracks/<name>/.",
+)
+@click.option(
+    "--idle-timeout",
+    type=click.FloatRange(min=0.0, min_open=True),
+    default=10.0,
+    show_default=True,
+    help="With --follow: seconds without growth after which the recording counts as ended.",
+)
+@click.option(
+    "--max-lag",
+    type=click.IntRange(min=0),
+    default=None,
+    help="With --follow: skip to the newest stereo pair when more than this many wait (default: track every "
+    "pair, however late).",
+)
 @click.option(
     "--masks",
     type=click.Path(path_type=Path, file_okay=False, exists=True),
@@ -104,7 +137,11 @@ from tracking.config import TRACKER_DEFAULTS
 @click.option("--force", is_flag=True, help="Replace an existing run of that name.")
 @reports_errors
 def track(
-    seqdir: Path,
+    seqdir: Path | None,
+    follow: Path | None,
+    out_dir: Path | None,
+    idle_timeout: float,
+    max_lag: int | None,
     masks: Path | None,
     spec: str | None,
     seg_options: tuple[str, ...],
@@ -138,26 +175,64 @@ def track(
     --no-pipeline. Writes poses.parquet (pose, loss, IoU per view, regime, lr, iterations, per-stage ms)
     and meta.json (every parameter, the segmenter, the pipeline's timings).
 
-    Live tracking of a bag being recorded (--follow) is not part of this command yet.
+    With --follow BAG (no SEQDIR) it tracks a recording while it is being written and writes
+    OUT/tracks/<name>/ when the recording ends (or at Ctrl-C, with the frames tracked so far).
     """
     from robotrack_data.errors import RtdError
     from robotrack_data.robot import load_robot, parse_package_paths
     from robotrack_data.sequence import Sequence
     from tracking.run import read_init, track_sequence
+    from tracking.segment.precomputed import PrecomputedSegmenter
     from tracking.tracker import TrackerConfig
 
     if masks is not None and spec is not None:
         raise RtdError("give either --masks DIR or --segmenter SPEC, not both")
     if seg_options and spec is None:
         raise RtdError("--seg-option needs --segmenter")
-    if masks is None and spec is None:
+    if follow is not None:
+        if seqdir is not None:
+            raise RtdError("give SEQDIR or --follow BAG, not both")
+        if out_dir is None:
+            raise RtdError("--follow needs --out DIR (where tracks/<name>/ is written)")
+        if reverse:
+            raise RtdError("--reverse cannot follow a recording (it plays a finished sequence backwards)")
+        if masks is None and spec is None:
+            raise RtdError("--follow needs --segmenter SPEC (or --masks DIR of precomputed masks by frame)")
+    elif seqdir is None:
+        raise RtdError("give SEQDIR (a sequence folder), or --follow BAG for a recording in progress")
+    elif out_dir is not None or max_lag is not None:
+        raise RtdError("--out and --max-lag go with --follow")
+    elif masks is None and spec is None:
         if not (seqdir / "masks").is_dir():
             raise RtdError(f"no segmentation: give --masks DIR or --segmenter SPEC (or run rtd segment {seqdir} first)")
         masks = seqdir / "masks"
-    seq = Sequence.open(seqdir)
     model = load_robot(robot_spec(robot, urdf), ee_link=ee_link, package_paths=parse_package_paths(package_paths))
     config = TrackerConfig(iters=iters, mode=mode, alpha=alpha, beta=beta, predict=predict)  # type: ignore[arg-type]
     occluders = tag_plate_occluders(model, tag_plate, plate_size, plate_thickness)
+    if follow is not None:
+        run = name or f"live-{mode}-{iters}it-{resolution}"
+        segmenter = build_segmenter(spec, seg_options) if spec is not None else PrecomputedSegmenter(masks)
+        try:
+            T_init = read_init(init)
+            _follow(
+                follow,
+                out_dir,
+                segmenter,
+                T_init,
+                model,
+                config,
+                occluders,
+                run,
+                resolution,
+                idle_timeout,
+                max_lag,
+                force,
+            )
+        finally:
+            segmenter.close()
+        return
+    assert seqdir is not None
+    seq = Sequence.open(seqdir)
     run = name or f"{mode}-{iters}it-{resolution}" + ("-rev" if reverse else "")
     T_init = read_init(init, reverse=reverse)
     source = build_segmenter(spec, seg_options) if spec is not None else masks
@@ -193,3 +268,54 @@ def track(
         f"segment {p['segment_ms_mean']:.1f} ms, optimise {p['optimise_ms_mean']:.1f} ms, "
         f"latency {p['latency_ms_mean']:.1f} ms"
     )
+
+
+def _follow(
+    bag: Path,
+    out_dir: Path,
+    segmenter: Any,
+    T_init: Any,
+    model: Any,
+    config: Any,
+    occluders: Any,
+    run: str,
+    resolution: str,
+    idle_timeout: float,
+    max_lag: int | None,
+    force: bool,
+) -> None:
+    """``rtd track --follow``: the live run (see :mod:`tracking.live`), with a status line."""
+    from rich.console import Console
+
+    from tracking.live import track_live
+
+    console = Console(stderr=True)
+    with console.status(f"following {bag} (Ctrl-C ends the run and keeps what was tracked)") as status:
+
+        def progress(done: int) -> None:
+            status.update(f"following {bag}: {done} frames tracked")
+
+        result = track_live(
+            bag,
+            segmenter,
+            T_init,
+            model,
+            config,
+            out_dir,
+            name=run,
+            resolution=resolution,
+            occluders=occluders,
+            idle_timeout_s=idle_timeout,
+            max_lag=max_lag,
+            force=force,
+            progress=progress,
+        )
+    lat = result.latency_ms
+    click.echo(
+        f"wrote {result.out_dir}: {result.n_frames} frames live ({result.skipped} skipped to keep up); "
+        f"latency mean {lat['mean']:.1f} ms, median {lat['median']:.1f}, p95 {lat['p95']:.1f}, max {lat['max']:.1f}"
+    )
+    ended = "closed by the recorder" if result.closed else f"no growth for {idle_timeout:g} s (not closed)"
+    if result.interrupted:
+        ended = "interrupted (Ctrl-C)"
+    click.echo(f"  recording {ended}; unmatched images {result.unmatched}; held (non-finite) {result.held}")

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from robotrack_data.bags.reader import BagError
+from robotrack_data.camera import PinholeCamera, StereoRig
 from robotrack_data.geometry import invert, matrix_to_axis_angle, quat_to_matrix, rotation_angle_deg
 
 DISAGREE_M = 0.002
@@ -52,6 +53,17 @@ class CameraCalibration:
             k=field("k").reshape(3, 3),
             r=field("r").reshape(3, 3),
             p=field("p").reshape(3, 4),
+        )
+
+    def camera(self) -> PinholeCamera:
+        """The camera model (no distortion coefficients: zeros, as for a rectified image)."""
+        return PinholeCamera(
+            width=self.width,
+            height=self.height,
+            K=self.k,
+            D=self.d if self.d.size else np.zeros(5),
+            distortion_model=self.distortion_model,
+            frame_id=self.frame_id,
         )
 
     def same_as(self, other: CameraCalibration) -> bool:
@@ -131,6 +143,10 @@ class StereoCalibration:
             "T_cam_left": np.stack([c[2] for c in cams]),
             "T_source": [c[3] for c in cams],
         }
+
+    def rig(self) -> StereoRig:
+        """Both cameras and ``T_right_left``, as :meth:`robotrack_data.sequence.Sequence.rig` reads them back."""
+        return StereoRig(self.left.camera(), self.right.camera(), self.T_right_left)
 
     def to_meta(self) -> dict[str, Any]:
         return {

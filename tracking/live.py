@@ -1,0 +1,349 @@
+"""Live tracking of a bag while it is being recorded (``rtd track --follow BAG``).
+
+A reader thread follows the MCAP file as the recorder writes it (:class:`robotrack_data.bags.follow.
+McapFollower`), chooses the topics as ``rtd ingest`` does once their channels have appeared, collects the
+camera calibrations, the joint states and ``/tf_static``, and pairs left and right images by stamp
+(:class:`robotrack_data.ingest.sync.StereoPairer`). The calling thread segments and tracks each pair as it
+comes, from ``T_init``, with the joints interpolated at the frame stamp from the samples received so far
+(held from the last one when none after it has arrived yet). ``latency_ms`` of a frame runs from the moment
+the later of its two images was read from the file to the end of its optimisation; with ``max_lag`` the
+tracker skips to the newest pair when more than that many are waiting (a live tracker falls behind
+otherwise), and the skipped frames are counted.
+
+Frames are numbered in arrival order (``frame_index`` 0, 1, ...), as ``rtd ingest`` numbers the pairs of the
+finished bag (with no ``--every`` / ``--fps`` decimation), so a live run and a run on the ingested sequence
+are comparable frame by frame. Output: ``OUT/tracks/<name>/poses.parquet`` and ``meta.json``.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from robotrack_data import __version__
+from robotrack_data.bags.follow import LiveMessage, McapFollower
+from robotrack_data.bags.images import decode_image
+from robotrack_data.bags.reader import BagError, TopicInfo
+from robotrack_data.bags.topics import TopicSelection, discover_topics
+from robotrack_data.camera import StereoRig
+from robotrack_data.frames import StereoFrame
+from robotrack_data.ingest.calibration import CameraCalibration, stereo_calibration, transform_from_msg
+from robotrack_data.ingest.joints import JointRecorder, joints_at
+from robotrack_data.ingest.sync import PendingImage, StereoPairer
+from robotrack_data.robot import RobotModel
+from robotrack_data.score.poses import poses_table, write_track
+from tracking.masks import probabilities
+from tracking.occluders import Occluder
+from tracking.run import TrackError
+from tracking.segment import Segmenter
+from tracking.segment.base import index_frame
+from tracking.tracker import StereoTracker, TrackerConfig
+
+__all__ = ["LiveRunResult", "track_live"]
+
+_END = object()
+_BUFFER = 4096  # messages kept while the topics are not known yet
+
+
+@dataclass(frozen=True)
+class LiveRunResult:
+    out_dir: Path
+    n_frames: int
+    skipped: int  # pairs passed over to keep up (max_lag)
+    unmatched: dict[str, int]
+    closed: bool  # the recorder closed the bag (else it stopped growing for the idle timeout)
+    seconds: float
+    held: int
+    interrupted: bool  # ended by Ctrl-C (or ``stop``): the frames tracked so far were written
+    latency_ms: dict[str, float] = field(default_factory=dict)  # mean, median, p95, max
+
+
+@dataclass
+class _Shared:
+    """What the reader thread collects and the tracking thread reads (under ``lock``)."""
+
+    lock: threading.Lock = field(default_factory=threading.Lock)
+    topics: TopicSelection | None = None
+    info: dict[str, CameraCalibration] = field(default_factory=dict)
+    static_edges: list[tuple[str, str, np.ndarray]] = field(default_factory=list)
+    joints: JointRecorder | None = None
+    unmatched: dict[str, int] = field(default_factory=dict)
+    error: BaseException | None = None
+
+
+def _stamp_ns(msg: Any, fallback: int) -> int:
+    stamp = msg.header.stamp
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec) or fallback
+
+
+class _Reader:
+    """The reader thread's work: messages -> calibration, joints, tf_static and stereo pairs (to ``pairs``)."""
+
+    def __init__(
+        self, follower: McapFollower, shared: _Shared, pairs: queue.Queue, overrides: dict, tolerance_ns: int
+    ) -> None:
+        from rosbags.typesys import Stores, get_typestore
+
+        self.follower = follower
+        self.shared = shared
+        self.pairs = pairs
+        self.overrides = overrides
+        self.pairer = StereoPairer(tolerance_ns)
+        self.typestore = get_typestore(Stores.ROS2_HUMBLE)
+        self.index = {"left": 0, "right": 0}
+        self.waiting: deque[LiveMessage] = deque(maxlen=_BUFFER)
+
+    def run(self) -> None:
+        try:
+            for m in self.follower.messages():
+                if self.shared.topics is None:
+                    self.waiting.append(m)
+                    if not self._choose_topics():
+                        continue
+                    while self.waiting:
+                        self._handle(self.waiting.popleft())
+                else:
+                    self._handle(m)
+            if self.shared.topics is None:
+                found = ", ".join(f"{t} ({ty})" for t, ty in self.follower.topics.items()) or "no topics"
+                raise BagError(f"{self.follower.path}: the recording never had a stereo camera ({found})")
+            self.pairer.finish()
+        except BaseException as err:  # handed to the tracking thread
+            self.shared.error = err
+        finally:
+            with self.shared.lock:
+                self.shared.unmatched = dict(self.pairer.unmatched)
+            self.pairs.put(_END)
+
+    def _choose_topics(self) -> bool:
+        infos = [TopicInfo(topic, msgtype, 1) for topic, msgtype in self.follower.topics.items()]
+        try:
+            topics = discover_topics(infos, **self.overrides)
+        except BagError:
+            return False  # not all channels are there yet
+        with self.shared.lock:
+            self.shared.topics = topics
+            if topics.joints:
+                self.shared.joints = JointRecorder(topics.joints)
+        return True
+
+    def _handle(self, m: LiveMessage) -> None:
+        t = self.shared.topics
+        assert t is not None
+        if m.topic not in (t.left, t.right, t.left_info, t.right_info, t.joints, t.tf_static):
+            return
+        msg = self.typestore.deserialize_cdr(m.data, m.msgtype)
+        if m.topic in (t.left, t.right):
+            side = "left" if m.topic == t.left else "right"
+            image = PendingImage(_stamp_ns(msg, m.log_time_ns), m.log_time_ns, self.index[side], (msg, m.arrival_ns))
+            self.index[side] += 1
+            for pair in self.pairer.push(side, image):  # type: ignore[arg-type]
+                self.pairs.put(pair)
+            return
+        with self.shared.lock:
+            if m.topic in (t.left_info, t.right_info):
+                side = "left" if m.topic == t.left_info else "right"
+                self.shared.info.setdefault(side, CameraCalibration.from_msg(msg))  # the first one, as ingest
+            elif m.topic == t.joints and self.shared.joints is not None:
+                self.shared.joints.add(msg, m.log_time_ns)
+            elif m.topic == t.tf_static:
+                for tr in msg.transforms:
+                    T = transform_from_msg(tr.transform)
+                    self.shared.static_edges.append((tr.header.frame_id, tr.child_frame_id, T))
+
+
+def _rig(shared: _Shared) -> StereoRig:
+    with shared.lock:
+        calibration = stereo_calibration(shared.info["left"], shared.info["right"], list(shared.static_edges))
+    rig = calibration.rig()
+    if rig.left.distorted or rig.right.distorted:
+        raise TrackError("the tracker renders pinhole cameras: the recorded images must be rectified")
+    return rig
+
+
+def _joints(shared: _Shared, stamp_ns: int, names: tuple[str, ...]) -> np.ndarray:
+    with shared.lock:
+        recorder = shared.joints
+        if recorder is None or not len(recorder):
+            raise TrackError("no joint states have arrived: the tracker needs the robot's joint positions")
+        at = joints_at(np.array([stamp_ns]), recorder)
+    missing = [n for n in names if n not in at.names]
+    if missing:
+        raise TrackError(f"the joint states lack the robot's joints {missing} (have {list(at.names)})")
+    return at.position[0, [at.names.index(n) for n in names]]
+
+
+def track_live(
+    bag: str | Path,
+    segmenter: Segmenter,
+    T_init: np.ndarray,
+    robot: RobotModel,
+    config: TrackerConfig,
+    out_dir: str | Path,
+    *,
+    name: str,
+    resolution: str = "full",
+    occluders: tuple[Occluder, ...] = (),
+    topics: dict[str, str | None] | None = None,
+    sync_tolerance_ms: float = 5.0,
+    idle_timeout_s: float = 10.0,
+    max_lag: int | None = None,
+    force: bool = False,
+    progress: Callable[[int], None] | None = None,
+    stop: threading.Event | None = None,
+) -> LiveRunResult:
+    """Track a recording in progress; writes ``out_dir/tracks/<name>/`` when the recording ends.
+
+    ``topics``: overrides of the topic discovery (``left``, ``right``, ``left_info``, ``right_info``,
+    ``joints``). ``max_lag``: skip to the newest pair when more than this many wait (``None``: track every
+    pair, however late). ``stop``: set it to end the run early (the frames tracked so far are written).
+    """
+    if max_lag is not None and max_lag < 0:
+        raise TrackError("max_lag must be at least 0")
+    if resolution not in ("full", "low"):
+        raise TrackError(f"unknown resolution {resolution!r}; use full or low")
+    t0 = time.perf_counter()
+    stop = stop or threading.Event()
+    follower = McapFollower(bag, idle_timeout_s=idle_timeout_s, stop=stop)
+    shared = _Shared()
+    pairs: queue.Queue = queue.Queue()
+    reader = _Reader(follower, shared, pairs, dict(topics or {}), round(sync_tolerance_ms * 1e6))
+    thread = threading.Thread(target=reader.run, name="rtd-follow", daemon=True)
+    thread.start()
+    tracker: StereoTracker | None = None
+    size: tuple[int, int] = (0, 0)
+    rows: dict[str, list] = {k: [] for k in ("stamp", "pose", "loss", "iou_left", "iou_right", "regime", "lr")}
+    timing: dict[str, list[float]] = {k: [] for k in ("ms", "decode_ms", "segment_ms", "latency_ms")}
+    held = skipped = 0
+    interrupted = False
+    try:
+        while True:
+            item = pairs.get()
+            while max_lag is not None and item is not _END and pairs.qsize() > max_lag:
+                newer = pairs.get()
+                if newer is _END:
+                    pairs.put(_END)
+                    break
+                item, skipped = newer, skipped + 1
+            if item is _END:
+                break
+            left, right = item
+            (left_msg, left_arrival), (right_msg, right_arrival) = left.msg, right.msg
+            arrival_ns = max(left_arrival, right_arrival)
+            if tracker is None:
+                deadline = time.monotonic() + idle_timeout_s
+                while len(shared.info) < 2:  # the camera_infos come with the first images
+                    if time.monotonic() > deadline or shared.error is not None:
+                        raise BagError(f"{bag}: no camera_info for both cameras within {idle_timeout_s:g} s")
+                    time.sleep(0.005)
+                rig = _rig(shared)
+                seg_size = segmenter.output_size((rig.left.width, rig.left.height))
+                if resolution == "low":
+                    rig = rig.scaled(*seg_size)
+                size = (rig.left.width, rig.left.height)
+                try:
+                    tracker = StereoTracker(robot, rig, T_init, config, occluders=occluders)
+                except ValueError as err:
+                    raise TrackError(str(err)) from err
+            td = time.perf_counter()
+            i = len(rows["stamp"])
+            assert shared.topics is not None
+            if segmenter.needs_images:
+                frame = StereoFrame(
+                    i,
+                    left.stamp_ns,
+                    decode_image(left_msg, shared.topics.left_type),
+                    decode_image(right_msg, shared.topics.right_type),
+                )
+            else:
+                frame = index_frame(i, left.stamp_ns)
+            ts = time.perf_counter()
+            seg_left, seg_right = segmenter.segment(frame)
+            segs = probabilities(seg_left, size), probabilities(seg_right, size)
+            tq = time.perf_counter()
+            r = tracker.step(segs[0], segs[1], _joints(shared, left.stamp_ns, robot.joint_names))
+            done_ns = time.monotonic_ns()
+            rows["stamp"].append(left.stamp_ns)
+            rows["pose"].append(r.T_cam_base)
+            for key in ("loss", "iou_left", "iou_right", "regime", "lr"):
+                rows[key].append(getattr(r, key))
+            timing["decode_ms"].append(1000 * (ts - td))
+            timing["segment_ms"].append(1000 * (tq - ts))
+            timing["ms"].append(r.ms)
+            timing["latency_ms"].append((done_ns - arrival_ns) / 1e6)
+            held += r.held
+            if progress is not None:
+                progress(i + 1)
+    except KeyboardInterrupt:
+        interrupted = True  # keep what was tracked
+    finally:
+        stop_requested = stop.is_set()
+        stop.set()  # ends the follower if we leave early
+        thread.join()
+    interrupted = interrupted or stop_requested
+    if shared.error is not None and not isinstance(shared.error, KeyboardInterrupt):
+        raise shared.error
+    n = len(rows["stamp"])
+    if n == 0:
+        raise BagError(f"{bag}: the recording ended without a stereo pair to track")
+    latency = np.asarray(timing["latency_ms"])
+    diagnostics: dict[str, Any] = {k: rows[k] for k in ("loss", "iou_left", "iou_right", "regime", "lr")}
+    diagnostics["loss"] = [None if not np.isfinite(v) else v for v in diagnostics["loss"]]
+    diagnostics["iterations"] = [config.iters] * n
+    diagnostics.update(timing)
+    table = poses_table(np.arange(n), rows["stamp"], np.asarray(rows["pose"]), diagnostics)
+    stats = {
+        "mean": float(latency.mean()),
+        "median": float(np.median(latency)),
+        "p95": float(np.percentile(latency, 95)),
+        "max": float(latency.max()),
+    }
+    assert tracker is not None
+    meta = {
+        "format": "rtd-track",
+        "tracker": "rtd stereo differentiable rendering",
+        "rtd_version": __version__,
+        "live": {
+            "bag": str(follower.file),
+            "closed_by_recorder": follower.closed,
+            "ends_inside_a_record": follower.truncated,
+            "topics": shared.topics.to_dict() if shared.topics else None,
+            "skipped_pairs": skipped,
+            "interrupted": interrupted,
+            "max_lag": max_lag,
+            "unmatched_images": shared.unmatched,
+            "latency_ms": stats,
+        },
+        "reverse": False,
+        "resolution": resolution,
+        "render_size": list(size),
+        "segmenter": segmenter.describe(),
+        "config": asdict(config),
+        "robot": robot.describe(),
+        "occluders": [occ.describe() for occ in occluders],
+        "T_cam_base_init": np.asarray(T_init).tolist(),
+        "T_right_left": np.asarray(tracker.rig.T_right_left).tolist(),
+        "frames": n,
+        "held_frames": held,
+        "seconds": time.perf_counter() - t0,
+    }
+    out = write_track(Path(out_dir) / "tracks" / name, table, meta, force=force)
+    return LiveRunResult(
+        out_dir=out,
+        n_frames=n,
+        skipped=skipped,
+        unmatched=shared.unmatched,
+        closed=follower.closed,
+        seconds=meta["seconds"],  # type: ignore[arg-type]
+        held=held,
+        interrupted=interrupted,
+        latency_ms=stats,
+    )
