@@ -37,6 +37,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 import cv2
+import numba
 import numpy as np
 
 from tracking.config import Mode
@@ -87,18 +88,53 @@ def dilated_roi(render: np.ndarray, pad: int = ROI_PAD_PX) -> np.ndarray:
     return cv2.dilate(mask, kernel).astype(bool)
 
 
-def _moments(prob: np.ndarray, us: np.ndarray, vs: np.ndarray) -> tuple[float, float, float] | None:
-    """Centroid (u, v) and orientation (rad) of probability weights at pixels ``(us, vs)``."""
-    total = float(prob.sum())
-    if total <= 1e-9:
-        return None
-    cu = float((prob * us).sum() / total)
-    cv = float((prob * vs).sum() / total)
-    du, dv = us - cu, vs - cv
-    mu20 = float((prob * du * du).sum() / total)
-    mu02 = float((prob * dv * dv).sum() / total)
-    mu11 = float((prob * du * dv).sum() / total)
-    return cu, cv, 0.5 * math.atan2(2.0 * mu11, mu20 - mu02)
+@numba.njit(cache=True, nogil=True)
+def _cue_sums(a_img: np.ndarray, b_img: np.ndarray, roi: np.ndarray) -> np.ndarray:
+    """Sums over the ``roi`` pixels of two probability maps ``a`` and ``b``, in two passes.
+
+    Returns ``(14,)``: ``Σ min(a, b)``, ``Σ max(a, b)``, then for ``a`` (entries 2-7) and ``b`` (8-13) the
+    total, the weighted centroid ``(u, v)`` and the weighted central moments ``μ20, μ02, μ11`` (divided by
+    the total; zeros for a map whose total is zero)."""
+    h, w = roi.shape
+    out = np.zeros(14)
+    first = np.zeros(6)  # per map: Σ p, Σ p u, Σ p v
+    for v in range(h):
+        for u in range(w):
+            if roi[v, u]:
+                a = a_img[v, u]
+                b = b_img[v, u]
+                out[0] += min(a, b)
+                out[1] += max(a, b)
+                first[0] += a
+                first[1] += a * u
+                first[2] += a * v
+                first[3] += b
+                first[4] += b * u
+                first[5] += b * v
+    for k in range(2):
+        base, t = 2 + 6 * k, first[3 * k]
+        out[base] = t
+        if t > 0.0:
+            out[base + 1] = first[3 * k + 1] / t
+            out[base + 2] = first[3 * k + 2] / t
+    second = np.zeros(6)  # per map: Σ p du², Σ p dv², Σ p du dv
+    for v in range(h):
+        for u in range(w):
+            if roi[v, u]:
+                for k in range(2):
+                    p = a_img[v, u] if k == 0 else b_img[v, u]
+                    du = u - out[3 + 6 * k]
+                    dv = v - out[4 + 6 * k]
+                    second[3 * k] += p * du * du
+                    second[3 * k + 1] += p * dv * dv
+                    second[3 * k + 2] += p * du * dv
+    for k in range(2):
+        base, t = 2 + 6 * k, first[3 * k]
+        if t > 0.0:
+            out[base + 3] = second[3 * k] / t
+            out[base + 4] = second[3 * k + 1] / t
+            out[base + 5] = second[3 * k + 2] / t
+    return out
 
 
 def motion_cues(prev_seg: np.ndarray, seg: np.ndarray, roi: np.ndarray, *, diagonal: float | None = None) -> MotionCues:
@@ -108,22 +144,18 @@ def motion_cues(prev_seg: np.ndarray, seg: np.ndarray, roi: np.ndarray, *, diago
     The three may be the same window of larger images (the cues do not depend on the window's offset); pass
     the full images' ``diagonal`` ``sqrt(W² + H²)`` then (default: that of these arrays).
     """
-    prev_seg = np.asarray(prev_seg, dtype=np.float64)
-    seg = np.asarray(seg, dtype=np.float64)
+    prev_seg = np.ascontiguousarray(prev_seg, dtype=np.float64)
+    seg = np.ascontiguousarray(seg, dtype=np.float64)
     h, w = seg.shape
     diagonal = math.hypot(w, h) if diagonal is None else float(diagonal)
-    vs, us = np.nonzero(roi)
-    a, b = prev_seg[vs, us], seg[vs, us]
-    union = float(np.maximum(a, b).sum())
-    iou = float(np.minimum(a, b).sum() / union) if union > 1e-9 else 1.0
-    ma, mb = (
-        _moments(a, us.astype(np.float64), vs.astype(np.float64)),
-        _moments(b, us.astype(np.float64), vs.astype(np.float64)),
-    )
-    if ma is None or mb is None:
+    s = _cue_sums(prev_seg, seg, np.ascontiguousarray(roi, dtype=np.bool_))
+    iou = float(s[0] / s[1]) if s[1] > 1e-9 else 1.0
+    if s[2] <= 1e-9 or s[8] <= 1e-9:  # nothing segmented in one of them
         return MotionCues(iou, 0.0, 0.0)
-    shift = math.hypot(mb[0] - ma[0], mb[1] - ma[1]) / diagonal
-    dtheta = (mb[2] - ma[2] + math.pi / 2) % math.pi - math.pi / 2  # orientation is defined modulo 180°
+    shift = math.hypot(s[9] - s[3], s[10] - s[4]) / diagonal
+    theta_a = 0.5 * math.atan2(2.0 * s[7], s[5] - s[6])
+    theta_b = 0.5 * math.atan2(2.0 * s[13], s[11] - s[12])
+    dtheta = (theta_b - theta_a + math.pi / 2) % math.pi - math.pi / 2  # orientation is defined modulo 180°
     return MotionCues(iou, shift, abs(math.degrees(dtheta)))
 
 

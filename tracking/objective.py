@@ -120,6 +120,16 @@ class StereoObjective:
         total, above = seg_stats(np.ascontiguousarray(seg, dtype=np.float64))
         return float(total), int(above)
 
+    def segs_stats(self, segs: dict[str, np.ndarray]) -> dict[str, tuple[float, int]]:
+        """:meth:`seg_stats` of both views (concurrently, like the views' evaluations)."""
+        if self._threads() >= 2:
+            future = _view_pool().submit(self.seg_stats, segs["right"])
+            return {"left": self.seg_stats(segs["left"]), "right": future.result()}
+        return {view: self.seg_stats(segs[view]) for view in VIEWS}
+
+    def _threads(self) -> int:
+        return numba.get_num_threads() if self.threads is None else self.threads
+
     def _one(self, view: str, M: np.ndarray, seg: np.ndarray, seg_sum: float, want_grad: bool):
         assert self._verts is not None and self._topology is not None
         width, height = self._size[view]
@@ -162,8 +172,7 @@ class StereoObjective:
         T = np.asarray(T_cam_base, dtype=np.float64)
         M = {"left": np.ascontiguousarray(T[:3, :]), "right": np.ascontiguousarray((self._T_right_left @ T)[:3, :])}
         sums = {v: float(segs[v].sum()) for v in VIEWS} if seg_sums is None else seg_sums
-        threads = numba.get_num_threads() if self.threads is None else self.threads
-        if threads >= 2:
+        if self._threads() >= 2:
             future = _view_pool().submit(self._one, "right", M["right"], segs["right"], sums["right"], want_grad)
             left = self._one("left", M["left"], segs["left"], sums["left"], want_grad)
             right = future.result()

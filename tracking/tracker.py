@@ -238,7 +238,7 @@ class StereoTracker:
         t0 = time.perf_counter()
         self.set_joints(q)
         segs = {"left": seg_left, "right": seg_right}
-        stats = {view: self.objective.seg_stats(seg) for view, seg in segs.items()}
+        stats = self.objective.segs_stats(segs)
         sums = {view: stat[0] for view, stat in stats.items()}
         best: tuple[float, np.ndarray, dict[str, ViewRender]] | None = None
         T_last = self.T_ref.copy()
