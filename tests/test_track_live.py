@@ -124,6 +124,8 @@ def test_a_live_segmenter_on_the_recorded_images_and_the_skip_policy(recording, 
     assert result.closed and result.n_frames + result.skipped == len(T_true) and result.skipped > 0
     track = read_track(result.out_dir)
     assert np.isfinite(track.T_cam_base).all()
+    index = track.table.column("frame_index").to_numpy()
+    assert np.all(np.diff(index) >= 1) and index[-1] == len(T_true) - 1  # the pairs' own numbers; the newest last
 
 
 def test_follow_refuses_sqlite3_and_missing_recordings(tmp_path):

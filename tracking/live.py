@@ -10,9 +10,11 @@ the later of its two images was read from the file to the end of its optimisatio
 tracker skips to the newest pair when more than that many are waiting (a live tracker falls behind
 otherwise), and the skipped frames are counted.
 
-Frames are numbered in arrival order (``frame_index`` 0, 1, ...), as ``rtd ingest`` numbers the pairs of the
-finished bag (with no ``--every`` / ``--fps`` decimation), so a live run and a run on the ingested sequence
-are comparable frame by frame. Output: ``OUT/tracks/<name>/poses.parquet`` and ``meta.json``.
+Stereo pairs are numbered in arrival order (``frame_index`` 0, 1, ..., skipped pairs included), as
+``rtd ingest`` numbers the pairs of the finished bag (with no ``--every`` / ``--fps`` decimation), so a live
+run and a run on the ingested sequence are comparable frame by frame, and precomputed masks by frame index
+(``masks:DIR``) fit. ``max_lag=None`` keeps every pair in memory until it is tracked. Output:
+``OUT/tracks/<name>/poses.parquet`` and ``meta.json``.
 """
 
 from __future__ import annotations
@@ -99,6 +101,7 @@ class _Reader:
         self.pairer = StereoPairer(tolerance_ns)
         self.typestore = get_typestore(Stores.ROS2_HUMBLE)
         self.index = {"left": 0, "right": 0}
+        self.n_pairs = 0  # pairs so far: a pair's number is its frame_index (as rtd ingest numbers them)
         self.waiting: deque[LiveMessage] = deque(maxlen=_BUFFER)
 
     def run(self) -> None:
@@ -146,7 +149,8 @@ class _Reader:
             image = PendingImage(_stamp_ns(msg, m.log_time_ns), m.log_time_ns, self.index[side], (msg, m.arrival_ns))
             self.index[side] += 1
             for pair in self.pairer.push(side, image):  # type: ignore[arg-type]
-                self.pairs.put(pair)
+                self.pairs.put((self.n_pairs, *pair))
+                self.n_pairs += 1
             return
         with self.shared.lock:
             if m.topic in (t.left_info, t.right_info):
@@ -220,7 +224,7 @@ def track_live(
     thread.start()
     tracker: StereoTracker | None = None
     size: tuple[int, int] = (0, 0)
-    rows: dict[str, list] = {k: [] for k in ("stamp", "pose", "loss", "iou_left", "iou_right", "regime", "lr")}
+    rows: dict[str, list] = {k: [] for k in ("index", "stamp", "pose", "loss", "iou_left", "iou_right", "regime", "lr")}
     timing: dict[str, list[float]] = {k: [] for k in ("ms", "decode_ms", "segment_ms", "latency_ms")}
     held = skipped = 0
     interrupted = False
@@ -235,7 +239,7 @@ def track_live(
                 item, skipped = newer, skipped + 1
             if item is _END:
                 break
-            left, right = item
+            index, left, right = item
             (left_msg, left_arrival), (right_msg, right_arrival) = left.msg, right.msg
             arrival_ns = max(left_arrival, right_arrival)
             if tracker is None:
@@ -254,7 +258,7 @@ def track_live(
                 except ValueError as err:
                     raise TrackError(str(err)) from err
             td = time.perf_counter()
-            i = len(rows["stamp"])
+            i = int(index)
             assert shared.topics is not None
             if segmenter.needs_images:
                 frame = StereoFrame(
@@ -271,6 +275,7 @@ def track_live(
             tq = time.perf_counter()
             r = tracker.step(segs[0], segs[1], _joints(shared, left.stamp_ns, robot.joint_names))
             done_ns = time.monotonic_ns()
+            rows["index"].append(i)
             rows["stamp"].append(left.stamp_ns)
             rows["pose"].append(r.T_cam_base)
             for key in ("loss", "iou_left", "iou_right", "regime", "lr"):
@@ -281,7 +286,7 @@ def track_live(
             timing["latency_ms"].append((done_ns - arrival_ns) / 1e6)
             held += r.held
             if progress is not None:
-                progress(i + 1)
+                progress(len(rows["index"]))
     except KeyboardInterrupt:
         interrupted = True  # keep what was tracked
     finally:
@@ -299,7 +304,7 @@ def track_live(
     diagnostics["loss"] = [None if not np.isfinite(v) else v for v in diagnostics["loss"]]
     diagnostics["iterations"] = [config.iters] * n
     diagnostics.update(timing)
-    table = poses_table(np.arange(n), rows["stamp"], np.asarray(rows["pose"]), diagnostics)
+    table = poses_table(rows["index"], rows["stamp"], np.asarray(rows["pose"]), diagnostics)
     stats = {
         "mean": float(latency.mean()),
         "median": float(np.median(latency)),
