@@ -173,6 +173,23 @@ def _rig(shared: _Shared) -> StereoRig:
     return rig
 
 
+def _wait_for_calibration_and_joints(shared: _Shared, bag: Any, timeout_s: float) -> None:
+    """Wait (up to ``timeout_s``) for both camera_infos and a first joint state: they come with the first images."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        with shared.lock:
+            if shared.topics is not None and shared.topics.joints is None:
+                raise TrackError(f"{bag}: the recording has no joint-state topic; the tracker needs the joints")
+            ready = len(shared.info) == 2 and shared.joints is not None and len(shared.joints) > 0
+        if ready:
+            return
+        if shared.error is not None:
+            raise shared.error
+        if time.monotonic() > deadline:
+            raise BagError(f"{bag}: no camera_info for both cameras and joint states within {timeout_s:g} s")
+        time.sleep(0.005)
+
+
 def _joints(shared: _Shared, stamp_ns: int, names: tuple[str, ...]) -> np.ndarray:
     with shared.lock:
         recorder = shared.joints
@@ -243,11 +260,7 @@ def track_live(
             (left_msg, left_arrival), (right_msg, right_arrival) = left.msg, right.msg
             arrival_ns = max(left_arrival, right_arrival)
             if tracker is None:
-                deadline = time.monotonic() + idle_timeout_s
-                while len(shared.info) < 2:  # the camera_infos come with the first images
-                    if time.monotonic() > deadline or shared.error is not None:
-                        raise BagError(f"{bag}: no camera_info for both cameras within {idle_timeout_s:g} s")
-                    time.sleep(0.005)
+                _wait_for_calibration_and_joints(shared, bag, idle_timeout_s)
                 rig = _rig(shared)
                 seg_size = segmenter.output_size((rig.left.width, rig.left.height))
                 if resolution == "low":
@@ -271,6 +284,9 @@ def track_live(
                 frame = index_frame(i, left.stamp_ns)
             ts = time.perf_counter()
             seg_left, seg_right = segmenter.segment(frame)
+            for view, prob in (("left", seg_left), ("right", seg_right)):
+                if prob.dtype != np.uint8 or prob.ndim != 2:
+                    raise TrackError(f"{segmenter.spec}: {view} probabilities are {prob.shape} {prob.dtype}, not 8-bit")
             segs = probabilities(seg_left, size), probabilities(seg_right, size)
             tq = time.perf_counter()
             r = tracker.step(segs[0], segs[1], _joints(shared, left.stamp_ns, robot.joint_names))
