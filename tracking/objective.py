@@ -4,9 +4,9 @@
 kernel :func:`tracking._view_loss.view_loss`: one compiled call per view renders the silhouette inside the
 robot's window, sums the loss and chains the boundary gradient to the view's pose analytically. It computes
 the same values as the differentiable path of :mod:`tracking.silhouette` + :func:`tracking.losses.tversky_loss`
-(the test suite checks loss and gradient against it, and the gradient against finite differences), at a
-fraction of the cost: no autograd graph over pixels and vertices. With two or more numba threads the two
-views are evaluated concurrently (the kernel releases the GIL).
+(the tests hold loss and gradient to it; that path's gradient is checked against finite differences of
+supersampled renders), at a fraction of the cost: no autograd graph over pixels and vertices. With two or
+more numba threads the two views are evaluated concurrently (the kernel releases the GIL).
 
 Frames: ``T_cam_base`` maps robot-base points into the LEFT camera's optical frame; the right view is
 ``T_right_left @ T_cam_base``. The gradient is ``dL/dT_cam_base`` as a ``(4, 4)`` array (last row zero).
