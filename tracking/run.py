@@ -190,8 +190,9 @@ def track_sequence(
             if progress is not None:
                 progress(done, n)
 
-        # pipelined, the decoder gets one thread per view: FFmpeg's one-per-core would take the other stages' cores
-        decode_threads = None if mode == "sequential" else 1
+        # the decoder keeps to the thread budget (FFmpeg's default is a thread per core): in a pipelined run each
+        # view's decoder gets one thread, as it shares the segment stage's share
+        decode_threads = budget if mode == "sequential" else 1
         decode_thread = budget > 2  # on two cores, two compute threads: decode where it segments
         frames = sequence_frames(seq, segmenter, order, decode_threads=decode_threads)
         t_loop = time.perf_counter()
