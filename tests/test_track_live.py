@@ -150,3 +150,12 @@ def test_cli_follow(recording, tmp_path):
     assert res.exit_code != 0 and "--follow needs --out" in res.output
     res = runner.invoke(cli, ["track", *common])
     assert res.exit_code != 0 and "give SEQDIR" in res.output
+    topics = ["--left", "/zed/zed_node/right/image_rect_color", "--right", "/zed/zed_node/left/image_rect_color"]
+    res = runner.invoke(
+        cli, ["track", "--follow", str(tmp_path / "rec"), "--out", str(tmp_path / "swapped"), *topics, *common]
+    )
+    assert res.exit_code == 0, res.output  # the chosen topics are used (here: the cameras swapped)
+    meta = json.loads((tmp_path / "swapped" / "tracks" / "live-adaptive-2it-full" / "meta.json").read_text())
+    assert meta["live"]["topics"]["left"] == "/zed/zed_node/right/image_rect_color"
+    res = runner.invoke(cli, ["track", str(tmp_path), "--joints", "/lbr/joint_states", *common])
+    assert res.exit_code != 0 and "go with --follow" in res.output

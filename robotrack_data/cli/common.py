@@ -117,6 +117,28 @@ def robot_spec(robot: str, urdf: str | None) -> str:
     return robot
 
 
+def topic_options(func: F) -> F:
+    """The topic choices of a bag (``--left``, ``--right``, ``--camera-info-left``, ``--camera-info-right``,
+    ``--joints``; discovered when not given) and ``--sync-tolerance`` (ms) for stereo pairing."""
+    options = [
+        click.option("--left", default=None, help="Left image topic (default: discovered)."),
+        click.option("--right", default=None, help="Right image topic (default: discovered)."),
+        click.option("--camera-info-left", default=None, help="Left camera_info topic (default: discovered)."),
+        click.option("--camera-info-right", default=None, help="Right camera_info topic (default: discovered)."),
+        click.option("--joints", default=None, help="sensor_msgs/JointState topic (default: discovered)."),
+        click.option(
+            "--sync-tolerance",
+            default=5.0,
+            show_default=True,
+            type=float,
+            help="Pair left/right images whose header stamps differ by at most this many milliseconds.",
+        ),
+    ]
+    for option in reversed(options):
+        func = option(func)
+    return func
+
+
 def tag_plate_options(func: F) -> F:
     """``--tag-plate EE_TAG.json`` with ``--plate-size`` / ``--plate-thickness`` on a command."""
     from tracking.config import DEFAULT_PLATE_SIZE_M, DEFAULT_PLATE_THICKNESS_M

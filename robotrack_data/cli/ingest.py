@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING
 
 import click
 
-from robotrack_data.cli.common import progress_bar, reports_errors
+from robotrack_data.cli.common import progress_bar, reports_errors, topic_options
 
 if TYPE_CHECKING:
     from robotrack_data.ingest import IngestResult
@@ -45,18 +45,7 @@ def _print_topics(bag: Path) -> None:
 @click.option(
     "--list", "list_only", is_flag=True, help="Show the bag's topics and what discovery picks; write nothing."
 )
-@click.option("--left", default=None, help="Left image topic (default: discovered).")
-@click.option("--right", default=None, help="Right image topic (default: discovered).")
-@click.option("--camera-info-left", default=None, help="Left camera_info topic (default: discovered).")
-@click.option("--camera-info-right", default=None, help="Right camera_info topic (default: discovered).")
-@click.option("--joints", default=None, help="sensor_msgs/JointState topic (default: discovered).")
-@click.option(
-    "--sync-tolerance",
-    default=5.0,
-    show_default=True,
-    type=float,
-    help="Pair left/right images whose header stamps differ by at most this many milliseconds.",
-)
+@topic_options
 @click.option("--every", default=1, show_default=True, type=int, help="Keep every N-th stereo pair.")
 @click.option("--fps", default=None, type=float, help="Keep at most this many stereo pairs per second (by stamp).")
 @click.option(

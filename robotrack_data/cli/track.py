@@ -14,6 +14,7 @@ from robotrack_data.cli.common import (
     robot_spec,
     tag_plate_occluders,
     tag_plate_options,
+    topic_options,
 )
 from robotrack_data.cli.segment import SEGMENTER_HELP, build_segmenter, segmenter_options
 from tracking.config import TRACKER_DEFAULTS
@@ -53,6 +54,7 @@ from tracking.config import TRACKER_DEFAULTS
     help="With --follow: skip to the newest stereo pair when more than this many wait (default: track every "
     "pair, however late).",
 )
+@topic_options
 @click.option(
     "--masks",
     type=click.Path(path_type=Path, file_okay=False, exists=True),
@@ -142,6 +144,12 @@ def track(
     out_dir: Path | None,
     idle_timeout: float,
     max_lag: int | None,
+    left: str | None,
+    right: str | None,
+    camera_info_left: str | None,
+    camera_info_right: str | None,
+    joints: str | None,
+    sync_tolerance: float,
     masks: Path | None,
     spec: str | None,
     seg_options: tuple[str, ...],
@@ -202,6 +210,8 @@ def track(
         raise RtdError("give SEQDIR (a sequence folder), or --follow BAG for a recording in progress")
     elif out_dir is not None or max_lag is not None:
         raise RtdError("--out and --max-lag go with --follow")
+    elif any(t is not None for t in (left, right, camera_info_left, camera_info_right, joints)):
+        raise RtdError("the topic options go with --follow (a sequence's topics were chosen by rtd ingest)")
     elif masks is None and spec is None:
         if not (seqdir / "masks").is_dir():
             raise RtdError(f"no segmentation: give --masks DIR or --segmenter SPEC (or run rtd segment {seqdir} first)")
@@ -213,20 +223,23 @@ def track(
         run = name or f"live-{mode}-{iters}it-{resolution}"
         segmenter = build_segmenter(spec, seg_options) if spec is not None else PrecomputedSegmenter(masks)
         try:
-            T_init = read_init(init)
+            topics = {"left": left, "right": right, "left_info": camera_info_left, "right_info": camera_info_right}
+            topics["joints"] = joints
             _follow(
                 follow,
                 out_dir,
                 segmenter,
-                T_init,
+                read_init(init),
                 model,
                 config,
                 occluders,
                 run,
                 resolution,
-                idle_timeout,
-                max_lag,
                 force,
+                topics={k: v for k, v in topics.items() if v is not None},
+                idle_timeout_s=idle_timeout,
+                max_lag=max_lag,
+                sync_tolerance_ms=sync_tolerance,
             )
         finally:
             segmenter.close()
@@ -280,9 +293,8 @@ def _follow(
     occluders: Any,
     run: str,
     resolution: str,
-    idle_timeout: float,
-    max_lag: int | None,
     force: bool,
+    **options: Any,
 ) -> None:
     """``rtd track --follow``: the live run (see :mod:`tracking.live`), with a status line."""
     from rich.console import Console
@@ -305,17 +317,16 @@ def _follow(
             name=run,
             resolution=resolution,
             occluders=occluders,
-            idle_timeout_s=idle_timeout,
-            max_lag=max_lag,
             force=force,
             progress=progress,
+            **options,
         )
     lat = result.latency_ms
     click.echo(
         f"wrote {result.out_dir}: {result.n_frames} frames live ({result.skipped} skipped to keep up); "
         f"latency mean {lat['mean']:.1f} ms, median {lat['median']:.1f}, p95 {lat['p95']:.1f}, max {lat['max']:.1f}"
     )
-    ended = "closed by the recorder" if result.closed else f"no growth for {idle_timeout:g} s (not closed)"
+    ended = "closed by the recorder" if result.closed else f"no growth for {options['idle_timeout_s']:g} s (not closed)"
     if result.interrupted:
         ended = "interrupted (Ctrl-C)"
     click.echo(f"  recording {ended}; unmatched images {result.unmatched}; held (non-finite) {result.held}")
