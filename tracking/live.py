@@ -1,14 +1,14 @@
 """Live tracking of a bag while it is being recorded (``rtd track --follow BAG``).
 
 A reader thread follows the MCAP file as the recorder writes it (:class:`robotrack_data.bags.follow.
-McapFollower`), chooses the topics as ``rtd ingest`` does once their channels have appeared, collects the
-camera calibrations, the joint states and ``/tf_static``, and pairs left and right images by stamp
-(:class:`robotrack_data.ingest.sync.StereoPairer`). The calling thread segments and tracks each pair as it
-comes, from ``T_init``, with the joints interpolated at the frame stamp from the samples received so far
-(held from the last one when none after it has arrived yet). ``latency_ms`` of a frame runs from the moment
-the later of its two images was read from the file to the end of its optimisation; with ``max_lag`` the
-tracker skips to the newest pair when more than that many are waiting (a live tracker falls behind
-otherwise), and the skipped frames are counted.
+McapFollower`), chooses the topics as ``rtd ingest`` does once their channels have appeared, and hands the
+messages to ingest's own pass (:class:`robotrack_data.ingest.stage.BagPass`: the camera calibrations, the
+joint states, ``/tf_static``, and left and right images paired by stamp). The calling thread segments and
+tracks each pair as it comes, from ``T_init``, with the joints interpolated at the frame stamp from the
+samples received so far (held from the last one when none after it has arrived yet). ``latency_ms`` of a
+frame runs from the moment the later of its two images was read from the file to the end of its
+optimisation; with ``max_lag`` the tracker skips to the newest pair when more than that many are waiting (a
+live tracker falls behind otherwise), and the skipped frames are counted.
 
 Stereo pairs are numbered in arrival order (``frame_index`` 0, 1, ..., skipped pairs included), as
 ``rtd ingest`` numbers the pairs of the finished bag (with no ``--every`` / ``--fps`` decimation), so a live
@@ -19,6 +19,7 @@ run and a run on the ingested sequence are comparable frame by frame, and precom
 
 from __future__ import annotations
 
+import bisect
 import queue
 import threading
 import time
@@ -37,9 +38,10 @@ from robotrack_data.bags.reader import BagError, TopicInfo
 from robotrack_data.bags.topics import TopicSelection, discover_topics
 from robotrack_data.camera import StereoRig
 from robotrack_data.frames import StereoFrame
-from robotrack_data.ingest.calibration import CameraCalibration, stereo_calibration, transform_from_msg
+from robotrack_data.ingest.calibration import stereo_calibration
 from robotrack_data.ingest.joints import JointRecorder, joints_at
-from robotrack_data.ingest.sync import PendingImage, StereoPairer
+from robotrack_data.ingest.stage import BagPass, IngestOptions
+from robotrack_data.ingest.sync import PendingImage
 from robotrack_data.robot import RobotModel
 from robotrack_data.score.poses import poses_table, write_track
 from tracking.masks import probabilities
@@ -74,20 +76,27 @@ class _Shared:
 
     lock: threading.Lock = field(default_factory=threading.Lock)
     topics: TopicSelection | None = None
-    info: dict[str, CameraCalibration] = field(default_factory=dict)
-    static_edges: list[tuple[str, str, np.ndarray]] = field(default_factory=list)
-    joints: JointRecorder | None = None
+    bag_pass: BagPass | None = None  # rtd ingest's message pass: camera_infos, joints, tf_static, pairing
     unmatched: dict[str, int] = field(default_factory=dict)
     error: BaseException | None = None
 
 
-def _stamp_ns(msg: Any, fallback: int) -> int:
-    stamp = msg.header.stamp
-    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec) or fallback
+class _PairQueue:
+    """The sink of the live :class:`BagPass`: numbers each complete stereo pair (its ``frame_index``, as
+    ``rtd ingest`` numbers them) and queues it with ``arrival_ns``, when the message completing it was read."""
+
+    def __init__(self, pairs: queue.Queue) -> None:
+        self.pairs = pairs
+        self.n = 0
+        self.arrival_ns = 0  # set by the reader before it hands over each message
+
+    def add(self, left: PendingImage, right: PendingImage, left_type: str, right_type: str) -> None:
+        self.pairs.put((self.n, left, right, self.arrival_ns))
+        self.n += 1
 
 
 class _Reader:
-    """The reader thread's work: messages -> calibration, joints, tf_static and stereo pairs (to ``pairs``)."""
+    """The reader thread's work: messages -> :class:`BagPass` (calibration, joints, tf_static, stereo pairs)."""
 
     def __init__(
         self, follower: McapFollower, shared: _Shared, pairs: queue.Queue, overrides: dict, tolerance_ns: int
@@ -96,18 +105,17 @@ class _Reader:
 
         self.follower = follower
         self.shared = shared
-        self.pairs = pairs
+        self.sink = _PairQueue(pairs)
         self.overrides = overrides
-        self.pairer = StereoPairer(tolerance_ns)
+        self.options = IngestOptions(sync_tolerance_ns=tolerance_ns)
         self.typestore = get_typestore(Stores.ROS2_HUMBLE)
-        self.index = {"left": 0, "right": 0}
-        self.n_pairs = 0  # pairs so far: a pair's number is its frame_index (as rtd ingest numbers them)
+        self.wanted: set[str] = set()
         self.waiting: deque[LiveMessage] = deque(maxlen=_BUFFER)
 
     def run(self) -> None:
         try:
             for m in self.follower.messages():
-                if self.shared.topics is None:
+                if self.shared.bag_pass is None:
                     self.waiting.append(m)
                     if not self._choose_topics():
                         continue
@@ -115,16 +123,17 @@ class _Reader:
                         self._handle(self.waiting.popleft())
                 else:
                     self._handle(m)
-            if self.shared.topics is None:
+            if self.shared.bag_pass is None:
                 found = ", ".join(f"{t} ({ty})" for t, ty in self.follower.topics.items()) or "no topics"
                 raise BagError(f"{self.follower.path}: the recording never had a stereo camera ({found})")
-            self.pairer.finish()
+            self.shared.bag_pass.pairer.finish()
         except BaseException as err:  # handed to the tracking thread
             self.shared.error = err
         finally:
             with self.shared.lock:
-                self.shared.unmatched = dict(self.pairer.unmatched)
-            self.pairs.put(_END)
+                if self.shared.bag_pass is not None:
+                    self.shared.unmatched = dict(self.shared.bag_pass.pairer.unmatched)
+            self.sink.pairs.put(_END)
 
     def _choose_topics(self) -> bool:
         infos = [TopicInfo(topic, msgtype, 1) for topic, msgtype in self.follower.topics.items()]
@@ -132,41 +141,30 @@ class _Reader:
             topics = discover_topics(infos, **self.overrides)
         except BagError:
             return False  # not all channels are there yet
+        bag_pass = BagPass(topics, self.options, self.sink)
+        self.wanted = bag_pass.wanted - {topics.tf}  # the dynamic tf is not needed, and would pile up
         with self.shared.lock:
             self.shared.topics = topics
-            if topics.joints:
-                self.shared.joints = JointRecorder(topics.joints)
+            self.shared.bag_pass = bag_pass
         return True
 
     def _handle(self, m: LiveMessage) -> None:
-        t = self.shared.topics
-        assert t is not None
-        if m.topic not in (t.left, t.right, t.left_info, t.right_info, t.joints, t.tf_static):
+        if m.topic not in self.wanted:
             return
-        msg = self.typestore.deserialize_cdr(m.data, m.msgtype)
-        if m.topic in (t.left, t.right):
-            side = "left" if m.topic == t.left else "right"
-            image = PendingImage(_stamp_ns(msg, m.log_time_ns), m.log_time_ns, self.index[side], (msg, m.arrival_ns))
-            self.index[side] += 1
-            for pair in self.pairer.push(side, image):  # type: ignore[arg-type]
-                self.pairs.put((self.n_pairs, *pair))
-                self.n_pairs += 1
-            return
+        try:
+            msg = self.typestore.deserialize_cdr(m.data, m.msgtype)
+        except Exception as err:  # rosbags raises plain exceptions on corrupt CDR
+            raise BagError(f"{self.follower.file}: corrupt message on {m.topic} at {m.log_time_ns} ns ({err})") from err
+        self.sink.arrival_ns = m.arrival_ns
         with self.shared.lock:
-            if m.topic in (t.left_info, t.right_info):
-                side = "left" if m.topic == t.left_info else "right"
-                self.shared.info.setdefault(side, CameraCalibration.from_msg(msg))  # the first one, as ingest
-            elif m.topic == t.joints and self.shared.joints is not None:
-                self.shared.joints.add(msg, m.log_time_ns)
-            elif m.topic == t.tf_static:
-                for tr in msg.transforms:
-                    T = transform_from_msg(tr.transform)
-                    self.shared.static_edges.append((tr.header.frame_id, tr.child_frame_id, T))
+            self.shared.bag_pass.handle(m.topic, msg, m.log_time_ns)  # type: ignore[union-attr]
 
 
 def _rig(shared: _Shared) -> StereoRig:
     with shared.lock:
-        calibration = stereo_calibration(shared.info["left"], shared.info["right"], list(shared.static_edges))
+        state = shared.bag_pass
+        assert state is not None
+        calibration = stereo_calibration(state.cam_info["left"], state.cam_info["right"], list(state.static_edges))
     rig = calibration.rig()
     if rig.left.distorted or rig.right.distorted:
         raise TrackError("the tracker renders pinhole cameras: the recorded images must be rectified")
@@ -178,9 +176,10 @@ def _wait_for_calibration_and_joints(shared: _Shared, bag: Any, timeout_s: float
     deadline = time.monotonic() + timeout_s
     while True:
         with shared.lock:
-            if shared.topics is not None and shared.topics.joints is None:
+            state = shared.bag_pass
+            if state is not None and state.joints is None:
                 raise TrackError(f"{bag}: the recording has no joint-state topic; the tracker needs the joints")
-            ready = len(shared.info) == 2 and shared.joints is not None and len(shared.joints) > 0
+            ready = state is not None and len(state.cam_info) == 2 and state.joints is not None and len(state.joints)
         if ready:
             return
         if shared.error is not None:
@@ -190,12 +189,26 @@ def _wait_for_calibration_and_joints(shared: _Shared, bag: Any, timeout_s: float
         time.sleep(0.005)
 
 
+_JOINT_WINDOW = 64  # samples on each side of a frame stamp that its interpolation looks at
+
+
 def _joints(shared: _Shared, stamp_ns: int, names: tuple[str, ...]) -> np.ndarray:
+    """The robot's joints at ``stamp_ns``, interpolated as ``rtd ingest`` does (:func:`joints_at`) from the
+    samples around the stamp: the recorder only grows, and sorting all of it for every frame would not."""
     with shared.lock:
-        recorder = shared.joints
+        recorder = shared.bag_pass.joints if shared.bag_pass is not None else None
         if recorder is None or not len(recorder):
             raise TrackError("no joint states have arrived: the tracker needs the robot's joint positions")
-        at = joints_at(np.array([stamp_ns]), recorder)
+        k = bisect.bisect_left(recorder.stamp_ns, stamp_ns)  # samples arrive in (nearly) stamp order
+        lo, hi = max(0, k - _JOINT_WINDOW), k + _JOINT_WINDOW
+        window = JointRecorder(
+            recorder.topic,
+            recorder.names,
+            recorder.stamp_ns[lo:hi],
+            recorder.receive_ns[lo:hi],
+            recorder.position[lo:hi],
+        )
+    at = joints_at(np.array([stamp_ns]), window)
     missing = [n for n in names if n not in at.names]
     if missing:
         raise TrackError(f"the joint states lack the robot's joints {missing} (have {list(at.names)})")
@@ -256,9 +269,7 @@ def track_live(
                 item, skipped = newer, skipped + 1
             if item is _END:
                 break
-            index, left, right = item
-            (left_msg, left_arrival), (right_msg, right_arrival) = left.msg, right.msg
-            arrival_ns = max(left_arrival, right_arrival)
+            index, left, right, arrival_ns = item
             if tracker is None:
                 _wait_for_calibration_and_joints(shared, bag, idle_timeout_s)
                 rig = _rig(shared)
@@ -277,8 +288,8 @@ def track_live(
                 frame = StereoFrame(
                     i,
                     left.stamp_ns,
-                    decode_image(left_msg, shared.topics.left_type),
-                    decode_image(right_msg, shared.topics.right_type),
+                    decode_image(left.msg, shared.topics.left_type),
+                    decode_image(right.msg, shared.topics.right_type),
                 )
             else:
                 frame = index_frame(i, left.stamp_ns)

@@ -25,12 +25,11 @@ import numpy as np
 from robotrack_data.camera import StereoRig
 from robotrack_data.render.raster import cull_faces
 from tracking._view_loss import seg_stats, view_loss
-from tracking.silhouette import _NEAR, FaceTopology, Roi
+from tracking.silhouette import _NEAR, ROI_MARGIN_PX, FaceTopology, Roi
 
 __all__ = ["StereoObjective", "ViewRender"]
 
 VIEWS = ("left", "right")
-ROI_MARGIN_PX = 2  # as tracking.silhouette.mesh_roi
 
 _pool: ThreadPoolExecutor | None = None
 _pool_lock = threading.Lock()

@@ -105,24 +105,8 @@ def _get(q: queue.Queue, stop: threading.Event) -> Any:
     return None
 
 
-def _decode_worker(frames: Iterator[StereoFrame], out: queue.Queue, stop: threading.Event) -> None:
-    try:
-        while not stop.is_set():
-            t0 = time.perf_counter()
-            try:
-                frame = next(frames)
-            except StopIteration:
-                break
-            if not _put(out, (frame, t0, 1000 * (time.perf_counter() - t0)), stop):
-                return
-    except BaseException as err:  # handed to the consumer, which re-raises it
-        _put(out, _Failed(err), stop)
-        return
-    _put(out, _END, stop)
-
-
 def _decoder(frames: Iterator[StereoFrame]) -> Callable[[], Any]:
-    """``next`` of ``frames`` as the decode queue would give it: ``(frame, t0, decode_ms)``, then ``_END``."""
+    """``next`` of ``frames`` as the decode queue gives it: ``(frame, t0, decode_ms)``, then ``_END``."""
 
     def source() -> Any:
         t0 = time.perf_counter()
@@ -133,6 +117,21 @@ def _decoder(frames: Iterator[StereoFrame]) -> Callable[[], Any]:
         return frame, t0, 1000 * (time.perf_counter() - t0)
 
     return source
+
+
+def _decode_worker(frames: Iterator[StereoFrame], out: queue.Queue, stop: threading.Event) -> None:
+    source = _decoder(frames)
+    try:
+        while not stop.is_set():
+            item = source()
+            if item is _END:
+                break
+            if not _put(out, item, stop):
+                return
+    except BaseException as err:  # handed to the consumer, which re-raises it
+        _put(out, _Failed(err), stop)
+        return
+    _put(out, _END, stop)
 
 
 def _segment_worker(

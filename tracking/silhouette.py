@@ -44,6 +44,7 @@ __all__ = [
 ]
 
 _NEAR = 1e-3
+ROI_MARGIN_PX = 2  # the window of mesh_roi reaches this far beyond the projected vertices
 
 
 @dataclass(frozen=True)
@@ -71,7 +72,9 @@ def _as_roi(roi: Any, width: int, height: int) -> Roi:
     return r
 
 
-def mesh_roi(verts_cam: np.ndarray | Tensor, K: np.ndarray, width: int, height: int, margin: int = 2) -> Roi | None:
+def mesh_roi(
+    verts_cam: np.ndarray | Tensor, K: np.ndarray, width: int, height: int, margin: int = ROI_MARGIN_PX
+) -> Roi | None:
     """Smallest window holding every projected vertex (plus ``margin`` px), clamped to the image.
 
     Outside it the silhouette is exactly 0, so rendering only this window (``render_silhouette(..., roi=...)``)

@@ -237,14 +237,15 @@ class StereoTracker:
         """Track one frame: segmentations ``(H, W)`` in [0, 1] at the rig's resolution, joints ``q``."""
         t0 = time.perf_counter()
         self.set_joints(q)
-        segs = {"left": seg_left, "right": seg_right}
+        # float64 once here, not at each of the frame's evaluations
+        segs = {v: np.ascontiguousarray(seg, dtype=np.float64) for v, seg in (("left", seg_left), ("right", seg_right))}
         stats = self.objective.segs_stats(segs)
         sums = {view: stat[0] for view, stat in stats.items()}
         best: tuple[float, np.ndarray, dict[str, ViewRender]] | None = None
         T_last = self.T_ref.copy()
         if self.config.predict == "constant-velocity" and self._T_prev is not None:
             value, _, views = self.objective(self.T_ref, segs, sums, want_grad=False)
-            self._choose_hyper(seg_left, views["left"])
+            self._choose_hyper(segs["left"], views["left"])
             best = (value, self.T_ref.copy(), views)
             T_pred = self.T_ref @ np.linalg.inv(self._T_prev) @ self.T_ref
             if self.objective(T_pred, segs, sums, want_grad=False)[0] < value:
@@ -256,7 +257,7 @@ class StereoTracker:
             T = pose(self.xi, pivot, start)
             value, grad_T, views = self.objective(T, segs, sums, want_grad=not last)
             if k == 0 and best is None:  # the first iterate is the start pose: its render is the stale render
-                self._choose_hyper(seg_left, views["left"])
+                self._choose_hyper(segs["left"], views["left"])
             if math.isfinite(value) and (best is None or value < best[0]):
                 best = (value, T, views)
             if last or not math.isfinite(value):
@@ -275,7 +276,7 @@ class StereoTracker:
         self._T_prev = T_last
         self.T_ref = T_best.copy()  # continue from the best iterate
         self.xi[...] = 0.0
-        self._prev_seg = seg_left
+        self._prev_seg = segs["left"]
         ious = {v: self._hard_iou(views[v], segs[v], stats[v][1]) for v in VIEWS}
         return FrameResult(
             T_cam_base=T_best.copy(),

@@ -167,10 +167,12 @@ class _SequenceWriter:
         return len(self.rows["frame_index"])
 
 
-class _BagPass:
-    """Everything collected in the one pass over the bag's messages."""
+class BagPass:
+    """Everything collected in the one pass over a bag's messages (``rtd ingest``; ``rtd track --follow``
+    while the bag is being recorded): the camera_infos (the first of each), joint states, tf, and the stereo
+    pairs, which go to ``sink.add(left, right, left_type, right_type)`` as they become complete."""
 
-    def __init__(self, topics: TopicSelection, options: IngestOptions, sink: _SequenceWriter) -> None:
+    def __init__(self, topics: TopicSelection, options: IngestOptions, sink: Any) -> None:
         self.topics = topics
         self.pairer = StereoPairer(options.sync_tolerance_ns)
         self.decimator = Decimator(options.every, options.fps)
@@ -302,7 +304,7 @@ def ingest_bag(
         left_topic = next(i for i in infos if i.topic == topics.left)
         fps = _nominal_fps(left_topic, int(reader.duration), options)  # type: ignore[attr-defined]
         sink = _SequenceWriter(tmp, fps, options.encoder, stack)
-        state = _BagPass(topics, options, sink)
+        state = BagPass(topics, options, sink)
         done_left = 0
         selected = [c for c in connections if c.topic in state.wanted]
         for conn, receive_ns, raw in reader.messages(connections=selected):  # type: ignore[attr-defined]
