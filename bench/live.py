@@ -8,7 +8,7 @@ the moment the later image of a pair was read to the end of its optimisation), t
 skipped, and the translation error against the truth to ``--out`` (default ``bench/results/live.json``).
 
     .venv/bin/python bench/live.py [--resolution 960x540] [--frames 90] [--fps 30] [--iters 5] [--rate 1.0]
-        [--max-lag none] [--segmenter masks] [--out bench/results/live.json]
+        [--max-lag none] [--segmenter masks] [--no-pipeline] [--out bench/results/live.json]
 """
 
 from __future__ import annotations
@@ -78,6 +78,7 @@ def main() -> None:
     ap.add_argument("--rate", type=float, default=1.0, help="replay speed (1: the camera's own rate)")
     ap.add_argument("--max-lag", default="none", help="skip to the newest pair beyond this many waiting")
     ap.add_argument("--segmenter", default="masks", help="masks (the synthetic masks) or a segmenter SPEC")
+    ap.add_argument("--no-pipeline", action="store_true", help="segment and optimise one after the other")
     ap.add_argument("--out", type=Path, default=REPO / "bench" / "results" / "live.json")
     args = ap.parse_args()
     width, height = (int(v) for v in args.resolution.lower().split("x"))
@@ -107,6 +108,7 @@ def main() -> None:
             Path(tmp) / "out",
             name="live",
             max_lag=max_lag,
+            pipeline=not args.no_pipeline,
         )
         wall = time.perf_counter() - t0
         recorder.join()
@@ -129,6 +131,7 @@ def main() -> None:
             "rate": args.rate,
             "max_lag": max_lag,
             "segmenter": args.segmenter,
+            "pipeline": not args.no_pipeline,
             "camera_fps": camera_fps,
         },
         "frames_tracked": len(index),
@@ -141,6 +144,8 @@ def main() -> None:
         },
         "latency_ms_per_frame": [round(x, 2) for x in latency.tolist()],
         "optimise_ms_median": float(np.median(track.table.column("ms").to_numpy())),
+        "segment_ms_median": float(np.median(track.table.column("segment_ms").to_numpy())),
+        "decode_ms_median": float(np.median(track.table.column("decode_ms").to_numpy())),
         "mean_translation_error_cm": float(100 * err.mean()),
         "wall_s": wall,
     }
@@ -153,7 +158,8 @@ def main() -> None:
         f"{args.iters} it: latency mean {lat['mean']:.1f} ms, median {lat['median']:.1f}, "
         f"p95 {lat['p95']:.1f}, max {lat['max']:.1f} "
         f"(after the first second: median {steady_lat['median']:.1f}, p95 {steady_lat['p95']:.1f}); "
-        f"error {100 * err.mean():.2f} cm; wrote {args.out}"
+        f"segment {out['segment_ms_median']:.1f} ms, optimise {out['optimise_ms_median']:.1f} ms "
+        f"({'pipelined' if not args.no_pipeline else 'sequential'}); error {100 * err.mean():.2f} cm; wrote {args.out}"
     )
 
 

@@ -1,29 +1,40 @@
-"""Benchmark pipelined tracking: decode -> segment -> optimise overlapped vs sequential, on CPU threads.
+"""Benchmark pipelined tracking (segment frame N+1 while frame N is optimised) against sequential, on CPU threads.
 
 Synthesises and ingests a sequence, then builds a TorchScript conv net (3 convolutions, ``--channels``) and
-sizes its input (the segmenter resizes frames to it and its probabilities back) so that the whole segment
-stage at the per-stage thread share costs about what one tracker frame (``--iters`` AdamW steps) costs: the
-two stages are comparable, as in the paper (33 ms segmentation vs ~20 ms optimisation there).
-It then tracks the sequence with that segmenter inline, alternating ``--reps`` times
+sizes its input (the segmenter resizes frames to it and its probabilities back) so that the segment stage
+(preprocess, forward, postprocess, conversion to the tracker's float probabilities) costs what one tracker
+frame (``--iters`` AdamW steps) costs, both at the per-stage thread share: the two stages are comparable, as
+in the paper (33 ms segmentation vs ~20 ms optimisation there). It is sized by timing the two stages
+alternately, so a change in the machine's speed moves both.
 
-* sequential (``pipeline=False``, the whole ``--threads`` budget for torch and the tracker),
-* sequential at the per-stage share (``pipeline=False``, ``--threads // 2``), and
-* pipelined (``pipeline=True``: decode / segment threads, torch, OpenCV and numba at ``--threads // 2`` each),
+Two parts, each ``--reps`` rounds of three runs over the same frames, one after the other:
 
-and writes the median frame rates, the per-stage times of the sequential runs (``t_dec``, ``t_seg``,
-``t_opt``), the measured speedup (pipelined / sequential frames per second) and the paper's theoretical
-bound ``(t_seg + t_opt) / max(t_seg, t_opt)`` (plus the bound with decoding as a third stage) to
-``--out`` (default ``bench/results/pipeline.json``); also per repetition (a sequential run and the
-pipelined run right after it) the speedup over that run's own bound. The poses of the modes are compared.
+* ``sequential``: ``pipeline=False`` with the whole ``--threads`` budget for torch and the tracker (what
+  ``rtd track --no-pipeline`` does);
+* ``sequential-share``: ``pipeline=False`` with each stage at the per-stage share (``--threads // 2``);
+* ``pipelined``: segment thread and optimiser thread, torch, OpenCV and numba at the per-stage share.
 
-Two bounds are reported. ``overlap`` is the paper's measure: the stages with the same resources with and
-without overlap (each at the per-stage thread share), so the bound is what perfect overlap would give. The
-top-level ``bound`` takes the stage times of the full-budget sequential run; on 2 cores, where each stage
-alone already keeps both cores busy (torch's intra-op threads; the tracker renders its two views
-concurrently), no overlap can reach it, and the measured ``speedup`` there says whether pipelining pays at all.
+``camera`` (the paper's measure): the frames are already decoded in memory, as a camera driver or a live bag
+delivers them, and go through :func:`tracking.pipeline.run_pipeline` with the segment and optimise steps of
+``rtd track`` (segmenter, :func:`tracking.masks.probabilities`, :meth:`StereoTracker.step`). The stages are
+exactly the paper's two, so its bound ``(t_seg + t_opt) / max(t_seg, t_opt)``, from the stage times of the
+``sequential-share`` run (the same resources with and without overlap), is what perfect overlap gives.
 
-    .venv/bin/python bench/pipeline.py [--resolution 640x360] [--frames 24] [--iters 5] [--reps 6]
-        [--threads 2] [--out bench/results/pipeline.json]
+``video``: ``rtd track`` (:func:`tracking.run.track_sequence`) on the ingested sequence, which also decodes
+the H.264 video; on 2 cores decoding runs in the segment thread (two compute threads for two cores). Its
+bound counts decoding in the stage whose thread does it: ``(t_dec + t_seg + t_opt) / max(t_dec + t_seg,
+t_opt)``; the paper's formula without ``t_dec`` is reported beside it.
+
+Per part the JSON (``--out``, default ``bench/results/pipeline.json``) has the median stage times (``t_seg``,
+``t_opt``, ``t_dec``), frame rates, the measured speedup (pipelined / sequential-share frames per second),
+the bound and their ratio; per round the ratio of the pipelined run to the sequential-share run just before it
+(``paired``), and their median; and the speedup over the full-budget sequential run, which says whether
+pipelining pays at all on this machine: on 2 cores each stage alone already keeps both cores busy (torch's
+intra-op threads, the tracker's two views), so that run is faster than ``sequential-share`` and no overlap
+can reach the bound computed from it. The poses of all runs are compared (they must be identical).
+
+    .venv/bin/python bench/pipeline.py [--resolution 640x360] [--frames 60] [--iters 5] [--reps 6]
+        [--threads 2] [--part camera|video|all] [--out bench/results/pipeline.json]
 
 Timings on a shared machine are noisy: the JSON records the load average before and after.
 """
@@ -37,6 +48,7 @@ import platform
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -46,6 +58,7 @@ sys.path.insert(0, str(REPO))
 
 import torch  # noqa: E402
 
+from robotrack_data.frames import StereoFrame  # noqa: E402
 from robotrack_data.ingest import ingest_bag  # noqa: E402
 from robotrack_data.robot import load_robot  # noqa: E402
 from robotrack_data.score.poses import read_track  # noqa: E402
@@ -53,9 +66,12 @@ from robotrack_data.sequence import Sequence  # noqa: E402
 from robotrack_data.synth import SynthConfig, synthesize  # noqa: E402
 from robotrack_data.tables import column_matrices, read_table  # noqa: E402
 from tracking.masks import probabilities  # noqa: E402
+from tracking.pipeline import intra_op_threads, run_pipeline  # noqa: E402
 from tracking.run import track_sequence  # noqa: E402
 from tracking.segment import make_segmenter  # noqa: E402
-from tracking.tracker import TrackerConfig  # noqa: E402
+from tracking.tracker import StereoTracker, TrackerConfig  # noqa: E402
+
+MODES = ("sequential", "sequential-share", "pipelined")
 
 
 class ConvNet(torch.nn.Module):
@@ -76,57 +92,239 @@ class ConvNet(torch.nn.Module):
         return self.net(x)
 
 
-def stage_ms(model: Path, frame, net_size: tuple[int, int], image_size: tuple[int, int], threads: int) -> float:
-    """Median ms of the whole segment stage (preprocess, forward, postprocess, conversion to the tracker's
-    float probabilities) on ``frame`` with the net's input at ``net_size`` ``(w, h)``, at ``threads`` threads."""
-    segmenter = make_segmenter(f"torchscript:{model}", size=f"{net_size[1]}x{net_size[0]}")
-    old = torch.get_num_threads()
-    torch.set_num_threads(threads)
-    try:
-        times = []
-        for _ in range(7):
-            t0 = time.perf_counter()
+class CameraBench:
+    """The paper's two stages on decoded frames in memory, through :func:`run_pipeline`."""
+
+    def __init__(self, seq: Sequence, T0: np.ndarray, config: TrackerConfig, frames: list[StereoFrame]) -> None:
+        self.robot = load_robot("med7")
+        self.rig = seq.rig()
+        self.size = (self.rig.left.width, self.rig.left.height)
+        self.q = seq.joint_positions_for(self.robot.joint_names)
+        self.T0, self.config, self.frames = T0, config, frames
+
+    def segment_fn(self, segmenter) -> Callable[[StereoFrame], tuple[np.ndarray, np.ndarray]]:
+        def segment(frame: StereoFrame) -> tuple[np.ndarray, np.ndarray]:
             left, right = segmenter.segment(frame)
-            probabilities(left, image_size), probabilities(right, image_size)
-            times.append(1000 * (time.perf_counter() - t0))
-    finally:
-        torch.set_num_threads(old)
-        segmenter.close()
-    return float(np.median(times[2:]))
+            return probabilities(left, self.size), probabilities(right, self.size)
+
+        return segment
+
+    def run(self, segment, *, pipeline: bool, threads: int) -> tuple[dict, np.ndarray]:
+        tracker = StereoTracker(self.robot, self.rig, self.T0, self.config)
+        poses = np.empty((len(self.frames), 4, 4))
+        seg_ms, opt_ms, done = [], [], []
+
+        def optimise(frame: StereoFrame, segs):
+            return tracker.step(segs[0], segs[1], self.q[frame.frame_index])
+
+        def on_frame(frame: StereoFrame, result, timing) -> None:
+            done.append(time.perf_counter())
+            poses[frame.frame_index] = result.T_cam_base
+            seg_ms.append(timing.segment_ms)
+            opt_ms.append(timing.optimise_ms)
+
+        with intra_op_threads(threads):
+            t0 = time.perf_counter()
+            run_pipeline(
+                iter(self.frames),
+                segment,
+                optimise,
+                mode="threads" if pipeline else "sequential",
+                decode_thread=False,
+                on_frame=on_frame,
+            )
+            seconds = time.perf_counter() - t0
+        stats = {
+            "fps": len(self.frames) / seconds,
+            # after the first frame: without the pipeline's fill (the first segmentation has nothing to overlap)
+            "steady_fps": (len(done) - 1) / (done[-1] - done[0]),
+            "t_seg_ms": float(np.mean(seg_ms)),
+            "t_opt_ms": float(np.mean(opt_ms)),
+            "intra_op_threads": threads,
+        }
+        return stats, poses
+
+    def stage_ms(self, segment, threads: int, n: int = 8) -> tuple[float, float]:
+        """Median ms of the segment stage and of one tracker frame, timed alternately over ``n`` frames."""
+        tracker = StereoTracker(self.robot, self.rig, self.T0, self.config)
+        seg_ms, opt_ms = [], []
+        with intra_op_threads(threads):
+            for frame in self.frames[:n]:
+                t0 = time.perf_counter()
+                segs = segment(frame)
+                t1 = time.perf_counter()
+                tracker.step(segs[0], segs[1], self.q[frame.frame_index])
+                t2 = time.perf_counter()
+                seg_ms.append(1000 * (t1 - t0))
+                opt_ms.append(1000 * (t2 - t1))
+        return float(np.median(seg_ms[1:])), float(np.median(opt_ms[1:]))
 
 
-def sized_input(
-    model: Path, frame, target_ms: float, image_size: tuple[int, int], threads: int
-) -> tuple[tuple[int, int], float]:
-    """The net input size (same aspect, multiples of 8) whose segment stage costs about ``target_ms``
-    (the stage's cost grows about linearly with the input's area)."""
-    width, height = image_size
+def sized_segmenter(bench: CameraBench, model: Path, threads: int) -> tuple[object, tuple[int, int], float, float]:
+    """A TorchScript segmenter whose input size (same aspect as the images, multiples of 8) makes its stage
+    cost about one tracker frame (the stage's cost grows about linearly with the input's area)."""
+    width, height = bench.size
     scale = 1.0
-    size = image_size
-    t = stage_ms(model, frame, size, image_size, threads)
-    for _ in range(5):
-        scale = float(np.clip(scale * np.sqrt(target_ms / max(t, 1e-3)), 0.1, 2.0))
-        size = (max(8, round(width * scale / 8) * 8), max(8, round(height * scale / 8) * 8))
-        t = stage_ms(model, frame, size, image_size, threads)
-        if abs(t - target_ms) < 0.08 * target_ms:
+    size = bench.size
+    segmenter = make_segmenter(f"torchscript:{model}", size=f"{height}x{width}")
+    t_seg, t_opt = bench.stage_ms(bench.segment_fn(segmenter), threads)
+    for _ in range(6):
+        if abs(t_seg - t_opt) < 0.06 * t_opt:
             break
-    return size, t
+        scale = float(np.clip(scale * np.sqrt(t_opt / max(t_seg, 1e-3)), 0.1, 2.0))
+        size = (max(8, round(width * scale / 8) * 8), max(8, round(height * scale / 8) * 8))
+        segmenter.close()
+        segmenter = make_segmenter(f"torchscript:{model}", size=f"{size[1]}x{size[0]}")
+        t_seg, t_opt = bench.stage_ms(bench.segment_fn(segmenter), threads)
+    return segmenter, size, t_seg, t_opt
+
+
+def med(runs: list[dict], key: str) -> float:
+    return float(np.median([r[key] for r in runs]))
+
+
+def summary(runs: dict[str, list[dict]], poses: dict[str, list[np.ndarray]], *, decode: bool) -> dict:
+    """Medians, speedups, bounds and per-round ratios of one part's runs."""
+
+    def stage(r: dict) -> float:  # what the segment thread does per frame
+        return r["t_seg_ms"] + (r["t_dec_ms"] if decode else 0.0)
+
+    def bound(t_in: float, t_opt: float) -> float:
+        return (t_in + t_opt) / max(t_in, t_opt)
+
+    share = runs["sequential-share"]
+    t_seg, t_opt = med(share, "t_seg_ms"), med(share, "t_opt_ms")
+    t_in = float(np.median([stage(r) for r in share]))
+    share_fps, pipe_fps, seq_fps = (med(runs[m], "fps") for m in ("sequential-share", "pipelined", "sequential"))
+    the_bound = bound(t_in, t_opt)
+    paired = []
+    for a, b in zip(share, runs["pipelined"], strict=True):
+        rep_bound = bound(stage(a), a["t_opt_ms"])
+        paired.append({"speedup": b["fps"] / a["fps"], "bound": rep_bound, "ratio": b["fps"] / a["fps"] / rep_bound})
+    reference = poses["sequential"][0]
+    out = {
+        "t_seg_ms": t_seg,
+        "t_opt_ms": t_opt,
+        "sequential_fps": share_fps,
+        "pipelined_fps": pipe_fps,
+        "speedup": pipe_fps / share_fps,
+        "bound": the_bound,
+        "speedup_over_bound": pipe_fps / share_fps / the_bound,
+        "paired": paired,
+        "paired_ratio_median": float(np.median([r["ratio"] for r in paired])),
+        "paired_ratio_min": float(np.min([r["ratio"] for r in paired])),
+        "full_budget_sequential_fps": seq_fps,
+        "speedup_over_full_budget_sequential": pipe_fps / seq_fps,
+        "pipelined_stage_ms": {k: med(runs["pipelined"], k) for k in runs["pipelined"][0] if k.endswith("_ms")},
+        "poses_identical": all(np.array_equal(reference, p) for ps in poses.values() for p in ps),
+        "max_pose_difference": float(max(np.abs(reference - p).max() for ps in poses.values() for p in ps)),
+        "runs": runs,
+    }
+    if "steady_fps" in share[0]:
+        steady_share, steady_pipe = med(share, "steady_fps"), med(runs["pipelined"], "steady_fps")
+        ratios = [
+            b["steady_fps"] / a["steady_fps"] / bound(stage(a), a["t_opt_ms"])
+            for a, b in zip(share, runs["pipelined"], strict=True)
+        ]
+        out["steady"] = {
+            "what": "frame rates after the first frame (without the pipeline's fill)",
+            "sequential_fps": steady_share,
+            "pipelined_fps": steady_pipe,
+            "speedup": steady_pipe / steady_share,
+            "speedup_over_bound": steady_pipe / steady_share / the_bound,
+            "paired_ratio_median": float(np.median(ratios)),
+        }
+    if decode:
+        t_dec = med(share, "t_dec_ms")
+        out["t_dec_ms"] = t_dec
+        out["bound_without_decode"] = bound(t_seg, t_opt)
+        out["speedup_over_bound_without_decode"] = out["speedup"] / out["bound_without_decode"]
+    return out
+
+
+def camera_part(bench: CameraBench, segmenter, args) -> dict:
+    share = max(1, args.threads // 2)
+    segment = bench.segment_fn(segmenter)
+    runs: dict[str, list[dict]] = {m: [] for m in MODES}
+    poses: dict[str, list[np.ndarray]] = {m: [] for m in MODES}
+    for _ in range(args.reps):
+        for mode in MODES:
+            stats, T = bench.run(
+                segment, pipeline=mode == "pipelined", threads=args.threads if mode == "sequential" else share
+            )
+            runs[mode].append(stats)
+            poses[mode].append(T)
+    return summary(runs, poses, decode=False)
+
+
+def video_part(seq: Sequence, T0: np.ndarray, config: TrackerConfig, segmenter, args) -> dict:
+    share = max(1, args.threads // 2)
+    robot = load_robot("med7")
+    runs: dict[str, list[dict]] = {m: [] for m in MODES}
+    poses: dict[str, list[np.ndarray]] = {m: [] for m in MODES}
+    for rep in range(args.reps):
+        for mode in MODES:
+            res = track_sequence(
+                seq,
+                segmenter,
+                T0,
+                robot,
+                config,
+                name=f"{mode}-{rep}",
+                pipeline=mode == "pipelined",
+                threads=share if mode == "sequential-share" else args.threads,
+            )
+            stages = res.stages
+            runs[mode].append(
+                {
+                    "fps": res.loop_fps,
+                    "t_dec_ms": stages["decode_ms_mean"],
+                    "t_seg_ms": stages["segment_ms_mean"],
+                    "t_opt_ms": stages["optimise_ms_mean"],
+                    "latency_ms": stages["latency_ms_mean"],
+                    "intra_op_threads": stages["intra_op_threads"],
+                    "decode_thread": stages["decode_thread"],
+                }
+            )
+            poses[mode].append(read_track(res.out_dir).T_cam_base)
+    return summary(runs, poses, decode=True)
+
+
+def report(name: str, part: dict) -> str:
+    dec = f", t_dec {part['t_dec_ms']:.1f}" if "t_dec_ms" in part else ""
+    return (
+        f"{name}: t_seg {part['t_seg_ms']:.1f} ms, t_opt {part['t_opt_ms']:.1f} ms{dec} (one thread each); "
+        f"sequential {part['sequential_fps']:.1f} fps, pipelined {part['pipelined_fps']:.1f} fps: speedup "
+        f"{part['speedup']:.2f} of bound {part['bound']:.2f} = {part['speedup_over_bound']:.2f} (paired median "
+        f"{part['paired_ratio_median']:.2f}, min {part['paired_ratio_min']:.2f}); "
+        f"{part['speedup_over_full_budget_sequential']:.2f}x the full-budget sequential "
+        f"{part['full_budget_sequential_fps']:.1f} fps; poses identical: {part['poses_identical']}"
+        + (
+            f"; after the first frame: speedup {part['steady']['speedup']:.2f} = "
+            f"{part['steady']['speedup_over_bound']:.2f} of the bound (paired median "
+            f"{part['steady']['paired_ratio_median']:.2f})"
+            if "steady" in part
+            else ""
+        )
+    )
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--resolution", default="640x360")
-    ap.add_argument("--frames", type=int, default=24)
+    ap.add_argument("--frames", type=int, default=60)
     ap.add_argument("--iters", type=int, default=5)
     ap.add_argument("--reps", type=int, default=6)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--channels", type=int, default=8, help="conv net width (its input size is then sized)")
+    ap.add_argument("--part", choices=("camera", "video", "all"), default="all")
     ap.add_argument("--out", type=Path, default=REPO / "bench" / "results" / "pipeline.json")
     args = ap.parse_args()
     width, height = (int(v) for v in args.resolution.lower().split("x"))
     load_before = os.getloadavg()
     config = TrackerConfig(iters=args.iters)
-    robot = load_robot("med7")
+    share = max(1, args.threads // 2)
+    result: dict = {}
 
     with tempfile.TemporaryDirectory(prefix="rtd-bench-pipeline-") as tmp:
         raw = Path(tmp) / "raw"
@@ -134,72 +332,20 @@ def main() -> None:
         ingest_bag(raw / "raw", Path(tmp) / "seq")
         seq = Sequence.open(Path(tmp) / "seq")
         T0 = column_matrices(read_table(raw / "truth.parquet", "truth"), "T_cam_base")[0]
-
-        # t_opt at one thread (the pipelined share), from the stored masks (no decode, no network)
-        probe = track_sequence(
-            seq, raw / "masks", T0, robot, config, name="probe", pipeline=False, threads=max(1, args.threads // 2)
-        )
-        t_opt_probe = float(np.median(read_track(probe.out_dir).table.column("ms").to_pylist()[1:]))
+        bench = CameraBench(seq, T0, config, list(seq.frames(decode_threads=args.threads)))
         model = Path(tmp) / "convnet.pt"
         torch.jit.script(ConvNet(args.channels).eval()).save(str(model))
-        frame = next(iter(seq.frames(0, 1)))
-        net_size, t_stage = sized_input(model, frame, t_opt_probe, (width, height), max(1, args.threads // 2))
-        segmenter = make_segmenter(f"torchscript:{model}", size=f"{net_size[1]}x{net_size[0]}")
+        segmenter, net_size, t_seg_sized, t_opt_sized = sized_segmenter(bench, model, share)
+        try:
+            if args.part in ("camera", "all"):
+                result["camera"] = camera_part(bench, segmenter, args)
+            if args.part in ("video", "all"):
+                result["video"] = video_part(seq, T0, config, segmenter, args)
+        finally:
+            segmenter.close()
 
-        share = max(1, args.threads // 2)
-        runs: dict[str, list[dict]] = {"sequential": [], "sequential-share": [], "pipelined": []}
-        poses: dict[str, np.ndarray] = {}  # the last run of each mode
-        for rep in range(args.reps):
-            for mode in ("sequential", "sequential-share", "pipelined"):
-                res = track_sequence(
-                    seq,
-                    segmenter,
-                    T0,
-                    robot,
-                    config,
-                    name=f"{mode}-{rep}",
-                    pipeline=mode == "pipelined",
-                    threads=share if mode == "sequential-share" else args.threads,
-                )
-                track = read_track(res.out_dir)
-                poses[mode] = track.T_cam_base
-                stages = res.stages
-                runs[mode].append(
-                    {
-                        "fps": res.loop_fps,
-                        "t_dec_ms": stages["decode_ms_mean"],
-                        "t_seg_ms": stages["segment_ms_mean"],
-                        "t_opt_ms": stages["optimise_ms_mean"],
-                        "latency_ms": stages["latency_ms_mean"],
-                        "intra_op_threads": stages["intra_op_threads"],
-                    }
-                )
-
-    def med(mode: str, key: str) -> float:
-        return float(np.median([r[key] for r in runs[mode]]))
-
-    t_dec, t_seg, t_opt = (med("sequential", k) for k in ("t_dec_ms", "t_seg_ms", "t_opt_ms"))
-    seq_fps, pipe_fps = med("sequential", "fps"), med("pipelined", "fps")
-    speedup = pipe_fps / seq_fps
-    bound = (t_seg + t_opt) / max(t_seg, t_opt)
-    bound_dec = (t_dec + t_seg + t_opt) / max(t_dec, t_seg, t_opt)
-    paired = []
-    for a, b in zip(runs["sequential"], runs["pipelined"], strict=True):
-        rep_bound = (a["t_seg_ms"] + a["t_opt_ms"]) / max(a["t_seg_ms"], a["t_opt_ms"])
-        paired.append({"speedup": b["fps"] / a["fps"], "bound": rep_bound, "ratio": b["fps"] / a["fps"] / rep_bound})
-    # overlap efficiency (the paper's metric): the same per-stage resources with and without overlap
-    s_seg, s_opt = (med("sequential-share", k) for k in ("t_seg_ms", "t_opt_ms"))
-    share_fps = med("sequential-share", "fps")
-    overlap_bound = (s_seg + s_opt) / max(s_seg, s_opt)
-    overlap_speedup = pipe_fps / share_fps
-    paired_overlap = []
-    for a, b in zip(runs["sequential-share"], runs["pipelined"], strict=True):
-        rep_bound = (a["t_seg_ms"] + a["t_opt_ms"]) / max(a["t_seg_ms"], a["t_opt_ms"])
-        paired_overlap.append(
-            {"speedup": b["fps"] / a["fps"], "bound": rep_bound, "ratio": b["fps"] / a["fps"] / rep_bound}
-        )
-    result = {
-        "what": "rtd track with an inline TorchScript conv net, sequential vs pipelined (CPU threads)",
+    out = {
+        "what": "segmentation (an inline TorchScript conv net) overlapped with optimisation vs sequential, CPU threads",
         "machine": {
             "cpus": os.cpu_count(),
             "platform": platform.platform(),
@@ -214,53 +360,18 @@ def main() -> None:
             "iters": args.iters,
             "reps": args.reps,
             "thread_budget": args.threads,
+            "stage_threads": share,
             "convnet_channels": args.channels,
             "net_input_size": list(net_size),
-            "segment_stage_ms_at_share": t_stage,
-            "t_opt_probe_ms": t_opt_probe,
+            "sized_t_seg_ms": t_seg_sized,
+            "sized_t_opt_ms": t_opt_sized,
         },
-        "t_dec_ms": t_dec,
-        "t_seg_ms": t_seg,
-        "t_opt_ms": t_opt,
-        "sequential_fps": seq_fps,
-        "pipelined_fps": pipe_fps,
-        "speedup": speedup,
-        "bound": bound,
-        "speedup_over_bound": speedup / bound,
-        "bound_with_decode": bound_dec,
-        "speedup_over_bound_with_decode": speedup / bound_dec,
-        "paired_reps": paired,
-        "paired_ratio_median": float(np.median([r["ratio"] for r in paired])),
-        "overlap": {
-            "what": "pipelined vs sequential with each stage at the pipelined per-stage thread share",
-            "stage_threads": share,
-            "t_seg_ms": s_seg,
-            "t_opt_ms": s_opt,
-            "sequential_fps": share_fps,
-            "pipelined_fps": pipe_fps,
-            "speedup": overlap_speedup,
-            "bound": overlap_bound,
-            "speedup_over_bound": overlap_speedup / overlap_bound,
-            "paired_reps": paired_overlap,
-            "paired_ratio_median": float(np.median([r["ratio"] for r in paired_overlap])),
-        },
-        "pipelined_stage_ms": {k: med("pipelined", k) for k in ("t_dec_ms", "t_seg_ms", "t_opt_ms", "latency_ms")},
-        "poses_identical": all(np.array_equal(poses["sequential"], poses[m]) for m in poses),
-        "max_pose_difference": float(np.abs(poses["sequential"] - poses["pipelined"]).max()),
-        "runs": runs,
+        **result,
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=2) + "\n")
-    print(
-        f"t_seg {t_seg:.1f} ms, t_opt {t_opt:.1f} ms, t_dec {t_dec:.1f} ms; sequential {seq_fps:.2f} fps, "
-        f"pipelined {pipe_fps:.2f} fps: speedup {speedup:.2f} of bound {bound:.2f} ({speedup / bound:.2f}); "
-        f"paired median ratio {result['paired_ratio_median']:.2f}; "
-        f"poses identical: {result['poses_identical']}\n"
-        f"overlap at {share} thread(s) per stage: t_seg {s_seg:.1f} ms, t_opt {s_opt:.1f} ms; sequential "
-        f"{share_fps:.2f} fps, pipelined {pipe_fps:.2f} fps: speedup {overlap_speedup:.2f} of bound "
-        f"{overlap_bound:.2f} ({overlap_speedup / overlap_bound:.2f}); paired median ratio "
-        f"{result['overlap']['paired_ratio_median']:.2f}"
-    )
+    args.out.write_text(json.dumps(out, indent=2) + "\n")
+    for name, part in result.items():
+        print(report(name, part))
 
 
 if __name__ == "__main__":

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import _thread
 import json
 import threading
 import time
@@ -55,15 +56,15 @@ def _record(data: bytes, target, *, upto: int | None = None, piece: int = 150_00
     return thread, done
 
 
-def test_live_run_on_a_growing_bag_equals_the_run_on_the_ingested_sequence(recording, tmp_path):
+@pytest.mark.parametrize("pipeline", [True, False])
+def test_live_run_on_a_growing_bag_equals_the_run_on_the_ingested_sequence(recording, tmp_path, pipeline):
     root, data, T_true = recording
     bag = tmp_path / "rec"  # the recorder creates the file after the tracker started waiting for it
     bag.mkdir()
     robot = load_robot("med7")
     thread, done = _record(data, bag / "rec.mcap")
-    live = track_live(
-        bag, PrecomputedSegmenter(root / "raw" / "masks"), T_true[0], robot, CONFIG, tmp_path / "out", name="live"
-    )
+    masks = PrecomputedSegmenter(root / "raw" / "masks")
+    live = track_live(bag, masks, T_true[0], robot, CONFIG, tmp_path / "out", name="live", pipeline=pipeline)
     done.set()
     thread.join()
     assert live.n_frames == len(T_true) and live.closed and not live.interrupted and live.skipped == 0
@@ -78,6 +79,52 @@ def test_live_run_on_a_growing_bag_equals_the_run_on_the_ingested_sequence(recor
     assert np.all(np.isfinite(latency)) and np.all(latency > 0)
     meta = json.loads((live.out_dir / "meta.json").read_text())
     assert meta["live"]["closed_by_recorder"] and meta["live"]["latency_ms"]["max"] == pytest.approx(latency.max())
+    assert meta["pipeline"]["mode"] == ("threads" if pipeline else "sequential")
+
+
+def test_live_pipelined_and_sequential_runs_of_an_image_segmenter_agree(recording, tmp_path):
+    _, data, T_true = recording
+    target = tmp_path / "rec.mcap"
+    target.write_bytes(data)
+    robot = load_robot("med7")
+    tracks = []
+    for pipeline in (True, False):
+        segmenter = make_segmenter("color")  # segments the decoded images of the bag
+        result = track_live(
+            target, segmenter, T_true[0], robot, CONFIG, tmp_path / "out", name=f"p{pipeline}", pipeline=pipeline
+        )
+        assert result.n_frames == len(T_true)
+        tracks.append(read_track(result.out_dir))
+    np.testing.assert_array_equal(tracks[0].T_cam_base, tracks[1].T_cam_base)
+    assert np.all(np.asarray(tracks[0].table.column("segment_ms").to_pylist()) > 0)
+
+
+def test_ctrl_c_during_a_pipelined_live_run_keeps_the_tracked_frames(recording, tmp_path):
+    _, data, T_true = recording
+    target = tmp_path / "open.mcap"
+    thread, done = _record(data, target, upto=int(0.8 * len(data)))  # the recording stays open, idle
+
+    def progress(n: int) -> None:
+        if n == 3:
+            raise KeyboardInterrupt  # as Ctrl-C in the tracking thread, while the segment thread waits or works
+
+    t0 = time.monotonic()
+    result = track_live(
+        target,
+        make_segmenter("color"),
+        T_true[0],
+        load_robot("med7"),
+        CONFIG,
+        tmp_path / "out",
+        name="ctrl-c",
+        idle_timeout_s=30.0,
+        progress=progress,
+    )
+    assert time.monotonic() - t0 < 20.0  # did not wait for the idle timeout
+    done.set()
+    thread.join()
+    assert result.interrupted and result.n_frames == 3
+    assert read_track(result.out_dir).T_cam_base.shape == (3, 4, 4)
 
 
 def test_a_recording_that_stops_without_closing_keeps_what_was_tracked(recording, tmp_path):
@@ -159,3 +206,29 @@ def test_cli_follow(recording, tmp_path):
     assert meta["live"]["topics"]["left"] == "/zed/zed_node/right/image_rect_color"
     res = runner.invoke(cli, ["track", str(tmp_path), "--joints", "/lbr/joint_states", *common])
     assert res.exit_code != 0 and "go with --follow" in res.output
+
+
+def test_ctrl_c_while_a_pipelined_live_run_waits_for_the_recorder(recording, tmp_path):
+    _, data, T_true = recording
+    target = tmp_path / "open.mcap"
+    thread, done = _record(data, target, upto=int(0.5 * len(data)))  # stays open: the segment thread waits
+    ctrl_c = threading.Timer(2.0, _thread.interrupt_main)
+    t0 = time.monotonic()
+    ctrl_c.start()
+    try:
+        result = track_live(
+            target,
+            make_segmenter("color"),
+            T_true[0],
+            load_robot("med7"),
+            CONFIG,
+            tmp_path / "out",
+            name="waiting",
+            idle_timeout_s=30.0,
+        )
+    finally:
+        ctrl_c.cancel()
+    assert time.monotonic() - t0 < 20.0
+    done.set()
+    thread.join()
+    assert result.interrupted and 1 <= result.n_frames < len(T_true)

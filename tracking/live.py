@@ -3,12 +3,15 @@
 A reader thread follows the MCAP file as the recorder writes it (:class:`robotrack_data.bags.follow.
 McapFollower`), chooses the topics as ``rtd ingest`` does once their channels have appeared, and hands the
 messages to ingest's own pass (:class:`robotrack_data.ingest.stage.BagPass`: the camera calibrations, the
-joint states, ``/tf_static``, and left and right images paired by stamp). The calling thread segments and
-tracks each pair as it comes, from ``T_init``, with the joints interpolated at the frame stamp from the
-samples received so far (held from the last one when none after it has arrived yet). ``latency_ms`` of a
-frame runs from the moment the later of its two images was read from the file to the end of its
-optimisation; with ``max_lag`` the tracker skips to the newest pair when more than that many are waiting (a
-live tracker falls behind otherwise), and the skipped frames are counted.
+joint states, ``/tf_static``, and left and right images paired by stamp). Each pair is decoded, segmented
+and tracked as it comes, from ``T_init``, through the pipeline of ``rtd track`` (:mod:`tracking.pipeline`):
+the next pair is segmented in a second thread while this one is optimised in the calling thread (or one
+after the other with ``pipeline=False``). The joints are interpolated at the frame stamp from the samples
+received by the time the frame is optimised (held from the last one when none after it has arrived yet).
+``latency_ms`` of a frame runs from the moment the later of its two images was read from the file to the end
+of its optimisation; with ``max_lag`` the tracker skips to the newest pair when more than that many are waiting (a
+live tracker falls behind otherwise), and the skipped frames are counted. Pipelined, ``queue_depth`` + 1 more
+pairs are in flight at most (by default one segmented and waiting for the optimiser, one being segmented).
 
 Stereo pairs are numbered in arrival order (``frame_index`` 0, 1, ..., skipped pairs included), as
 ``rtd ingest`` numbers the pairs of the finished bag (with no ``--every`` / ``--fps`` decimation), so a live
@@ -24,7 +27,7 @@ import queue
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -46,6 +49,7 @@ from robotrack_data.robot import RobotModel
 from robotrack_data.score.poses import poses_table, write_track
 from tracking.masks import probabilities
 from tracking.occluders import Occluder
+from tracking.pipeline import FrameTiming, intra_op_threads, run_pipeline, stage_threads
 from tracking.run import TrackError
 from tracking.segment import Segmenter
 from tracking.segment.base import index_frame
@@ -55,6 +59,7 @@ __all__ = ["LiveRunResult", "track_live"]
 
 _END = object()
 _BUFFER = 4096  # messages kept while the topics are not known yet
+_POLL_S = 0.05  # how often a wait for the next pair looks whether the run was halted
 
 
 @dataclass(frozen=True)
@@ -160,6 +165,73 @@ class _Reader:
             self.shared.bag_pass.handle(m.topic, msg, m.log_time_ns)  # type: ignore[union-attr]
 
 
+class _LiveFrames:
+    """The queued stereo pairs as the pipeline's frames: past ``max_lag`` waiting pairs it skips to the newest,
+    it decodes the images (when the segmenter needs them), and it notes each frame's arrival time and decode
+    milliseconds in ``taken`` (by frame index) for the tracking thread. Waiting for a pair ends when ``halt``
+    is set, so that the thread it runs in can be joined."""
+
+    def __init__(
+        self, pairs: queue.Queue, shared: _Shared, segmenter: Segmenter, max_lag: int | None, halt: threading.Event
+    ) -> None:
+        self.pairs, self.shared, self.segmenter, self.max_lag, self.halt = pairs, shared, segmenter, max_lag, halt
+        self.skipped = 0
+        self.taken: dict[int, tuple[int, float]] = {}
+        self._head: tuple | None = None
+
+    def _next(self) -> tuple | None:
+        """The next pair to track, or ``None`` when the recording has ended or the run is halted."""
+        item = None
+        while item is None:
+            if self.halt.is_set():
+                return None
+            try:
+                item = self.pairs.get(timeout=_POLL_S)
+            except queue.Empty:
+                continue
+        while self.max_lag is not None and item is not _END and self.pairs.qsize() > self.max_lag:
+            newer = self.pairs.get()
+            if newer is _END:
+                self.pairs.put(_END)
+                break
+            item, self.skipped = newer, self.skipped + 1
+        if item is _END:
+            self.pairs.put(_END)  # for any later call
+            return None
+        return item
+
+    def first(self) -> tuple | None:
+        """Wait for the first pair (the calibration and the joints come with it); ``None``: there is none."""
+        self._head = self._next()
+        return self._head
+
+    def frames(self) -> Iterator[StereoFrame]:
+        item = self._head
+        while item is not None:
+            index, left, right, arrival_ns = item
+            td = time.perf_counter()
+            if self.segmenter.needs_images:
+                topics = self.shared.topics
+                assert topics is not None
+                frame = StereoFrame(
+                    index,
+                    left.stamp_ns,
+                    decode_image(left.msg, topics.left_type),
+                    decode_image(right.msg, topics.right_type),
+                )
+            else:
+                frame = index_frame(index, left.stamp_ns)
+            self.taken[index] = (arrival_ns, 1000 * (time.perf_counter() - td))
+            yield frame
+            item = self._next()
+
+
+def _torch_threads() -> int:
+    import torch
+
+    return torch.get_num_threads()
+
+
 def _rig(shared: _Shared) -> StereoRig:
     with shared.lock:
         state = shared.bag_pass
@@ -230,6 +302,9 @@ def track_live(
     sync_tolerance_ms: float = 5.0,
     idle_timeout_s: float = 10.0,
     max_lag: int | None = None,
+    pipeline: bool = True,
+    threads: int | None = None,
+    queue_depth: int = 1,
     force: bool = False,
     progress: Callable[[int], None] | None = None,
     stop: threading.Event | None = None,
@@ -238,7 +313,11 @@ def track_live(
 
     ``topics``: overrides of the topic discovery (``left``, ``right``, ``left_info``, ``right_info``,
     ``joints``). ``max_lag``: skip to the newest pair when more than this many wait (``None``: track every
-    pair, however late). ``stop``: set it to end the run early (the frames tracked so far are written).
+    pair, however late). ``pipeline``: segment the next pair while this one is optimised (threads, as
+    ``rtd track``'s pipeline: :mod:`tracking.pipeline`); ``False`` does one after the other. ``threads``: the
+    CPU thread budget (default: torch's). ``queue_depth``: segmented pairs that may wait for the optimiser
+    (one: the latency matters more than smoothing out uneven stages). ``stop``: set it to end the run early
+    (the frames tracked so far are written).
     """
     if max_lag is not None and max_lag < 0:
         raise TrackError("max_lag must be at least 0")
@@ -252,74 +331,79 @@ def track_live(
     reader = _Reader(follower, shared, pairs, dict(topics or {}), round(sync_tolerance_ms * 1e6))
     thread = threading.Thread(target=reader.run, name="rtd-follow", daemon=True)
     thread.start()
+    budget = threads if threads is not None else _torch_threads()
+    if budget < 1:
+        raise TrackError(f"threads must be at least 1, got {budget}")
+    mode = "threads" if pipeline else "sequential"
+    intra = stage_threads(budget, light_segmenter=not segmenter.needs_images) if pipeline else budget
+    halt = threading.Event()  # ends the pipeline's stages (set by run_pipeline when it returns)
+    source = _LiveFrames(pairs, shared, segmenter, max_lag, halt)
     tracker: StereoTracker | None = None
     size: tuple[int, int] = (0, 0)
     rows: dict[str, list] = {k: [] for k in ("index", "stamp", "pose", "loss", "iou_left", "iou_right", "regime", "lr")}
     timing: dict[str, list[float]] = {k: [] for k in ("ms", "decode_ms", "segment_ms", "latency_ms")}
-    held = skipped = 0
+    held = 0
     interrupted = False
+
+    def segment(frame: StereoFrame) -> tuple[np.ndarray, np.ndarray]:
+        seg_left, seg_right = segmenter.segment(frame)
+        for view, prob in (("left", seg_left), ("right", seg_right)):
+            if prob.dtype != np.uint8 or prob.ndim != 2:
+                raise TrackError(f"{segmenter.spec}: {view} probabilities are {prob.shape} {prob.dtype}, not 8-bit")
+        return probabilities(seg_left, size), probabilities(seg_right, size)
+
+    def optimise(frame: StereoFrame, segs: tuple[np.ndarray, np.ndarray]) -> Any:
+        assert tracker is not None
+        return tracker.step(segs[0], segs[1], _joints(shared, frame.stamp_ns, robot.joint_names))
+
+    def on_frame(frame: StereoFrame, r: Any, stages: FrameTiming) -> None:
+        nonlocal held
+        done_ns = time.monotonic_ns()
+        arrival_ns, decode_ms = source.taken.pop(frame.frame_index)
+        rows["index"].append(frame.frame_index)
+        rows["stamp"].append(frame.stamp_ns)
+        rows["pose"].append(r.T_cam_base)
+        for key in ("loss", "iou_left", "iou_right", "regime", "lr"):
+            rows[key].append(getattr(r, key))
+        timing["decode_ms"].append(decode_ms)
+        timing["segment_ms"].append(stages.segment_ms)
+        timing["ms"].append(r.ms)
+        timing["latency_ms"].append((done_ns - arrival_ns) / 1e6)
+        held += r.held
+        if progress is not None:
+            progress(len(rows["index"]))
+
     try:
-        while True:
-            item = pairs.get()
-            while max_lag is not None and item is not _END and pairs.qsize() > max_lag:
-                newer = pairs.get()
-                if newer is _END:
-                    pairs.put(_END)
-                    break
-                item, skipped = newer, skipped + 1
-            if item is _END:
-                break
-            index, left, right, arrival_ns = item
-            if tracker is None:
-                _wait_for_calibration_and_joints(shared, bag, idle_timeout_s)
-                rig = _rig(shared)
-                seg_size = segmenter.output_size((rig.left.width, rig.left.height))
-                if resolution == "low":
-                    rig = rig.scaled(*seg_size)
-                size = (rig.left.width, rig.left.height)
-                try:
-                    tracker = StereoTracker(robot, rig, T_init, config, occluders=occluders)
-                except ValueError as err:
-                    raise TrackError(str(err)) from err
-            td = time.perf_counter()
-            i = int(index)
-            assert shared.topics is not None
-            if segmenter.needs_images:
-                frame = StereoFrame(
-                    i,
-                    left.stamp_ns,
-                    decode_image(left.msg, shared.topics.left_type),
-                    decode_image(right.msg, shared.topics.right_type),
+        if source.first() is not None:
+            _wait_for_calibration_and_joints(shared, bag, idle_timeout_s)
+            rig = _rig(shared)
+            seg_size = segmenter.output_size((rig.left.width, rig.left.height))
+            if resolution == "low":
+                rig = rig.scaled(*seg_size)
+            size = (rig.left.width, rig.left.height)
+            try:
+                tracker = StereoTracker(robot, rig, T_init, config, occluders=occluders)
+            except ValueError as err:
+                raise TrackError(str(err)) from err
+            with intra_op_threads(intra):
+                run_pipeline(
+                    source.frames(),
+                    segment,
+                    optimise,
+                    mode=mode,
+                    depth=queue_depth,
+                    decode_thread=budget > 2,  # as rtd track: on two cores, decode where it segments
+                    on_frame=on_frame,
+                    stop=halt,
                 )
-            else:
-                frame = index_frame(i, left.stamp_ns)
-            ts = time.perf_counter()
-            seg_left, seg_right = segmenter.segment(frame)
-            for view, prob in (("left", seg_left), ("right", seg_right)):
-                if prob.dtype != np.uint8 or prob.ndim != 2:
-                    raise TrackError(f"{segmenter.spec}: {view} probabilities are {prob.shape} {prob.dtype}, not 8-bit")
-            segs = probabilities(seg_left, size), probabilities(seg_right, size)
-            tq = time.perf_counter()
-            r = tracker.step(segs[0], segs[1], _joints(shared, left.stamp_ns, robot.joint_names))
-            done_ns = time.monotonic_ns()
-            rows["index"].append(i)
-            rows["stamp"].append(left.stamp_ns)
-            rows["pose"].append(r.T_cam_base)
-            for key in ("loss", "iou_left", "iou_right", "regime", "lr"):
-                rows[key].append(getattr(r, key))
-            timing["decode_ms"].append(1000 * (ts - td))
-            timing["segment_ms"].append(1000 * (tq - ts))
-            timing["ms"].append(r.ms)
-            timing["latency_ms"].append((done_ns - arrival_ns) / 1e6)
-            held += r.held
-            if progress is not None:
-                progress(len(rows["index"]))
     except KeyboardInterrupt:
         interrupted = True  # keep what was tracked
     finally:
+        halt.set()
         stop_requested = stop.is_set()
         stop.set()  # ends the follower if we leave early
         thread.join()
+    skipped = source.skipped
     interrupted = interrupted or stop_requested
     if shared.error is not None and not isinstance(shared.error, KeyboardInterrupt):
         raise shared.error
@@ -353,6 +437,15 @@ def track_live(
             "max_lag": max_lag,
             "unmatched_images": shared.unmatched,
             "latency_ms": stats,
+        },
+        "pipeline": {
+            "mode": mode,
+            "thread_budget": budget,
+            "intra_op_threads": intra,
+            "decode_thread": pipeline and budget > 2,
+            "decode_ms_mean": float(np.mean(timing["decode_ms"])),
+            "segment_ms_mean": float(np.mean(timing["segment_ms"])),
+            "optimise_ms_mean": float(np.mean(timing["ms"])),
         },
         "reverse": False,
         "resolution": resolution,

@@ -165,6 +165,7 @@ def run_pipeline(
     submit: Callable[[StereoFrame], Any] | None = None,
     finish: Callable[[Any], Segs] | None = None,
     on_frame: Callable[[StereoFrame, Any, FrameTiming], None] | None = None,
+    stop: threading.Event | None = None,
 ) -> None:
     """Run every frame of ``frames`` through ``segment`` then ``optimise`` (in order), calling ``on_frame``.
 
@@ -172,29 +173,27 @@ def run_pipeline(
     and ``finish(pending) -> segs`` (waits for it) instead of ``segment``. ``decode_thread=False`` (threads
     mode) decodes in the segment thread: two compute threads, for two cores. Exceptions of any stage are
     raised here; the stage threads are stopped and joined before this returns.
+
+    ``stop``: the event the stage threads watch (set when this returns, however it returns; setting it
+    earlier ends the run without the frames still in flight). A ``frames`` iterator that waits for frames
+    to arrive (a live source) should watch it too, so that the thread it runs in can be joined.
     """
     if depth < 1:
         raise ValueError("queue depth must be at least 1")
     emit = on_frame or (lambda frame, result, timing: None)
+    stop = stop if stop is not None else threading.Event()
     if mode == "sequential":
-        while True:
-            t0 = time.perf_counter()
-            try:
-                frame = next(frames)
-            except StopIteration:
-                return
-            t1 = time.perf_counter()
-            segs = segment(frame)
-            t2 = time.perf_counter()
-            result = optimise(frame, segs)
-            t3 = time.perf_counter()
-            emit(frame, result, FrameTiming(1000 * (t1 - t0), 1000 * (t2 - t1), 1000 * (t3 - t2), 1000 * (t3 - t0)))
+        try:
+            _run_sequential(frames, segment, optimise, emit, stop)
+        finally:
+            stop.set()
+            _close(frames)
+        return
     if mode not in ("threads", "cuda-streams"):
         raise ValueError(f"unknown pipeline mode {mode!r}")
     if mode == "cuda-streams" and (submit is None or finish is None):
         raise ValueError("cuda-streams needs submit and finish")
 
-    stop = threading.Event()
     decoded: queue.Queue = queue.Queue(maxsize=depth)
     workers = []
     if mode == "cuda-streams" or decode_thread:
@@ -220,9 +219,28 @@ def run_pipeline(
         stop.set()
         for w in workers:
             w.join()
-        close = getattr(frames, "close", None)
-        if close is not None:
-            close()
+        _close(frames)
+
+
+def _close(frames: Iterator[StereoFrame]) -> None:
+    close = getattr(frames, "close", None)
+    if close is not None:
+        close()
+
+
+def _run_sequential(frames, segment, optimise, emit, stop: threading.Event) -> None:
+    while not stop.is_set():
+        t0 = time.perf_counter()
+        try:
+            frame = next(frames)
+        except StopIteration:
+            return
+        t1 = time.perf_counter()
+        segs = segment(frame)
+        t2 = time.perf_counter()
+        result = optimise(frame, segs)
+        t3 = time.perf_counter()
+        emit(frame, result, FrameTiming(1000 * (t1 - t0), 1000 * (t2 - t1), 1000 * (t3 - t2), 1000 * (t3 - t0)))
 
 
 def _next_item(q: queue.Queue, stop: threading.Event) -> Any:

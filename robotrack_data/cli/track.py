@@ -125,7 +125,8 @@ from tracking.config import TRACKER_DEFAULTS
     show_default=True,
     help="Overlap decoding, segmentation and optimisation of consecutive frames (CPU threads with bounded "
     "queues; two CUDA streams for a TorchScript segmenter on CUDA), or run them one after the other. "
-    "The poses are the same either way (bit-identical on CPU).",
+    "The poses are the same either way (bit-identical on CPU). With --follow: segment the next stereo "
+    "pair while this one is optimised.",
 )
 @click.option(
     "--threads",
@@ -134,7 +135,12 @@ from tracking.config import TRACKER_DEFAULTS
     help="CPU thread budget (default: torch's, i.e. the cores). A pipelined run gives torch and OpenCV half "
     "of it each for segmenting and optimising (all of it when the masks are precomputed).",
 )
-@click.option("--queue-depth", default=2, show_default=True, type=click.IntRange(min=1), help="Frames between stages.")
+@click.option(
+    "--queue-depth",
+    default=None,
+    type=click.IntRange(min=1),
+    help="Frames buffered between stages (default 2; with --follow 1, to keep the latency down).",
+)
 @click.option("--name", default=None, help="Run name (default: <mode>-<iters>it-<resolution>[-rev]).")
 @click.option("--force", is_flag=True, help="Replace an existing run of that name.")
 @reports_errors
@@ -170,7 +176,7 @@ def track(
     plate_thickness: float,
     pipeline: bool,
     threads: int | None,
-    queue_depth: int,
+    queue_depth: int | None,
     name: str | None,
     force: bool,
 ) -> None:
@@ -240,6 +246,9 @@ def track(
                 idle_timeout_s=idle_timeout,
                 max_lag=max_lag,
                 sync_tolerance_ms=sync_tolerance,
+                pipeline=pipeline,
+                threads=threads,
+                queue_depth=queue_depth or 1,
             )
         finally:
             segmenter.close()
@@ -262,7 +271,7 @@ def track(
                 resolution=resolution,  # type: ignore[arg-type]
                 pipeline=pipeline,
                 threads=threads,
-                queue_depth=queue_depth,
+                queue_depth=queue_depth or 2,
                 occluders=occluders,
                 force=force,
                 progress=progress,
