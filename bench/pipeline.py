@@ -34,7 +34,13 @@ intra-op threads, the tracker's two views), so that run is faster than ``sequent
 can reach the bound computed from it. The poses of all runs are compared (they must be identical).
 
     .venv/bin/python bench/pipeline.py [--resolution 640x360] [--frames 60] [--iters 5] [--reps 6]
-        [--threads 2] [--part camera|video|all] [--out bench/results/pipeline.json]
+        [--threads 2] [--part camera|video|all] [--device cpu|cuda] [--net-size HxW] [--channels 8]
+        [--out bench/results/pipeline.json]
+
+On a CUDA machine, ``--device cuda`` runs the segmenter on the GPU (fp16, a CUDA graph) and the pipelined
+runs on two CUDA streams swapped each frame (``run_pipeline(mode="cuda-streams")``), while the tracker
+optimises on the CPU; a conv net that small costs next to nothing there, so give it a realistic input
+(``--net-size 576x960``) and width (``--channels 64``) instead of the CPU sizing.
 
 Timings on a shared machine are noisy: the JSON records the load average before and after.
 """
@@ -102,14 +108,15 @@ class CameraBench:
         self.q = seq.joint_positions_for(self.robot.joint_names)
         self.T0, self.config, self.frames = T0, config, frames
 
+    def convert(self, pair: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        return probabilities(pair[0], self.size), probabilities(pair[1], self.size)
+
     def segment_fn(self, segmenter) -> Callable[[StereoFrame], tuple[np.ndarray, np.ndarray]]:
-        def segment(frame: StereoFrame) -> tuple[np.ndarray, np.ndarray]:
-            left, right = segmenter.segment(frame)
-            return probabilities(left, self.size), probabilities(right, self.size)
+        return lambda frame: self.convert(segmenter.segment(frame))
 
-        return segment
-
-    def run(self, segment, *, pipeline: bool, threads: int) -> tuple[dict, np.ndarray]:
+    def run(self, segmenter, *, pipeline: bool, threads: int) -> tuple[dict, np.ndarray]:
+        """One run over the frames; pipelined on two CUDA streams for a segmenter on CUDA, else threads."""
+        asynchronous = bool(getattr(segmenter, "asynchronous", False))
         tracker = StereoTracker(self.robot, self.rig, self.T0, self.config)
         poses = np.empty((len(self.frames), 4, 4))
         seg_ms, opt_ms, done = [], [], []
@@ -127,10 +134,12 @@ class CameraBench:
             t0 = time.perf_counter()
             run_pipeline(
                 iter(self.frames),
-                segment,
+                self.segment_fn(segmenter),
                 optimise,
-                mode="threads" if pipeline else "sequential",
+                mode=("cuda-streams" if asynchronous else "threads") if pipeline else "sequential",
                 decode_thread=False,
+                submit=getattr(segmenter, "submit", None),
+                finish=lambda pending: self.convert(pending.result()),
                 on_frame=on_frame,
             )
             seconds = time.perf_counter() - t0
@@ -160,21 +169,24 @@ class CameraBench:
         return float(np.median(seg_ms[1:])), float(np.median(opt_ms[1:]))
 
 
-def sized_segmenter(bench: CameraBench, model: Path, threads: int) -> tuple[object, tuple[int, int], float, float]:
+def sized_segmenter(
+    bench: CameraBench, model: Path, threads: int, device: str, net_size: tuple[int, int] | None
+) -> tuple[object, tuple[int, int], float, float]:
     """A TorchScript segmenter whose input size (same aspect as the images, multiples of 8) makes its stage
-    cost about one tracker frame (the stage's cost grows about linearly with the input's area)."""
+    cost about one tracker frame (the stage's cost grows about linearly with the input's area), or of the
+    given ``net_size`` ``(w, h)``."""
     width, height = bench.size
     scale = 1.0
-    size = bench.size
-    segmenter = make_segmenter(f"torchscript:{model}", size=f"{height}x{width}")
+    size = net_size or bench.size
+    segmenter = make_segmenter(f"torchscript:{model}", size=f"{size[1]}x{size[0]}", device=device)
     t_seg, t_opt = bench.stage_ms(bench.segment_fn(segmenter), threads)
-    for _ in range(6):
+    for _ in range(0 if net_size else 6):
         if abs(t_seg - t_opt) < 0.06 * t_opt:
             break
         scale = float(np.clip(scale * np.sqrt(t_opt / max(t_seg, 1e-3)), 0.1, 2.0))
         size = (max(8, round(width * scale / 8) * 8), max(8, round(height * scale / 8) * 8))
         segmenter.close()
-        segmenter = make_segmenter(f"torchscript:{model}", size=f"{size[1]}x{size[0]}")
+        segmenter = make_segmenter(f"torchscript:{model}", size=f"{size[1]}x{size[0]}", device=device)
         t_seg, t_opt = bench.stage_ms(bench.segment_fn(segmenter), threads)
     return segmenter, size, t_seg, t_opt
 
@@ -183,8 +195,12 @@ def med(runs: list[dict], key: str) -> float:
     return float(np.median([r[key] for r in runs]))
 
 
-def summary(runs: dict[str, list[dict]], poses: dict[str, list[np.ndarray]], *, decode: bool) -> dict:
-    """Medians, speedups, bounds and per-round ratios of one part's runs."""
+def summary(
+    runs: dict[str, list[dict]], poses: dict[str, list[np.ndarray]], *, decode: bool, on_gpu: bool = False
+) -> dict:
+    """Medians, speedups, bounds and per-round ratios of one part's runs. The baseline is the sequential run
+    with the resources the pipelined run gives each stage: the per-stage share of the CPU threads, or, with
+    the segmenter on a GPU (``on_gpu``), the GPU for it and the whole budget for the optimiser."""
 
     def stage(r: dict) -> float:  # what the segment thread does per frame
         return r["t_seg_ms"] + (r["t_dec_ms"] if decode else 0.0)
@@ -192,10 +208,11 @@ def summary(runs: dict[str, list[dict]], poses: dict[str, list[np.ndarray]], *, 
     def bound(t_in: float, t_opt: float) -> float:
         return (t_in + t_opt) / max(t_in, t_opt)
 
-    share = runs["sequential-share"]
+    baseline = "sequential" if on_gpu else "sequential-share"
+    share = runs[baseline]
     t_seg, t_opt = med(share, "t_seg_ms"), med(share, "t_opt_ms")
     t_in = float(np.median([stage(r) for r in share]))
-    share_fps, pipe_fps, seq_fps = (med(runs[m], "fps") for m in ("sequential-share", "pipelined", "sequential"))
+    share_fps, pipe_fps, seq_fps = (med(runs[m], "fps") for m in (baseline, "pipelined", "sequential"))
     the_bound = bound(t_in, t_opt)
     paired = []
     for a, b in zip(share, runs["pipelined"], strict=True):
@@ -203,6 +220,7 @@ def summary(runs: dict[str, list[dict]], poses: dict[str, list[np.ndarray]], *, 
         paired.append({"speedup": b["fps"] / a["fps"], "bound": rep_bound, "ratio": b["fps"] / a["fps"] / rep_bound})
     reference = poses["sequential"][0]
     out = {
+        "baseline": baseline,
         "t_seg_ms": t_seg,
         "t_opt_ms": t_opt,
         "sequential_fps": share_fps,
@@ -243,18 +261,20 @@ def summary(runs: dict[str, list[dict]], poses: dict[str, list[np.ndarray]], *, 
 
 
 def camera_part(bench: CameraBench, segmenter, args) -> dict:
-    share = max(1, args.threads // 2)
-    segment = bench.segment_fn(segmenter)
+    on_gpu = bool(getattr(segmenter, "asynchronous", False))
+    share = args.threads if on_gpu else max(1, args.threads // 2)  # a GPU segmenter leaves the CPU to the tracker
     runs: dict[str, list[dict]] = {m: [] for m in MODES}
     poses: dict[str, list[np.ndarray]] = {m: [] for m in MODES}
     for _ in range(args.reps):
         for mode in MODES:
             stats, T = bench.run(
-                segment, pipeline=mode == "pipelined", threads=args.threads if mode == "sequential" else share
+                segmenter,
+                pipeline=mode == "pipelined",
+                threads=args.threads if mode == "sequential" else share,
             )
             runs[mode].append(stats)
             poses[mode].append(T)
-    return summary(runs, poses, decode=False)
+    return summary(runs, poses, decode=False, on_gpu=on_gpu)
 
 
 def video_part(seq: Sequence, T0: np.ndarray, config: TrackerConfig, segmenter, args) -> dict:
@@ -287,13 +307,14 @@ def video_part(seq: Sequence, T0: np.ndarray, config: TrackerConfig, segmenter, 
                 }
             )
             poses[mode].append(read_track(res.out_dir).T_cam_base)
-    return summary(runs, poses, decode=True)
+    return summary(runs, poses, decode=True, on_gpu=bool(getattr(segmenter, "asynchronous", False)))
 
 
 def report(name: str, part: dict) -> str:
     dec = f", t_dec {part['t_dec_ms']:.1f}" if "t_dec_ms" in part else ""
+    resources = "segmenter on the GPU" if part["baseline"] == "sequential" else "each at the per-stage thread share"
     return (
-        f"{name}: t_seg {part['t_seg_ms']:.1f} ms, t_opt {part['t_opt_ms']:.1f} ms{dec} (one thread each); "
+        f"{name}: t_seg {part['t_seg_ms']:.1f} ms, t_opt {part['t_opt_ms']:.1f} ms{dec} ({resources}); "
         f"sequential {part['sequential_fps']:.1f} fps, pipelined {part['pipelined_fps']:.1f} fps: speedup "
         f"{part['speedup']:.2f} of bound {part['bound']:.2f} = {part['speedup_over_bound']:.2f} (paired median "
         f"{part['paired_ratio_median']:.2f}, min {part['paired_ratio_min']:.2f}); "
@@ -318,6 +339,12 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--channels", type=int, default=8, help="conv net width (its input size is then sized)")
     ap.add_argument("--part", choices=("camera", "video", "all"), default="all")
+    ap.add_argument(
+        "--device",
+        default="cpu",
+        help="the segmenter's device (cuda: two CUDA streams, fp16 and a CUDA graph; the tracker stays on the CPU)",
+    )
+    ap.add_argument("--net-size", default=None, help="HxW network input instead of sizing it (e.g. 576x960)")
     ap.add_argument("--out", type=Path, default=REPO / "bench" / "results" / "pipeline.json")
     args = ap.parse_args()
     width, height = (int(v) for v in args.resolution.lower().split("x"))
@@ -335,7 +362,12 @@ def main() -> None:
         bench = CameraBench(seq, T0, config, list(seq.frames(decode_threads=args.threads)))
         model = Path(tmp) / "convnet.pt"
         torch.jit.script(ConvNet(args.channels).eval()).save(str(model))
-        segmenter, net_size, t_seg_sized, t_opt_sized = sized_segmenter(bench, model, share)
+        fixed = None
+        if args.net_size:
+            h, w = (int(v) for v in args.net_size.lower().split("x"))
+            fixed = (w, h)
+        segmenter, net_size, t_seg_sized, t_opt_sized = sized_segmenter(bench, model, share, args.device, fixed)
+        described = segmenter.describe()
         try:
             if args.part in ("camera", "all"):
                 result["camera"] = camera_part(bench, segmenter, args)
@@ -362,6 +394,7 @@ def main() -> None:
             "thread_budget": args.threads,
             "stage_threads": share,
             "convnet_channels": args.channels,
+            "segmenter": described,
             "net_input_size": list(net_size),
             "sized_t_seg_ms": t_seg_sized,
             "sized_t_opt_ms": t_opt_sized,

@@ -323,6 +323,11 @@ def track_live(
         raise TrackError("max_lag must be at least 0")
     if resolution not in ("full", "low"):
         raise TrackError(f"unknown resolution {resolution!r}; use full or low")
+    budget = threads if threads is not None else _torch_threads()
+    if budget < 1 or queue_depth < 1:
+        raise TrackError(f"threads and queue_depth must be at least 1, got {budget} and {queue_depth}")
+    mode = "threads" if pipeline else "sequential"
+    intra = stage_threads(budget, light_segmenter=not segmenter.needs_images) if pipeline else budget
     t0 = time.perf_counter()
     stop = stop or threading.Event()
     follower = McapFollower(bag, idle_timeout_s=idle_timeout_s, stop=stop)
@@ -331,11 +336,6 @@ def track_live(
     reader = _Reader(follower, shared, pairs, dict(topics or {}), round(sync_tolerance_ms * 1e6))
     thread = threading.Thread(target=reader.run, name="rtd-follow", daemon=True)
     thread.start()
-    budget = threads if threads is not None else _torch_threads()
-    if budget < 1:
-        raise TrackError(f"threads must be at least 1, got {budget}")
-    mode = "threads" if pipeline else "sequential"
-    intra = stage_threads(budget, light_segmenter=not segmenter.needs_images) if pipeline else budget
     halt = threading.Event()  # ends the pipeline's stages (set by run_pipeline when it returns)
     source = _LiveFrames(pairs, shared, segmenter, max_lag, halt)
     tracker: StereoTracker | None = None
