@@ -20,6 +20,7 @@ from urllib.parse import unquote, urlsplit
 
 import cv2
 import numpy as np
+import pyarrow as pa
 import pytest
 from click.testing import CliRunner
 
@@ -122,6 +123,36 @@ def test_report_without_overlays_says_so(report, tmp_path):
     assert res.exit_code == 0, res.output
     page = (out / "sequences" / "seq" / "index.html").read_text(encoding="utf-8")
     assert "No overlay video for truth" in page and "<video" not in page
+
+
+@pytest.mark.slow
+def test_a_stale_overlay_is_made_anew_or_left_out(report, tmp_path):
+    from robotrack_data.report.overlay import overlay_is_current
+    from robotrack_data.score.poses import read_track
+    from robotrack_data.tables import write_table
+
+    ds, _, _ = report
+    data = tmp_path / "data"
+    shutil.copytree(ds.dataset, data)
+    track_dir = data / "sequences" / "seq" / "tracks" / "truth"
+    assert overlay_is_current(track_dir)
+    table = read_track(track_dir).table
+    T = np.asarray(table.column("T_cam_base").to_pylist())
+    T[:, 3] += 0.05  # the run's poses change under its overlay (row-major 4x4: x translation)
+    column = pa.array([list(t) for t in T], type=table.schema.field("T_cam_base").type)
+    table = table.set_column(table.schema.get_field_index("T_cam_base"), "T_cam_base", column)
+    write_table(track_dir / "poses.parquet", "poses", table)
+    assert not overlay_is_current(track_dir)
+    out = tmp_path / "no-overlay"
+    res = CliRunner().invoke(cli, ["report", str(data), "--tracks", "truth", "--out", str(out), "--no-overlay"])
+    assert res.exit_code == 0, res.output
+    page = (out / "sequences" / "seq" / "index.html").read_text(encoding="utf-8")
+    assert "overlay video of truth is stale" in page and "<video" not in page
+    out = tmp_path / "remade"
+    res = CliRunner().invoke(cli, ["report", str(data), "--tracks", "truth", "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    runs = json.loads((out / "report.json").read_text())["runs"]
+    assert [r["overlay"] for r in runs] == ["generated"] and overlay_is_current(track_dir)
 
 
 # ----------------------------------------------------------------------------------------------------------

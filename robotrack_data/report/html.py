@@ -405,8 +405,20 @@ def _overlay_for(
     views: tuple[str, ...],
 ) -> None:
     """Copy (or make, then copy) the run's overlay videos and contact sheet next to its page."""
+    from robotrack_data.report.overlay import overlay_is_current
+
     track_dir = seq_dir / "tracks" / entry.run
     have = [v for v in views if (track_dir / f"overlay_{v}.mp4").is_file()]
+    if have and not overlay_is_current(track_dir):
+        have = []  # drawn from other poses (the run was replaced), or by an rtd that did not record them
+        if not make:
+            entry.overlay = "none"
+            entry.notes.append(
+                f"The overlay video of {entry.run} is stale (drawn from other poses than its poses.parquet) and is "
+                f"not shown; remake it with `rtd overlay {seq_dir} --track {entry.run} --force`."
+            )
+            return
+        entry.notes.append(f"The overlay video of {entry.run} was stale (drawn from other poses) and was made anew.")
     if not have and make:
         from robotrack_data.report.overlay import robot_spec_from_track, write_overlay
         from robotrack_data.robot import load_robot

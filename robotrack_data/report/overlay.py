@@ -13,7 +13,8 @@ Outputs, next to the track (``SEQDIR/tracks/<run>/``), each written atomically:
 * ``overlay_left.mp4`` / ``overlay_right.mp4`` — H.264 (:class:`robotrack_data.video.VideoWriter`, default
   :class:`~robotrack_data.video.EncoderSettings`), at the sequence's frame rate divided by ``every``;
 * ``contact_sheet.png`` — up to :data:`SHEET_FRAMES` evenly sampled overlay frames, views side by side;
-* ``overlay.json`` — the parameters, the robot, the frames drawn and which of them had tag axes (written last).
+* ``overlay.json`` — the parameters, the robot, the frames drawn, which of them had tag axes, and the sha256
+  of the ``poses.parquet`` they were drawn from (written last; :func:`overlay_is_current` compares it).
 """
 
 from __future__ import annotations
@@ -44,6 +45,7 @@ __all__ = [
     "contact_sheet",
     "draw_outline",
     "draw_tag_axes",
+    "overlay_is_current",
     "overlay_outputs",
     "render_silhouette",
     "robot_spec_from_track",
@@ -214,6 +216,26 @@ def _check_views(views: SequenceT[str]) -> tuple[str, ...]:
     return out
 
 
+def _poses_sha256(track_dir: Path) -> str | None:
+    from robotrack_data.pipeline.hashing import sha256_file
+
+    path = track_dir / "poses.parquet"
+    return sha256_file(path) if path.is_file() else None
+
+
+def overlay_is_current(track_dir: str | Path) -> bool:
+    """Whether the overlay in ``track_dir`` was drawn from the run's current ``poses.parquet`` (its
+    ``overlay.json`` holds the same sha256); ``False`` for a missing or unreadable ``overlay.json`` and for
+    one written before rtd recorded the hash."""
+    track_dir = Path(track_dir)
+    try:
+        meta = json.loads((track_dir / "overlay.json").read_text())
+    except (OSError, json.JSONDecodeError):
+        return False
+    recorded = meta.get("poses_sha256") if isinstance(meta, dict) else None
+    return recorded is not None and recorded == _poses_sha256(track_dir)
+
+
 def write_overlay(
     seq: Sequence,
     run: str,
@@ -239,6 +261,7 @@ def write_overlay(
         raise ReportError(f"every must be a positive integer, got {every!r}")
     track_dir = seq.path / "tracks" / run
     try:
+        poses_sha256 = _poses_sha256(track_dir)
         track = read_track(track_dir)
     except RtdError as err:
         raise ReportError(str(err)) from err
@@ -336,6 +359,7 @@ def write_overlay(
             "robot": {"name": robot.name, "source": robot.source, "ee_link": robot.ee_link},
             "videos": {v: f"overlay_{v}.mp4" for v in views},
             "contact_sheet": "contact_sheet.png",
+            "poses_sha256": poses_sha256,
             "seconds": round(seconds, 3),
         },
     )
