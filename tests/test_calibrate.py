@@ -225,3 +225,49 @@ def test_stereo_depth_calibration_without_refinement(sequence_with_depth, robot)
     assert t_err < 0.05 and r_err < 6.0, (t_err, r_err)
     doc = calibration_document(res)
     assert doc["method"]["depth"] == "stereo" and doc["method"]["refinement"] is None and "iou" not in doc
+
+
+def test_frames_where_the_base_moved_are_refused_unless_told(sequence_with_depth, tmp_path):
+    """The synthetic base moves after frame 1 (14 mm by frame 2, with the joints unchanged): calibrating from
+    frames 0 and 2 is refused; with --no-still-check it runs, and the JSON and the output say why it is wrong."""
+    from robotrack_data.cli.main import cli
+
+    synth, seqdir = sequence_with_depth
+    masks = str(synth.out_dir / "masks")
+    out = tmp_path / "moved.json"
+    args = ["calibrate", str(seqdir), "--masks", masks, "--frames", "0,2", "--no-refine", "--out", str(out)]
+    res = CliRunner().invoke(cli, args)
+    assert res.exit_code == 1 and "not still" in res.output and "frame 2" in res.output
+    assert "--no-still-check" in res.output
+    assert not out.exists()
+    res = CliRunner().invoke(cli, [*args, "--no-still-check"])
+    assert res.exit_code == 0, res.output
+    assert "warning: frame 2 has the joints of frame 0 but another robot silhouette" in res.output
+    still = json.loads(out.read_text())["stillness"]
+    assert still["still"] is False and still["mask_iou"][0]["frame_index"] == 2 and still["mask_iou"][0]["left"] < 0.95
+
+
+def test_stillness_checks_on_still_moved_and_shifted_frames(sequence_with_depth, robot):
+    from robotrack_data.sequence import Sequence
+    from tracking.calibrate.stillness import check_stillness
+    from tracking.masks import open_masks
+
+    synth, seqdir = sequence_with_depth
+    seq = Sequence.open(seqdir)
+    size = (seq.rig().left.width, seq.rig().left.height)
+    source = open_masks(synth.out_dir / "masks")
+    frames = [0, 1, 2]
+    segs = [{v: source.read(v, i, size) for v in ("left", "right")} for i in frames]
+    lefts = [seq.frame(i).left for i in frames]
+    q = seq.joint_positions_for(robot.joint_names)[frames]
+    still = check_stillness(frames[:2], segs[:2], lefts[:2], q[:2])
+    assert still.still and not still.warnings and still.mask_iou[1]["left"] > 0.98
+    assert still.background_shift_px[1] < 0.05
+    moved = check_stillness(frames, segs, lefts, q)
+    assert not moved.still and len(moved.errors) == 1 and "frame 2" in moved.errors[0]
+    other_joints = q.copy()
+    other_joints[2] += 0.1  # another configuration: its silhouette is not compared
+    assert check_stillness(frames, segs, lefts, other_joints).still
+    shifted = np.roll(lefts[0], 3, axis=1)  # the camera turned: the whole image moved by 3 px
+    camera = check_stillness(frames[:2], segs[:2], [lefts[0], shifted], q[:2])
+    assert camera.background_shift_px[1] == pytest.approx(3.0, abs=0.3) and "did the camera move" in camera.warnings[0]

@@ -99,34 +99,6 @@ def test_live_pipelined_and_sequential_runs_of_an_image_segmenter_agree(recordin
     assert np.all(np.asarray(tracks[0].table.column("segment_ms").to_pylist()) > 0)
 
 
-def test_ctrl_c_during_a_pipelined_live_run_keeps_the_tracked_frames(recording, tmp_path):
-    _, data, T_true = recording
-    target = tmp_path / "open.mcap"
-    thread, done = _record(data, target, upto=int(0.8 * len(data)))  # the recording stays open, idle
-
-    def progress(n: int) -> None:
-        if n == 3:
-            raise KeyboardInterrupt  # as Ctrl-C in the tracking thread, while the segment thread waits or works
-
-    t0 = time.monotonic()
-    result = track_live(
-        target,
-        make_segmenter("color"),
-        T_true[0],
-        load_robot("med7"),
-        CONFIG,
-        tmp_path / "out",
-        name="ctrl-c",
-        idle_timeout_s=30.0,
-        progress=progress,
-    )
-    assert time.monotonic() - t0 < 20.0  # did not wait for the idle timeout
-    done.set()
-    thread.join()
-    assert result.interrupted and result.n_frames == 3
-    assert read_track(result.out_dir).T_cam_base.shape == (3, 4, 4)
-
-
 def test_a_recording_that_stops_without_closing_keeps_what_was_tracked(recording, tmp_path):
     root, data, T_true = recording
     target = tmp_path / "cut.mcap"
@@ -208,13 +180,22 @@ def test_cli_follow(recording, tmp_path):
     assert res.exit_code != 0 and "go with --follow" in res.output
 
 
-def test_ctrl_c_while_a_pipelined_live_run_waits_for_the_recorder(recording, tmp_path):
+@pytest.mark.parametrize("when", ["working", "waiting"])
+def test_ctrl_c_during_a_pipelined_live_run_keeps_the_tracked_frames(recording, tmp_path, when):
+    """Ctrl-C while the stages work (raised after the third frame) or while the segment thread waits for a
+    recording that stays open (after 2 s): the run ends at once, not at the idle timeout, with what it has."""
     _, data, T_true = recording
     target = tmp_path / "open.mcap"
-    thread, done = _record(data, target, upto=int(0.5 * len(data)))  # stays open: the segment thread waits
+    thread, done = _record(data, target, upto=int((0.8 if when == "working" else 0.5) * len(data)))
+
+    def progress(n: int) -> None:
+        if when == "working" and n == 3:
+            raise KeyboardInterrupt  # as Ctrl-C in the tracking thread
+
     ctrl_c = threading.Timer(2.0, _thread.interrupt_main)
     t0 = time.monotonic()
-    ctrl_c.start()
+    if when == "waiting":
+        ctrl_c.start()
     try:
         result = track_live(
             target,
@@ -223,12 +204,16 @@ def test_ctrl_c_while_a_pipelined_live_run_waits_for_the_recorder(recording, tmp
             load_robot("med7"),
             CONFIG,
             tmp_path / "out",
-            name="waiting",
+            name="ctrl-c",
             idle_timeout_s=30.0,
+            progress=progress,
         )
     finally:
         ctrl_c.cancel()
-    assert time.monotonic() - t0 < 20.0
+    assert time.monotonic() - t0 < 20.0  # did not wait for the idle timeout
     done.set()
     thread.join()
     assert result.interrupted and 1 <= result.n_frames < len(T_true)
+    assert read_track(result.out_dir).T_cam_base.shape == (result.n_frames, 4, 4)
+    if when == "working":
+        assert result.n_frames == 3

@@ -92,6 +92,14 @@ _STEPS = {"depth": "depth", "global": "global start", "icp": "ICP", "refine": "r
     default=None,
     help="Output JSON (default: SEQDIR/calib_<start|end|frames_I_J…>.json).",
 )
+@click.option(
+    "--still-check/--no-still-check",
+    default=True,
+    show_default=True,
+    help="Refuse frames whose robot masks show that the camera or the base moved between them (frames with "
+    "equal joints must show the same silhouette: mask IoU >= 0.95); --no-still-check only reports it. A "
+    "shifted background (> 0.25 px: did the camera move?) is reported either way.",
+)
 @click.option("--force", is_flag=True, help="Replace an existing output.")
 @reports_errors
 def calibrate(
@@ -117,6 +125,7 @@ def calibrate(
     plate_size: float,
     plate_thickness: float,
     out: Path | None,
+    still_check: bool,
     force: bool,
 ) -> None:
     """Register the robot to the left camera from static frames: T_cam_base (left camera <- robot base).
@@ -127,8 +136,12 @@ def calibrate(
     all frames, Hydra-style) give the pose, which stereo differentiable rendering refines against the masks
     of both views (soft Dice + distance-transform loss with a plateau schedule, then Tversky polishing).
 
+    The frames must show a still camera and robot base: frames with equal joints must show the same robot
+    silhouette (else the run stops, unless --no-still-check), and the left background must not shift.
+
     Writes JSON {"T_cam_base": 4x4, …}: the ICP pose and residuals, per-view IoU, the frames, the method,
-    every parameter and timings. Use it as `rtd track --init FILE` or `rtd score --static-ref FILE`.
+    the stillness checks, every parameter and timings. Use it as `rtd track --init FILE` or
+    `rtd score --static-ref FILE`.
     """
     from robotrack_data.errors import OutputExistsError
     from robotrack_data.robot import load_robot, parse_package_paths
@@ -157,6 +170,7 @@ def calibrate(
         refine=options,
         render=render,  # type: ignore[arg-type]
         depth_term=depth_term,  # type: ignore[arg-type]
+        check_still=still_check,
     )
     with contextlib.ExitStack() as stack:
         bars: dict[str, object] = {}
@@ -183,4 +197,7 @@ def calibrate(
         moved = result.T_cam_base[:3, 3] - result.icp.T_cam_base[:3, 3]
         shift_cm = float((moved**2).sum() ** 0.5) * 100
         click.echo(f"  refined: IoU left {iou[0]:.3f}, right {iou[1]:.3f}; moved {shift_cm:.2f} cm from the ICP pose")
+    if result.stillness is not None:
+        for line in result.stillness.errors + result.stillness.warnings:
+            click.echo(f"  warning: {line}", err=True)
     click.echo(f"  {result.timings_s['total']:.1f} s")

@@ -3,7 +3,8 @@
 A global start (centroid alignment over a set of rotations) and Huber point-to-plane ICP on SE(3) against the
 posed robot meshes, jointly over one or more joint configurations (Hydra-style), give ``T_cam_base`` from
 the depth of the segmented robot; stereo differentiable rendering (wide-basin distance loss with a plateau
-schedule, then Tversky polishing) refines it against the masks of both views.
+schedule, then Tversky polishing) refines it against the masks of both views. The frames are first checked
+to show a still camera and robot base (:mod:`tracking.calibrate.stillness`).
 """
 
 from tracking.calibrate.depth import backproject, decode_depth, read_depth_frames, robot_pixels, stereo_depth
@@ -27,6 +28,7 @@ from tracking.calibrate.stage import (
     resolve_frames,
     write_calibration,
 )
+from tracking.calibrate.stillness import Stillness, check_stillness
 
 __all__ = [
     "CalibrationConfig",
@@ -42,10 +44,12 @@ __all__ = [
     "RefineFrame",
     "RefineOptions",
     "RefineResult",
+    "Stillness",
     "backproject",
     "calibrate_sequence",
     "calibration_document",
     "candidate_rotations",
+    "check_stillness",
     "decode_depth",
     "global_start",
     "icp",

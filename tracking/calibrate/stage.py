@@ -41,6 +41,7 @@ from tracking.calibrate.icp import (
     sample_surface,
 )
 from tracking.calibrate.refine import DepthTerm, RefineFrame, RefineOptions, RefineResult, refine
+from tracking.calibrate.stillness import Stillness, check_stillness
 from tracking.masks import MaskError, open_masks
 from tracking.occluders import Occluder, OccluderError, posed_with_occluders
 
@@ -72,6 +73,9 @@ class CalibrationConfig:
     ``auto``: with topic depth (a sensor's, independent of the masks) but not with stereo depth (SGBM on the
     same images, biased by a few mm at the robot's edges: it serves the initialisation only).
     ``refine_depth_points``: depth matches per frame kept for the refinement's depth term.
+    ``check_still``: refuse frames whose robot masks show that the camera or the base moved between them
+    (:mod:`tracking.calibrate.stillness`, thresholds ``min_mask_iou`` and ``max_background_shift_px``); with
+    ``False`` the checks' findings are only recorded.
     """
 
     depth: DepthSource = "auto"
@@ -86,6 +90,9 @@ class CalibrationConfig:
     render: Literal["full", "masks"] = "full"
     depth_term: Literal["auto", "on", "off"] = "auto"
     refine_depth_points: int = 4000
+    check_still: bool = True
+    min_mask_iou: float = 0.95
+    max_background_shift_px: float = 0.25
     seed: int = 0
 
     def to_dict(self) -> dict[str, Any]:
@@ -112,6 +119,7 @@ class CalibrationResult:
     sequence: Path
     robot: dict[str, Any]
     occluders: tuple[dict[str, Any], ...] = ()
+    stillness: Stillness | None = None
 
 
 def resolve_frames(spec: str, n_frames: int, static_count: int = 3) -> list[int]:
@@ -207,6 +215,22 @@ def calibrate_sequence(
         raise CalibrationError(str(err)) from err
     q = seq.joint_positions_for(robot.joint_names)
     stamps = [int(s) for s in seq.stamps_ns[frames]]
+    decoded = {i: seq.frame(i) for i in frames}
+    stillness = check_stillness(
+        frames,
+        segs,
+        [decoded[i].left for i in frames],
+        q[frames],
+        min_mask_iou=cfg.min_mask_iou,
+        max_background_shift_px=cfg.max_background_shift_px,
+    )
+    if cfg.check_still and not stillness.still:
+        raise CalibrationError(
+            "the frames are not still: "
+            + "; ".join(stillness.errors)
+            + ". Calibrate from frames where the camera and the robot base stand still (--frames), "
+            "or pass --no-still-check"
+        )
 
     # depth and observed points
     t0 = time.perf_counter()
@@ -219,7 +243,7 @@ def calibrate_sequence(
         depths = [by_stamp[s] for s in stamps]
     else:
         for k, i in enumerate(frames):
-            f = seq.frame(i)
+            f = decoded[i]
             depths.append(stereo_depth(f.left, f.right, rig))
             report("depth")(k + 1, len(frames))
     rng = np.random.default_rng(cfg.seed)
@@ -307,6 +331,7 @@ def calibrate_sequence(
         sequence=seq.path,
         robot=robot.describe(),
         occluders=tuple(occ.describe() for occ in occluders),
+        stillness=stillness,
     )
 
 
@@ -354,6 +379,8 @@ def calibration_document(result: CalibrationResult) -> dict[str, Any]:
         "robot": result.robot,
         "occluders": list(result.occluders),
     }
+    if result.stillness is not None:
+        doc["stillness"] = result.stillness.to_dict()
     if r is not None:
         doc["refine"] = {
             "steps": list(r.steps),
