@@ -146,7 +146,7 @@ class CameraBench:
         stats = {
             "fps": len(self.frames) / seconds,
             # after the first frame: without the pipeline's fill (the first segmentation has nothing to overlap)
-            "steady_fps": (len(done) - 1) / (done[-1] - done[0]),
+            "steady_fps": (len(done) - 1) / (done[-1] - done[0]) if len(done) > 1 else float("nan"),
             "t_seg_ms": float(np.mean(seg_ms)),
             "t_opt_ms": float(np.mean(opt_ms)),
             "intra_op_threads": threads,

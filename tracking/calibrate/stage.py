@@ -5,7 +5,8 @@ read their masks and depth (the bag's depth topic at the frame stamps, or SGBM o
 project the segmented robot pixels (mask ≥ 0.5, eroded), pose the robot meshes at each frame's joints,
 search a global start, run Huber point-to-plane ICP over all frames jointly, and refine by stereo
 differentiable rendering against the masks. Every frame used must show the same static camera and robot
-base; the joints may differ between them (several configurations constrain the pose better).
+base (checked first, :mod:`tracking.calibrate.stillness`); the joints may differ between them (several
+configurations constrain the pose better).
 
 The JSON (``T_cam_base`` first-class, readable by :func:`robotrack_data.transform_json.read_transform_json`,
 hence by ``rtd track --init`` and ``rtd score --static-ref``) also carries the ICP pose, residuals, per-view
@@ -215,11 +216,10 @@ def calibrate_sequence(
         raise CalibrationError(str(err)) from err
     q = seq.joint_positions_for(robot.joint_names)
     stamps = [int(s) for s in seq.stamps_ns[frames]]
-    decoded = {i: seq.frame(i) for i in frames}
     stillness = check_stillness(
         frames,
         segs,
-        [decoded[i].left for i in frames],
+        [seq.frame(i).left for i in frames],
         q[frames],
         min_mask_iou=cfg.min_mask_iou,
         max_background_shift_px=cfg.max_background_shift_px,
@@ -243,7 +243,7 @@ def calibrate_sequence(
         depths = [by_stamp[s] for s in stamps]
     else:
         for k, i in enumerate(frames):
-            f = decoded[i]
+            f = seq.frame(i)
             depths.append(stereo_depth(f.left, f.right, rig))
             report("depth")(k + 1, len(frames))
     rng = np.random.default_rng(cfg.seed)
