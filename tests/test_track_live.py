@@ -22,7 +22,7 @@ from robotrack_data.synth import SynthConfig, synthesize
 from robotrack_data.tables import column_matrices, read_table
 from tracking.live import track_live
 from tracking.run import track_sequence
-from tracking.segment import make_segmenter
+from tracking.segment import SegmentError, make_segmenter
 from tracking.segment.precomputed import PrecomputedSegmenter
 from tracking.tracker import TrackerConfig
 
@@ -217,3 +217,33 @@ def test_ctrl_c_during_a_pipelined_live_run_keeps_the_tracked_frames(recording, 
     assert read_track(result.out_dir).T_cam_base.shape == (result.n_frames, 4, 4)
     if when == "working":
         assert result.n_frames == 3
+
+
+class _Exploding(_Slow):
+    """A segmenter that fails on the third pair."""
+
+    def segment(self, frame):
+        if frame.frame_index == 2:
+            raise SegmentError("model exploded on frame 2")
+        return self.inner.segment(frame)
+
+
+@pytest.mark.parametrize("pipeline", [True, False])
+def test_a_segmenter_error_in_a_live_run_surfaces_and_leaves_no_thread(recording, tmp_path, pipeline):
+    _, data, T_true = recording
+    target = tmp_path / "rec.mcap"
+    target.write_bytes(data)
+    with pytest.raises(SegmentError, match="exploded on frame 2"):
+        track_live(
+            target,
+            _Exploding(make_segmenter("color")),
+            T_true[0],
+            load_robot("med7"),
+            CONFIG,
+            tmp_path / "out",
+            name="bad",
+            pipeline=pipeline,
+        )
+    left = [t.name for t in threading.enumerate() if t.name in ("rtd-follow", "rtd-segment", "rtd-decode")]
+    assert not left, "the reader and the stage threads are joined"
+    assert not (tmp_path / "out" / "tracks" / "bad").exists()
