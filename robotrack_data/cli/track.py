@@ -189,8 +189,9 @@ def track(
     --no-pipeline. Writes poses.parquet (pose, loss, IoU per view, regime, lr, iterations, per-stage ms)
     and meta.json (every parameter, the segmenter, the pipeline's timings).
 
-    With --follow BAG (no SEQDIR) it tracks a recording while it is being written and writes
-    OUT/tracks/<name>/ when the recording ends (or at Ctrl-C, with the frames tracked so far).
+    With --follow BAG (no SEQDIR) it tracks a recording while it is being written (each stereo pair as it
+    comes, pipelined unless --no-pipeline) and writes OUT/tracks/<name>/ when the recording ends (or at
+    Ctrl-C, with the frames tracked so far).
     """
     from robotrack_data.errors import RtdError
     from robotrack_data.robot import load_robot, parse_package_paths
