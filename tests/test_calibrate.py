@@ -240,7 +240,10 @@ def test_frames_where_the_base_moved_are_refused_unless_told(sequence_with_depth
     assert res.exit_code == 1 and "not still" in res.output and "frame 2" in res.output
     assert "--no-still-check" in res.output
     assert not out.exists()
-    res = CliRunner().invoke(cli, [*args, "--no-still-check"])
+    res = CliRunner().invoke(cli, [*args, "--still-iou", "0.9"])  # a looser threshold lets 0.94 through
+    assert res.exit_code == 0, res.output
+    assert json.loads(out.read_text())["stillness"]["still"] is True
+    res = CliRunner().invoke(cli, [*args, "--no-still-check", "--force"])
     assert res.exit_code == 0, res.output
     assert "warning: frame 2 has the joints of frame 0 but another robot silhouette" in res.output
     still = json.loads(out.read_text())["stillness"]

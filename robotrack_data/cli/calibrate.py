@@ -97,8 +97,22 @@ _STEPS = {"depth": "depth", "global": "global start", "icp": "ICP", "refine": "r
     default=True,
     show_default=True,
     help="Refuse frames whose robot masks show that the camera or the base moved between them (frames with "
-    "equal joints must show the same silhouette: mask IoU >= 0.95); --no-still-check only reports it. A "
-    "shifted background (> 0.25 px: did the camera move?) is reported either way.",
+    "equal joints must show the same silhouette: mask IoU >= --still-iou); --no-still-check only reports it. A "
+    "shifted background (> --still-shift-px: did the camera move?) is reported either way.",
+)
+@click.option(
+    "--still-iou",
+    type=click.FloatRange(0.0, 1.0),
+    default=0.95,
+    show_default=True,
+    help="Least robot-mask IoU between frames with equal joints (the masks' frame-to-frame noise sets it).",
+)
+@click.option(
+    "--still-shift-px",
+    type=click.FloatRange(min=0.0),
+    default=0.25,
+    show_default=True,
+    help="Background shift (px, left view) beyond which a camera motion is reported.",
 )
 @click.option("--force", is_flag=True, help="Replace an existing output.")
 @reports_errors
@@ -126,6 +140,8 @@ def calibrate(
     plate_thickness: float,
     out: Path | None,
     still_check: bool,
+    still_iou: float,
+    still_shift_px: float,
     force: bool,
 ) -> None:
     """Register the robot to the left camera from static frames: T_cam_base (left camera <- robot base).
@@ -171,6 +187,8 @@ def calibrate(
         render=render,  # type: ignore[arg-type]
         depth_term=depth_term,  # type: ignore[arg-type]
         check_still=still_check,
+        min_mask_iou=still_iou,
+        max_background_shift_px=still_shift_px,
     )
     with contextlib.ExitStack() as stack:
         bars: dict[str, object] = {}
