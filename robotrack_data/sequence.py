@@ -5,6 +5,7 @@
     for frame in seq.frames():           # StereoFrame, in order (sequential decode)
         ...
     frame = seq.frame(120)               # frame-accurate random access (seek + decode forward)
+    depth = seq.depth(120)               # metres, NaN invalid (sequences ingested with --keep-depth)
 
 Layout and tables: see README "Dataset layout"; every table is validated against its schema on read.
 """
@@ -162,6 +163,34 @@ class Sequence:
             raise SequenceError(f"frame {index} out of range (the sequence has {n} frames)")
         with self._video("left") as left, self._video("right") as right:
             return StereoFrame(index, int(self.stamps_ns[index]), left.read(index), right.read(index))
+
+    @property
+    def has_depth(self) -> bool:
+        """Whether ``rtd ingest --keep-depth`` kept the bag's depth topic (``depth.parquet``, ``depth/``)."""
+        return (self.path / "depth.parquet").is_file()
+
+    @cached_property
+    def depth_table(self) -> pa.Table:
+        if not self.has_depth:
+            raise SequenceError(f"{self.path}: no depth kept (ingest the bag with rtd ingest --keep-depth)")
+        return read_table(self.path / "depth.parquet", "depth")
+
+    def depth(self, index: int) -> np.ndarray:
+        """The depth image kept for frame ``index``: ``(H, W)`` float64 metres, NaN where invalid, in the depth
+        topic's own frame and size (``depth_table``'s ``frame_id``, ``width``, ``height``)."""
+        import cv2
+
+        from robotrack_data.ingest.depth import mm_to_depth
+
+        table = self.depth_table
+        rows = np.nonzero(table.column("frame_index").to_numpy() == index)[0]
+        if not len(rows):
+            raise SequenceError(f"{self.path}: frame {index} has no depth image (none within the sync tolerance)")
+        path = self.path / table.column("file")[int(rows[0])].as_py()
+        mm = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if mm is None or mm.dtype != np.uint16 or mm.ndim != 2:
+            raise SequenceError(f"{path}: missing or not a 16-bit depth PNG")
+        return mm_to_depth(mm)
 
     def check(self) -> SequenceCheck:
         """Decode both videos completely and compare the frame counts with ``frames.parquet``."""

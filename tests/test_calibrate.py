@@ -274,3 +274,25 @@ def test_stillness_checks_on_still_moved_and_shifted_frames(sequence_with_depth,
     shifted = np.roll(lefts[0], 3, axis=1)  # the camera turned: the whole image moved by 3 px
     camera = check_stillness(frames[:2], segs[:2], [lefts[0], shifted], q[:2])
     assert camera.background_shift_px[1] == pytest.approx(3.0, abs=0.3) and "did the camera move" in camera.warnings[0]
+
+
+def test_calibrate_from_the_depth_the_sequence_kept_needs_no_bag(synth_small, robot, tmp_path):
+    """``rtd ingest --keep-depth``: the topic depth comes from the sequence (millimetre PNGs), not the bag."""
+    from robotrack_data.ingest import IngestOptions, ingest_bag
+    from robotrack_data.sequence import Sequence
+    from robotrack_data.tables import column_matrices, read_table
+    from tracking.calibrate import CalibrationConfig, calibrate_sequence, calibration_document
+
+    synth, _ = synth_small
+    ingest_bag(synth.bag_path, tmp_path / "seq", IngestOptions(keep_depth=True))
+    meta_path = tmp_path / "seq" / "meta.json"
+    meta = json.loads(meta_path.read_text())
+    meta["source"]["path"] = str(tmp_path / "moved-away.mcap")  # the bag is not where it was ingested from
+    meta_path.write_text(json.dumps(meta))
+    seq = Sequence.open(tmp_path / "seq")
+    res = calibrate_sequence(seq, synth.out_dir / "masks", robot, [0, 1], CalibrationConfig(refine=None))
+    assert res.depth_source == "topic" and res.depth_from == "sequence"
+    assert calibration_document(res)["method"]["depth_from"] == "sequence"
+    T_true = column_matrices(read_table(synth.truth_path, "truth"), "T_cam_base")[0]
+    t_err, r_err = _errors(res.T_cam_base, T_true)
+    assert t_err < 0.001 and r_err < 0.05, (t_err, r_err)  # ICP alone on depth rounded to the millimetre

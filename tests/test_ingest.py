@@ -14,7 +14,7 @@ from robotrack_data.bags import BagError, decode_image
 from robotrack_data.cli.main import cli
 from robotrack_data.errors import OutputExistsError
 from robotrack_data.ingest import IngestOptions, ingest_bag, ingest_folder
-from robotrack_data.sequence import Sequence
+from robotrack_data.sequence import Sequence, SequenceError
 from robotrack_data.synth import SynthConfig, synthesize
 from robotrack_data.tables import column_matrices, read_table
 from robotrack_data.video import EncoderSettings
@@ -224,3 +224,44 @@ def test_ros1_bag(tmp_path):
     rig = Sequence.open(result.out_dir).rig()
     np.testing.assert_allclose(rig.T_right_left[:3, 3], [-0.1, 0, 0])
     assert any("no joint-state topic" in w for w in result.warnings)
+
+
+@pytest.mark.parametrize("every", [1, 2])
+def test_keep_depth_stores_each_frames_depth_to_the_millimetre(synth_small, tmp_path, every):
+    from tracking.calibrate import read_depth_frames
+
+    synth, _ = synth_small
+    res = ingest_bag(synth.bag_path, tmp_path / "seq", IngestOptions(keep_depth=True, every=every))
+    seq = Sequence.open(tmp_path / "seq")
+    assert seq.has_depth and not res.warnings
+    table = seq.depth_table
+    assert table.column("frame_index").to_pylist() == list(range(len(seq)))
+    assert seq.meta["depth"]["frames"] == len(seq) and seq.meta["depth"]["messages"] == 12
+    assert np.all(np.abs(table.column("offset_ns").to_numpy()) <= IngestOptions().sync_tolerance_ns)
+    files = sorted(p.name for p in (seq.path / "depth").iterdir())
+    assert files == [f"{i:06d}.png" for i in range(len(seq))], "one PNG per frame, nothing else left"
+    from_bag = read_depth_frames(synth.bag_path, seq.meta["topics"]["depth"], seq.stamps_ns)
+    for i in (0, len(seq) - 1):
+        kept, exact = seq.depth(i), from_bag[int(seq.stamps_ns[i])]
+        np.testing.assert_array_equal(np.isnan(kept), np.isnan(exact))
+        assert np.nanmax(np.abs(kept - exact)) <= 0.0005 + 1e-9  # 32FC1 metres rounded to the millimetre
+
+
+def test_depth_is_not_kept_unless_asked_and_needs_a_depth_topic(synth_small, synth_seq, tmp_path):
+    synth, _ = synth_small
+    ingest_bag(synth.bag_path, tmp_path / "plain")
+    seq = Sequence.open(tmp_path / "plain")
+    assert not seq.has_depth and not (seq.path / "depth").exists() and seq.meta["depth"] is None
+    with pytest.raises(SequenceError, match="keep-depth"):
+        seq.depth(0)
+    no_depth_bag = synth_seq[0].bag_path  # synthesised without depth
+    with pytest.raises(BagError, match="no depth topic"):
+        ingest_bag(no_depth_bag, tmp_path / "none", IngestOptions(keep_depth=True))
+    assert not (tmp_path / "none").exists()
+
+
+def test_cli_keep_depth(synth_small, tmp_path):
+    synth, _ = synth_small
+    res = CliRunner().invoke(cli, ["ingest", str(synth.bag_path), "--out", str(tmp_path / "seq"), "--keep-depth"])
+    assert res.exit_code == 0, res.output
+    assert Sequence.open(tmp_path / "seq").depth_table.num_rows == 12

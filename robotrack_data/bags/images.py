@@ -2,7 +2,8 @@
 
 Supported raw encodings: ``bgra8``, ``bgr8``, ``rgba8``, ``rgb8``, ``mono8`` and ``mono16`` (scaled
 to 8 bits by dropping the low byte); compressed: ``jpeg`` and ``png`` (any format OpenCV decodes).
-Depth images (``16UC1``, ``32FC1``) are not camera images and are refused.
+Depth images (``16UC1``, ``32FC1``) are not camera images and are refused there; :func:`decode_depth` reads
+them as metres.
 """
 
 from __future__ import annotations
@@ -66,3 +67,26 @@ def decode_image(msg: Any, msgtype: str) -> np.ndarray:
 
 def is_depth_message(msg: Any, msgtype: str) -> bool:
     return msgtype.endswith("/Image") and msg.encoding.upper() in DEPTH_ENCODINGS
+
+
+def decode_depth(msg: Any) -> np.ndarray:
+    """A ``sensor_msgs/Image`` depth message as ``(H, W)`` float64 metres, NaN where invalid.
+
+    Encodings: ``32FC1`` / ``64FC1`` (metres; NaN, inf and values <= 0 are invalid) and ``16UC1`` / ``mono16``
+    (millimetres, 0 is invalid), little or big endian.
+    """
+    enc = str(msg.encoding).upper()
+    dtypes = {"32FC1": "f4", "64FC1": "f8", "16UC1": "u2", "MONO16": "u2"}
+    if enc not in dtypes:
+        raise BagError(f"unsupported depth encoding {msg.encoding!r} (use 32FC1, 64FC1 or 16UC1)")
+    dtype = np.dtype(dtypes[enc]).newbyteorder(">" if msg.is_bigendian else "<")
+    h, w, step = int(msg.height), int(msg.width), int(msg.step)
+    raw = msg.data
+    data = np.frombuffer(raw, dtype=np.uint8) if isinstance(raw, bytes | bytearray) else np.asarray(raw, np.uint8)
+    if data.size < h * step or step < w * dtype.itemsize:
+        raise BagError(f"depth image data too short for {w}x{h} {msg.encoding} (step {step})")
+    rows = np.ascontiguousarray(data[: h * step].reshape(h, step)[:, : w * dtype.itemsize])
+    depth = rows.view(dtype).reshape(h, w).astype(np.float64)
+    if dtype.kind == "u":
+        depth = np.where(depth > 0, depth / 1000.0, np.nan)
+    return np.where(np.isfinite(depth) & (depth > 0), depth, np.nan)

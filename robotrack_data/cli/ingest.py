@@ -55,6 +55,13 @@ def _print_topics(bag: Path) -> None:
 )
 @click.option("--crf", default=None, type=int, help="x264 constant rate factor (default 17; lower is better).")
 @click.option("--preset", default=None, help="x264 preset (default chosen by bench/video_presets.py).")
+@click.option(
+    "--keep-depth",
+    is_flag=True,
+    help="Also keep the bag's depth topic: per frame the depth image nearest its stamp (within "
+    "--sync-tolerance) as depth/NNNNNN.png (16-bit, millimetres, 0 = invalid) and depth.parquet, so that "
+    "rtd calibrate needs no bag. 16UC1 is kept exactly, 32FC1 metres to the millimetre.",
+)
 @click.option("--jobs", default=1, show_default=True, type=int, help="Bags ingested in parallel (folder input).")
 @click.option("--force", is_flag=True, help="Replace existing sequence folders.")
 @reports_errors
@@ -73,6 +80,7 @@ def ingest(
     lossless: bool,
     crf: int | None,
     preset: str | None,
+    keep_depth: bool,
     jobs: int,
     force: bool,
 ) -> None:
@@ -80,8 +88,9 @@ def ingest(
 
     Each sequence gets video/left.mp4 and video/right.mp4 (H.264, fixed keyframe interval), frames.parquet
     (stereo pairs matched by header stamp), joints.parquet, frame_joints.parquet, calibration.parquet
-    (camera_info + T_right_left), tf.parquet and meta.json. Images without a partner within
-    --sync-tolerance are counted and skipped, never shifted. Output appears only when complete.
+    (camera_info + T_right_left), tf.parquet and meta.json (with --keep-depth also depth/ and
+    depth.parquet). Images without a partner within --sync-tolerance are counted and skipped, never
+    shifted. Output appears only when complete.
     """
     from dataclasses import replace
 
@@ -110,6 +119,7 @@ def ingest(
         every=every,
         fps=fps,
         encoder=encoder,
+        keep_depth=keep_depth,
     )
     if source.is_dir() and not is_bag(source):
         if out is None:

@@ -38,6 +38,7 @@ from robotrack_data.ingest.calibration import (
     stereo_calibration,
     transform_from_msg,
 )
+from robotrack_data.ingest.depth import DEPTH_DIR, DepthRecorder
 from robotrack_data.ingest.joints import JointRecorder, joints_at
 from robotrack_data.ingest.sync import Decimator, PendingImage, StereoPairer
 from robotrack_data.tables import write_table
@@ -61,6 +62,7 @@ class IngestOptions:
     every: int = 1
     fps: float | None = None
     encoder: EncoderSettings = field(default_factory=EncoderSettings)
+    keep_depth: bool = False  # also keep the depth topic: depth/NNNNNN.png + depth.parquet
 
     def __post_init__(self) -> None:
         if self.sync_tolerance_ns < 0:
@@ -172,8 +174,9 @@ class BagPass:
     while the bag is being recorded): the camera_infos (the first of each), joint states, tf, and the stereo
     pairs, which go to ``sink.add(left, right, left_type, right_type)`` as they become complete."""
 
-    def __init__(self, topics: TopicSelection, options: IngestOptions, sink: Any) -> None:
+    def __init__(self, topics: TopicSelection, options: IngestOptions, sink: Any, depth: Any = None) -> None:
         self.topics = topics
+        self.depth = depth  # a DepthRecorder of topics.depth, or None
         self.pairer = StereoPairer(options.sync_tolerance_ns)
         self.decimator = Decimator(options.every, options.fps)
         self.sink = sink
@@ -188,7 +191,8 @@ class BagPass:
     @property
     def wanted(self) -> set[str]:
         t = self.topics
-        return {x for x in (t.left, t.right, t.left_info, t.right_info, t.joints, t.tf, t.tf_static) if x}
+        depth = t.depth if self.depth is not None else None
+        return {x for x in (t.left, t.right, t.left_info, t.right_info, t.joints, t.tf, t.tf_static, depth) if x}
 
     def handle(self, topic: str, msg: Any, receive_ns: int) -> None:
         t = self.topics
@@ -205,6 +209,8 @@ class BagPass:
             self.joints.add(msg, receive_ns)
         elif topic in (t.tf, t.tf_static):
             self._tf(msg, receive_ns, static=topic == t.tf_static)
+        elif self.depth is not None and topic == t.depth:
+            self.depth.add(msg, receive_ns)
 
     def _image(self, side: str, msg: Any, receive_ns: int) -> None:
         image = PendingImage(_stamp_ns(msg) or receive_ns, receive_ns, self.message_index[side], msg)
@@ -304,7 +310,13 @@ def ingest_bag(
         left_topic = next(i for i in infos if i.topic == topics.left)
         fps = _nominal_fps(left_topic, int(reader.duration), options)  # type: ignore[attr-defined]
         sink = _SequenceWriter(tmp, fps, options.encoder, stack)
-        state = BagPass(topics, options, sink)
+        depth = None
+        if options.keep_depth:
+            if topics.depth is None:
+                raise BagError(f"{bag}: --keep-depth, but the bag has no depth topic (an Image topic named *depth*)")
+            depth = DepthRecorder(tmp / DEPTH_DIR, topics.depth)
+            stack.callback(depth.close)  # stops its encoder thread however the pass ends
+        state = BagPass(topics, options, sink, depth)
         done_left = 0
         selected = [c for c in connections if c.topic in state.wanted]
         for conn, receive_ns, raw in reader.messages(connections=selected):  # type: ignore[attr-defined]
@@ -331,6 +343,17 @@ def ingest_bag(
         write_table(tmp / "calibration.parquet", "calibration", calibration.table_columns())
         tf_matrices = np.asarray(state.tf_T).reshape(-1, 4, 4)
         write_table(tmp / "tf.parquet", "tf", {**state.tf_rows, "T_parent_child": tf_matrices})
+        depth_meta = None
+        if depth is not None:
+            depth_cols = depth.finish(stamps, options.sync_tolerance_ns)
+            write_table(tmp / "depth.parquet", "depth", depth_cols)
+            kept = len(depth_cols["frame_index"])
+            depth_meta = {"topic": depth.topic, "messages": len(depth), "frames": kept, "units": "mm", "dir": DEPTH_DIR}
+            if kept < sink.n_frames:
+                warnings.append(
+                    f"{sink.n_frames - kept} of {sink.n_frames} frames have no {depth.topic} message within "
+                    f"{options.sync_tolerance_ns / 1e6:g} ms (no depth kept for them)"
+                )
         unmatched = state.pairer.unmatched
         duration_s = float((stamps[-1] - stamps[0]) / 1e9) if len(stamps) > 1 else 0.0
         meta = {
@@ -372,6 +395,7 @@ def ingest_bag(
             },
             "calibration": calibration.to_meta(),
             "joints": {"topic": topics.joints, "names": list(recorder.names or ()), "samples": len(recorder)},
+            "depth": depth_meta,
             "warnings": warnings,
         }
         write_json_atomic(tmp / "meta.json", meta)

@@ -27,7 +27,7 @@ import numpy as np
 
 from robotrack_data import __version__
 from robotrack_data.robot import RobotModel
-from robotrack_data.sequence import Sequence
+from robotrack_data.sequence import Sequence, SequenceError
 from robotrack_data.transform_json import write_transform_json
 from tracking.calibrate.depth import backproject, read_depth_frames, robot_pixels, stereo_depth
 from tracking.calibrate.errors import CalibrationError
@@ -121,6 +121,7 @@ class CalibrationResult:
     robot: dict[str, Any]
     occluders: tuple[dict[str, Any], ...] = ()
     stillness: Stillness | None = None
+    depth_from: str | None = None  # topic depth: "sequence" (kept by rtd ingest --keep-depth) or the bag's path
 
 
 def resolve_frames(spec: str, n_frames: int, static_count: int = 3) -> list[int]:
@@ -157,13 +158,17 @@ def resolve_frames(spec: str, n_frames: int, static_count: int = 3) -> list[int]
 
 
 def _depth_plan(seq: Sequence, config: CalibrationConfig, bag: str | os.PathLike[str] | None) -> tuple[str, Any, Any]:
-    """(source, topic, bag path) after resolving ``auto``."""
+    """(source, topic, bag path) after resolving ``auto``; a ``None`` bag path with topic depth: the depth
+    images the sequence kept (``rtd ingest --keep-depth``), used unless ``bag`` or another topic is asked for."""
+    kept = (seq.meta.get("depth") or {}).get("topic") if seq.has_depth else None
     topic = config.depth_topic or (seq.meta.get("topics") or {}).get("depth")
-    bag_path = Path(bag) if bag is not None else Path((seq.meta.get("source") or {}).get("path", ""))
     if config.depth == "stereo":
         return "stereo", None, None
     if config.depth not in ("auto", "topic"):
         raise CalibrationError(f"unknown depth source {config.depth!r}; use auto, topic or stereo")
+    if kept and bag is None and topic in (None, kept):
+        return "topic", kept, None
+    bag_path = Path(bag) if bag is not None else Path((seq.meta.get("source") or {}).get("path", ""))
     have_bag = bool(str(bag_path)) and bag_path.exists()
     if config.depth == "auto":
         return ("topic", topic, bag_path) if topic and have_bag else ("stereo", None, None)
@@ -172,7 +177,10 @@ def _depth_plan(seq: Sequence, config: CalibrationConfig, bag: str | os.PathLike
             f"{seq.path}: its bag has no depth topic (use --depth stereo, or --depth-topic for one ingest missed)"
         )
     if not have_bag:
-        raise CalibrationError(f"the sequence's source bag {bag_path} is not there; give it with --bag PATH")
+        raise CalibrationError(
+            f"the sequence's source bag {bag_path} is not there; give it with --bag PATH "
+            "(or ingest the bag with --keep-depth, so that the sequence holds its depth)"
+        )
     return "topic", topic, bag_path
 
 
@@ -236,7 +244,14 @@ def calibrate_sequence(
     t0 = time.perf_counter()
     depth_source, topic, bag_path = _depth_plan(seq, cfg, bag)
     depths: list[np.ndarray] = []
-    if depth_source == "topic":
+    if depth_source == "topic" and bag_path is None:
+        for k, i in enumerate(frames):
+            try:
+                depths.append(seq.depth(i))
+            except SequenceError as err:
+                raise CalibrationError(str(err)) from err
+            report("depth")(k + 1, len(frames))
+    elif depth_source == "topic":
         by_stamp = read_depth_frames(
             bag_path, topic, stamps, tolerance_ns=cfg.depth_tolerance_ns, progress=report("depth")
         )
@@ -320,6 +335,7 @@ def calibrate_sequence(
         stamps_ns=tuple(stamps),
         depth_source=depth_source,
         depth_topic=topic,
+        depth_from=None if depth_source != "topic" else ("sequence" if bag_path is None else str(bag_path)),
         points_per_frame=tuple(len(o.points_cam) for o in observations),
         global_candidates=start.n_candidates,
         T_cam_base_global=start.T_cam_base,
@@ -347,6 +363,7 @@ def calibration_document(result: CalibrationResult) -> dict[str, Any]:
     method = {
         "depth": result.depth_source,
         "depth_topic": result.depth_topic,
+        "depth_from": result.depth_from,
         "refinement_depth_term": result.depth_term_used,
         "init": f"global start over {result.global_candidates} rotations (centroid alignment, short ICP each)",
         "registration": "Huber point-to-plane ICP on SE(3), jointly over the frames (one T_cam_base)",
