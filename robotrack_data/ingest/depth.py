@@ -80,6 +80,11 @@ class DepthRecorder:
         finally:
             self._pool.shutdown(wait=True)
 
+    def abort(self) -> None:
+        """Stop the encoder thread without waiting for what is queued (the pass failed; nothing is kept)."""
+        self._pending.clear()
+        self._pool.shutdown(wait=True, cancel_futures=True)
+
     def finish(self, frame_stamps_ns: np.ndarray, tolerance_ns: int) -> dict[str, Any]:
         """Give each frame (``frame_index`` = position in ``frame_stamps_ns``) its nearest depth image within
         ``tolerance_ns``; returns the columns of ``depth.parquet``."""

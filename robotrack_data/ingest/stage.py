@@ -315,7 +315,7 @@ def ingest_bag(
             if topics.depth is None:
                 raise BagError(f"{bag}: --keep-depth, but the bag has no depth topic (an Image topic named *depth*)")
             depth = DepthRecorder(tmp / DEPTH_DIR, topics.depth)
-            stack.callback(depth.close)  # stops its encoder thread however the pass ends
+            stack.callback(depth.abort)  # stops its encoder thread however the pass ends
         state = BagPass(topics, options, sink, depth)
         done_left = 0
         selected = [c for c in connections if c.topic in state.wanted]
