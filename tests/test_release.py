@@ -209,3 +209,20 @@ def test_verify_names_a_video_shorter_than_its_frames_table(dataset, tmp_path):
     make_release(data, "1.0.0", out)
     failures = [str(f) for f in verify_release(out).failures]
     assert failures == ["sequences/s1.tar.gz:s1/video/right.mp4: decodes to 5 frames; frames.parquet has 8"]
+
+
+def test_a_release_carries_the_depth_a_sequence_kept(synth_small, tmp_path):
+    """``rtd ingest --keep-depth``: depth.parquet beside, the PNGs in the archive, all verified."""
+    from robotrack_data.ingest import IngestOptions, ingest_bag
+
+    synth, _ = synth_small
+    data = tmp_path / "data"
+    ingest_bag(synth.bag_path, data / "sequences" / "d1", IngestOptions(keep_depth=True))
+    out = tmp_path / "rel"
+    make_release(data, "1.0.0", out)
+    assert (out / "sequences" / "d1" / "depth.parquet").is_file()
+    with tarfile.open(out / "sequences" / "d1.tar.gz") as tar:
+        pngs = [m for m in tar.getnames() if m.startswith("d1/depth/") and m.endswith(".png")]
+    assert len(pngs) == 12
+    report = verify_release(out)
+    assert report.ok, report.failures
