@@ -209,13 +209,13 @@ def summary(
         return (t_in + t_opt) / max(t_in, t_opt)
 
     baseline = "sequential" if on_gpu else "sequential-share"
-    share = runs[baseline]
-    t_seg, t_opt = med(share, "t_seg_ms"), med(share, "t_opt_ms")
-    t_in = float(np.median([stage(r) for r in share]))
-    share_fps, pipe_fps, seq_fps = (med(runs[m], "fps") for m in (baseline, "pipelined", "sequential"))
+    base = runs[baseline]
+    t_seg, t_opt = med(base, "t_seg_ms"), med(base, "t_opt_ms")
+    t_in = float(np.median([stage(r) for r in base]))
+    base_fps, pipe_fps, seq_fps = (med(runs[m], "fps") for m in (baseline, "pipelined", "sequential"))
     the_bound = bound(t_in, t_opt)
     paired = []
-    for a, b in zip(share, runs["pipelined"], strict=True):
+    for a, b in zip(base, runs["pipelined"], strict=True):
         rep_bound = bound(stage(a), a["t_opt_ms"])
         paired.append({"speedup": b["fps"] / a["fps"], "bound": rep_bound, "ratio": b["fps"] / a["fps"] / rep_bound})
     reference = poses["sequential"][0]
@@ -223,11 +223,11 @@ def summary(
         "baseline": baseline,
         "t_seg_ms": t_seg,
         "t_opt_ms": t_opt,
-        "sequential_fps": share_fps,
+        "sequential_fps": base_fps,
         "pipelined_fps": pipe_fps,
-        "speedup": pipe_fps / share_fps,
+        "speedup": pipe_fps / base_fps,
         "bound": the_bound,
-        "speedup_over_bound": pipe_fps / share_fps / the_bound,
+        "speedup_over_bound": pipe_fps / base_fps / the_bound,
         "paired": paired,
         "paired_ratio_median": float(np.median([r["ratio"] for r in paired])),
         "paired_ratio_min": float(np.min([r["ratio"] for r in paired])),
@@ -238,22 +238,22 @@ def summary(
         "max_pose_difference": float(max(np.abs(reference - p).max() for ps in poses.values() for p in ps)),
         "runs": runs,
     }
-    if "steady_fps" in share[0]:
-        steady_share, steady_pipe = med(share, "steady_fps"), med(runs["pipelined"], "steady_fps")
+    if "steady_fps" in base[0]:
+        steady_base, steady_pipe = med(base, "steady_fps"), med(runs["pipelined"], "steady_fps")
         ratios = [
             b["steady_fps"] / a["steady_fps"] / bound(stage(a), a["t_opt_ms"])
-            for a, b in zip(share, runs["pipelined"], strict=True)
+            for a, b in zip(base, runs["pipelined"], strict=True)
         ]
         out["steady"] = {
             "what": "frame rates after the first frame (without the pipeline's fill)",
-            "sequential_fps": steady_share,
+            "sequential_fps": steady_base,
             "pipelined_fps": steady_pipe,
-            "speedup": steady_pipe / steady_share,
-            "speedup_over_bound": steady_pipe / steady_share / the_bound,
+            "speedup": steady_pipe / steady_base,
+            "speedup_over_bound": steady_pipe / steady_base / the_bound,
             "paired_ratio_median": float(np.median(ratios)),
         }
     if decode:
-        t_dec = med(share, "t_dec_ms")
+        t_dec = med(base, "t_dec_ms")
         out["t_dec_ms"] = t_dec
         out["bound_without_decode"] = bound(t_seg, t_opt)
         out["speedup_over_bound_without_decode"] = out["speedup"] / out["bound_without_decode"]

@@ -180,7 +180,7 @@ class Sequence:
         topic's own frame and size (``depth_table``'s ``frame_id``, ``width``, ``height``)."""
         import cv2
 
-        from robotrack_data.ingest.depth import mm_to_depth
+        from robotrack_data.bags.images import mm_to_depth
 
         table = self.depth_table
         rows = np.nonzero(table.column("frame_index").to_numpy() == index)[0]

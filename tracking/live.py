@@ -47,10 +47,9 @@ from robotrack_data.ingest.stage import BagPass, IngestOptions
 from robotrack_data.ingest.sync import PendingImage
 from robotrack_data.robot import RobotModel
 from robotrack_data.score.poses import poses_table, write_track
-from tracking.masks import probabilities
 from tracking.occluders import Occluder
-from tracking.pipeline import FrameTiming, intra_op_threads, run_pipeline, stage_threads
-from tracking.run import TrackError
+from tracking.pipeline import FrameTiming, intra_op_threads, run_pipeline, thread_plan
+from tracking.run import TrackError, checked_probabilities
 from tracking.segment import Segmenter
 from tracking.segment.base import index_frame
 from tracking.tracker import StereoTracker, TrackerConfig
@@ -226,12 +225,6 @@ class _LiveFrames:
             item = self._next()
 
 
-def _torch_threads() -> int:
-    import torch
-
-    return torch.get_num_threads()
-
-
 def _rig(shared: _Shared) -> StereoRig:
     with shared.lock:
         state = shared.bag_pass
@@ -323,11 +316,13 @@ def track_live(
         raise TrackError("max_lag must be at least 0")
     if resolution not in ("full", "low"):
         raise TrackError(f"unknown resolution {resolution!r}; use full or low")
-    budget = threads if threads is not None else _torch_threads()
-    if budget < 1 or queue_depth < 1:
-        raise TrackError(f"threads and queue_depth must be at least 1, got {budget} and {queue_depth}")
+    if queue_depth < 1:
+        raise TrackError(f"queue_depth must be at least 1, got {queue_depth}")
+    try:
+        plan = thread_plan(threads, pipelined=pipeline, light_segmenter=not segmenter.needs_images)
+    except ValueError as err:
+        raise TrackError(str(err)) from err
     mode = "threads" if pipeline else "sequential"
-    intra = stage_threads(budget, light_segmenter=not segmenter.needs_images) if pipeline else budget
     t0 = time.perf_counter()
     stop = stop or threading.Event()
     follower = McapFollower(bag, idle_timeout_s=idle_timeout_s, stop=stop)
@@ -340,17 +335,14 @@ def track_live(
     source = _LiveFrames(pairs, shared, segmenter, max_lag, halt)
     tracker: StereoTracker | None = None
     size: tuple[int, int] = (0, 0)
+    seg_size: tuple[int, int] = (0, 0)
     rows: dict[str, list] = {k: [] for k in ("index", "stamp", "pose", "loss", "iou_left", "iou_right", "regime", "lr")}
     timing: dict[str, list[float]] = {k: [] for k in ("ms", "decode_ms", "segment_ms", "latency_ms")}
     held = 0
     interrupted = False
 
     def segment(frame: StereoFrame) -> tuple[np.ndarray, np.ndarray]:
-        seg_left, seg_right = segmenter.segment(frame)
-        for view, prob in (("left", seg_left), ("right", seg_right)):
-            if prob.dtype != np.uint8 or prob.ndim != 2:
-                raise TrackError(f"{segmenter.spec}: {view} probabilities are {prob.shape} {prob.dtype}, not 8-bit")
-        return probabilities(seg_left, size), probabilities(seg_right, size)
+        return checked_probabilities(segmenter.spec, segmenter.segment(frame), seg_size, size)
 
     def optimise(frame: StereoFrame, segs: tuple[np.ndarray, np.ndarray]) -> Any:
         assert tracker is not None
@@ -385,14 +377,14 @@ def track_live(
                 tracker = StereoTracker(robot, rig, T_init, config, occluders=occluders)
             except ValueError as err:
                 raise TrackError(str(err)) from err
-            with intra_op_threads(intra):
+            with intra_op_threads(plan.intra):
                 run_pipeline(
                     source.frames(),
                     segment,
                     optimise,
                     mode=mode,
                     depth=queue_depth,
-                    decode_thread=budget > 2,  # as rtd track: on two cores, decode where it segments
+                    decode_thread=plan.decode_thread,
                     on_frame=on_frame,
                     stop=halt,
                 )
@@ -440,9 +432,9 @@ def track_live(
         },
         "pipeline": {
             "mode": mode,
-            "thread_budget": budget,
-            "intra_op_threads": intra,
-            "decode_thread": pipeline and budget > 2,
+            "thread_budget": plan.budget,
+            "intra_op_threads": plan.intra,
+            "decode_thread": plan.decode_thread,
             "decode_ms_mean": float(np.mean(timing["decode_ms"])),
             "segment_ms_mean": float(np.mean(timing["segment_ms"])),
             "optimise_ms_mean": float(np.mean(timing["ms"])),

@@ -11,7 +11,7 @@ in order in the calling thread; what can overlap is the work on *later* frames:
   rasteriser entry points, OpenCV and PyAV release the GIL in their kernels, so the stages run in parallel;
   per frame ``t ≈ max(t_dec, t_seg, t_opt)`` when the cores allow it. The intra-op thread pools of torch
   and OpenCV are process-wide (``torch.set_num_threads`` / ``cv2.setNumThreads`` are not per thread), so
-  a pipelined run sets them once to the per-stage share of the budget (:func:`stage_threads`) and restores
+  a pipelined run sets them once to the per-stage share of the budget (:func:`thread_plan`) and restores
   them afterwards.
 * ``cuda-streams``: for a segmenter with ``asynchronous = True`` (TorchScript on CUDA): frame N+1's
   segmentation is launched on the other of two CUDA streams as soon as frame N's is done, and frame N is
@@ -63,6 +63,33 @@ def stage_threads(budget: int, *, light_segmenter: bool) -> int:
     (``light_segmenter``) leaves the whole budget to the optimiser.
     """
     return max(1, budget if light_segmenter else budget // 2)
+
+
+@dataclass(frozen=True)
+class ThreadPlan:
+    """How a run spends its CPU thread budget (:func:`thread_plan`)."""
+
+    budget: int
+    intra: int  # torch / OpenCV / numba threads while the run lasts
+    decode_thread: bool  # pipelined: decoding in a thread of its own (else in the segment thread)
+
+
+def thread_plan(threads: int | None, *, pipelined: bool, light_segmenter: bool) -> ThreadPlan:
+    """The budget ``threads`` (default: torch's intra-op thread count, i.e. the cores) split for a run.
+
+    A sequential run gives every stage the whole budget; a pipelined one the per-stage share
+    (:func:`stage_threads`), and decoding a thread of its own only beyond two threads: on two cores, two
+    compute threads, so decoding goes where the segmentation runs (a third thread would take time slices
+    from the optimiser). Raises ``ValueError`` for a budget below one.
+    """
+    if threads is None:
+        import torch
+
+        threads = torch.get_num_threads()
+    if threads < 1:
+        raise ValueError(f"threads must be at least 1, got {threads}")
+    intra = stage_threads(threads, light_segmenter=light_segmenter) if pipelined else threads
+    return ThreadPlan(threads, intra, pipelined and threads > 2)
 
 
 @contextmanager

@@ -40,7 +40,7 @@ from robotrack_data.tables import column_matrices, read_table
 from robotrack_data.transform_json import TransformFileError, read_transform_json
 from tracking.masks import probabilities
 from tracking.occluders import Occluder
-from tracking.pipeline import FrameTiming, intra_op_threads, run_pipeline, stage_threads
+from tracking.pipeline import FrameTiming, intra_op_threads, run_pipeline, thread_plan
 from tracking.pipeline import Mode as PipelineMode
 from tracking.segment import Segmenter, sequence_frames
 from tracking.segment.precomputed import PrecomputedSegmenter
@@ -52,6 +52,20 @@ ProgressFn = Callable[[int, int], None]
 
 class TrackError(RtdError):
     """Bad input to the tracker (masks, initial pose, cameras)."""
+
+
+def checked_probabilities(
+    spec: str, pair: tuple[np.ndarray, np.ndarray], seg_size: tuple[int, int], size: tuple[int, int]
+) -> tuple[np.ndarray, np.ndarray]:
+    """A segmenter's ``(left, right)`` 8-bit probabilities, checked to be ``seg_size`` ``(w, h)`` uint8
+    (its ``output_size``), as the tracker's float probabilities at the render ``size``."""
+    for view, prob in zip(("left", "right"), pair, strict=True):
+        if prob.dtype != np.uint8 or prob.shape != (seg_size[1], seg_size[0]):
+            raise TrackError(
+                f"{spec}: {view} probabilities are {prob.shape} {prob.dtype}, "
+                f"expected ({seg_size[1]}, {seg_size[0]}) uint8"
+            )
+    return probabilities(pair[0], size), probabilities(pair[1], size)
 
 
 @dataclass(frozen=True)
@@ -124,15 +138,13 @@ def track_sequence(
     ``pipeline``: overlap decode, segmentation and optimisation of consecutive frames (threads on CPU, CUDA
     streams for an asynchronous segmenter); ``False`` runs them one after the other. ``threads``: the CPU
     thread budget (default: torch's current intra-op thread count); a pipelined run gives torch and OpenCV
-    :func:`tracking.pipeline.stage_threads` of it. ``queue_depth``: frames buffered between stages.
+    :func:`tracking.pipeline.thread_plan`'s share of it. ``queue_depth``: frames buffered between stages.
     ``occluders``: bodies on robot links that hide the robot but are not segmented as robot (the tag plate,
     :mod:`tracking.occluders`); the pixels they cover are left out of the loss.
     """
     t0 = time.perf_counter()
     segmenter, owned = _segmenter_of(masks)
     try:
-        import torch
-
         rig = seq.rig()
         if rig.left.distorted or rig.right.distorted:
             raise TrackError("the tracker renders pinhole cameras: the sequence's images must be rectified")
@@ -146,22 +158,18 @@ def track_sequence(
         size = (rig.left.width, rig.left.height)
         q = seq.joint_positions_for(robot.joint_names)
         order = range(n - 1, -1, -1) if reverse else range(n)
-        budget = threads if threads is not None else torch.get_num_threads()
-        if budget < 1:
-            raise TrackError(f"threads must be at least 1, got {budget}")
         asynchronous = bool(getattr(segmenter, "asynchronous", False))
         mode: PipelineMode = "sequential" if not pipeline else ("cuda-streams" if asynchronous else "threads")
-        per_stage = stage_threads(budget, light_segmenter=not segmenter.needs_images or asynchronous)
-        intra = per_stage if mode != "sequential" else budget
+        try:
+            plan = thread_plan(
+                threads, pipelined=mode != "sequential", light_segmenter=not segmenter.needs_images or asynchronous
+            )
+        except ValueError as err:
+            raise TrackError(str(err)) from err
+        budget, intra = plan.budget, plan.intra
 
         def convert(pair: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-            for view, prob in zip(("left", "right"), pair, strict=True):
-                if prob.dtype != np.uint8 or prob.shape != (seg_size[1], seg_size[0]):
-                    raise TrackError(
-                        f"{segmenter.spec}: {view} probabilities are {prob.shape} {prob.dtype}, "
-                        f"expected ({seg_size[1]}, {seg_size[0]}) uint8"
-                    )
-            return probabilities(pair[0], size), probabilities(pair[1], size)
+            return checked_probabilities(segmenter.spec, pair, seg_size, size)
 
         try:
             tracker = StereoTracker(robot, rig, T_init, config, occluders=occluders)
@@ -193,7 +201,6 @@ def track_sequence(
         # the decoder keeps to the thread budget (FFmpeg's default is a thread per core): in a pipelined run each
         # view's decoder gets one thread, as it shares the segment stage's share
         decode_threads = budget if mode == "sequential" else 1
-        decode_thread = budget > 2  # on two cores, two compute threads: decode where it segments
         frames = sequence_frames(seq, segmenter, order, decode_threads=decode_threads)
         t_loop = time.perf_counter()
         with intra_op_threads(intra):
@@ -203,7 +210,7 @@ def track_sequence(
                 optimise,
                 mode=mode,
                 depth=queue_depth,
-                decode_thread=decode_thread,
+                decode_thread=plan.decode_thread,
                 submit=getattr(segmenter, "submit", None),
                 finish=lambda pending: convert(pending.result()),
                 on_frame=on_frame,
@@ -234,7 +241,7 @@ def track_sequence(
                 "thread_budget": budget,
                 "intra_op_threads": intra,
                 "decoder_threads": decode_threads,
-                "decode_thread": mode != "sequential" and decode_thread,
+                "decode_thread": plan.decode_thread,
                 "frames_per_s": n / loop_s if loop_s > 0 else None,
                 "decode_ms_mean": mean("decode_ms"),
                 "segment_ms_mean": mean("segment_ms"),

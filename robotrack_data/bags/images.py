@@ -86,7 +86,19 @@ def decode_depth(msg: Any) -> np.ndarray:
     if data.size < h * step or step < w * dtype.itemsize:
         raise BagError(f"depth image data too short for {w}x{h} {msg.encoding} (step {step})")
     rows = np.ascontiguousarray(data[: h * step].reshape(h, step)[:, : w * dtype.itemsize])
-    depth = rows.view(dtype).reshape(h, w).astype(np.float64)
+    depth = rows.view(dtype).reshape(h, w)
     if dtype.kind == "u":
-        depth = np.where(depth > 0, depth / 1000.0, np.nan)
+        return mm_to_depth(depth)
+    depth = depth.astype(np.float64)
     return np.where(np.isfinite(depth) & (depth > 0), depth, np.nan)
+
+
+def mm_to_depth(mm: np.ndarray) -> np.ndarray:
+    """Unsigned millimetres (0 invalid, the ``16UC1`` convention) -> float64 metres, NaN where invalid."""
+    return np.where(mm > 0, mm.astype(np.float64) / 1000.0, np.nan)
+
+
+def depth_to_mm(depth_m: np.ndarray) -> np.ndarray:
+    """Metres (NaN invalid) -> uint16 millimetres (0 invalid; beyond 65.535 m invalid too)."""
+    mm = np.rint(np.where(np.isfinite(depth_m), depth_m, 0.0) * 1000.0)
+    return np.where((mm > 0) & (mm <= np.iinfo(np.uint16).max), mm, 0).astype(np.uint16)

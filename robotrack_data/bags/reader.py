@@ -31,6 +31,11 @@ class TopicInfo:
     count: int
 
 
+def header_stamp_ns(msg: Any) -> int:
+    """``msg.header.stamp`` (a message, or a tf transform) in int64 nanoseconds; 0 for an unset stamp."""
+    return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+
+
 def is_bag(path: Path) -> bool:
     """True for a rosbag2 directory (``metadata.yaml``), an ``.mcap`` file or a ROS 1 ``.bag`` file."""
     path = Path(path)

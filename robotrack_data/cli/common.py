@@ -78,6 +78,13 @@ def progress_bar(description: str, total: int) -> Iterator[Callable[[int, int], 
             bar.stop()
 
 
+def _with_options(func: F, options: list[Callable[[F], F]]) -> F:
+    """``func`` decorated with ``options`` in the order listed (the first shows first in ``--help``)."""
+    for option in reversed(options):
+        func = option(func)
+    return func
+
+
 def robot_options(func: F) -> F:
     """``--robot med7 | --urdf PATH`` with ``--package-path NAME=DIR`` on a command."""
     options = [
@@ -101,9 +108,7 @@ def robot_options(func: F) -> F:
             help="Resolve package://NAME/ mesh paths of --urdf to DIR (repeatable).",
         ),
     ]
-    for option in reversed(options):
-        func = option(func)
-    return func
+    return _with_options(func, options)
 
 
 def robot_spec(robot: str, urdf: str | None) -> str:
@@ -134,9 +139,7 @@ def topic_options(func: F) -> F:
             help="Pair left/right images whose header stamps differ by at most this many milliseconds.",
         ),
     ]
-    for option in reversed(options):
-        func = option(func)
-    return func
+    return _with_options(func, options)
 
 
 def tag_plate_options(func: F) -> F:
@@ -166,9 +169,7 @@ def tag_plate_options(func: F) -> F:
             help="Thickness of the tag plate (behind the printed face), metres.",
         ),
     ]
-    for option in reversed(options):
-        func = option(func)
-    return func
+    return _with_options(func, options)
 
 
 def tag_plate_occluders(robot: Any, tag_plate: Path | None, plate_size: float, plate_thickness: float) -> tuple:

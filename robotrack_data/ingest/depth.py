@@ -21,23 +21,11 @@ from typing import Any
 import cv2
 import numpy as np
 
-from robotrack_data.bags import BagError
-from robotrack_data.bags.images import decode_depth
+from robotrack_data.bags import BagError, header_stamp_ns
+from robotrack_data.bags.images import decode_depth, depth_to_mm
 
 DEPTH_DIR = "depth"
-MAX_MM = 65535
 _PENDING = 8  # PNGs queued for encoding at most (each holds its image)
-
-
-def depth_to_mm(depth_m: np.ndarray) -> np.ndarray:
-    """Metres (NaN invalid) -> uint16 millimetres (0 invalid; beyond 65.535 m invalid too)."""
-    mm = np.rint(np.where(np.isfinite(depth_m), depth_m, 0.0) * 1000.0)
-    return np.where((mm > 0) & (mm <= MAX_MM), mm, 0).astype(np.uint16)
-
-
-def mm_to_depth(mm: np.ndarray) -> np.ndarray:
-    """uint16 millimetres (0 invalid) -> float64 metres, NaN where invalid."""
-    return np.where(mm > 0, mm.astype(np.float64) / 1000.0, np.nan)
 
 
 def _write_png(path: Path, mm: np.ndarray) -> None:
@@ -61,7 +49,7 @@ class DepthRecorder:
         return len(self.rows["stamp_ns"])
 
     def add(self, msg: Any, receive_ns: int) -> None:
-        stamp = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+        stamp = header_stamp_ns(msg)
         mm = depth_to_mm(decode_depth(msg))
         while len(self._pending) >= _PENDING:
             self._pending.popleft().result()
@@ -107,9 +95,7 @@ class DepthRecorder:
             )
         }
         taken: dict[int, str] = {}  # depth image -> the file of the frame that took it
-        for i, t in enumerate(np.asarray(frame_stamps_ns, dtype=np.int64)):
-            if not len(stamps):
-                break
+        for i, t in enumerate(np.asarray(frame_stamps_ns, dtype=np.int64) if len(stamps) else ()):
             j = int(np.searchsorted(sorted_stamps, t))
             near = [c for c in (j - 1, j) if 0 <= c < len(stamps)]
             c = min(near, key=lambda c: abs(int(sorted_stamps[c]) - int(t)))

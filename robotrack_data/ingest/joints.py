@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from robotrack_data.bags.reader import BagError
+from robotrack_data.bags.reader import BagError, header_stamp_ns
 
 
 @dataclass
@@ -24,7 +24,7 @@ class JointRecorder:
 
     def add(self, msg: Any, receive_ns: int) -> None:
         names = tuple(msg.name)
-        stamp = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec) or receive_ns
+        stamp = header_stamp_ns(msg) or receive_ns
         k = len(self.stamp_ns)
         if self.names is None:
             if not names:

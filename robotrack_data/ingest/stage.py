@@ -28,6 +28,7 @@ from robotrack_data.bags import (
     bag_name,
     decode_image,
     discover_topics,
+    header_stamp_ns,
     open_bag,
     topic_infos,
 )
@@ -88,10 +89,6 @@ class IngestResult:
     seconds: float
     warnings: tuple[str, ...]
     topics: dict[str, str | None]
-
-
-def _stamp_ns(msg: Any) -> int:
-    return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
 
 
 def _nominal_fps(info: TopicInfo, duration_ns: int, options: IngestOptions) -> float:
@@ -213,7 +210,7 @@ class BagPass:
             self.depth.add(msg, receive_ns)
 
     def _image(self, side: str, msg: Any, receive_ns: int) -> None:
-        image = PendingImage(_stamp_ns(msg) or receive_ns, receive_ns, self.message_index[side], msg)
+        image = PendingImage(header_stamp_ns(msg) or receive_ns, receive_ns, self.message_index[side], msg)
         self.message_index[side] += 1
         for left, right in self.pairer.push(side, image):  # type: ignore[arg-type]
             if self.decimator.keep(left.stamp_ns):
@@ -222,7 +219,7 @@ class BagPass:
     def _tf(self, msg: Any, receive_ns: int, *, static: bool) -> None:
         for tr in msg.transforms:
             T = transform_from_msg(tr.transform)
-            self.tf_rows["stamp_ns"].append(_stamp_ns(tr))
+            self.tf_rows["stamp_ns"].append(header_stamp_ns(tr))
             self.tf_rows["receive_ns"].append(receive_ns)
             self.tf_rows["static"].append(static)
             self.tf_rows["parent"].append(tr.header.frame_id)

@@ -46,7 +46,7 @@ def read_depth_frames(
     """Depth images of ``topic`` in ``bag`` whose header stamp matches each of ``stamps_ns`` (nearest within
     ``tolerance_ns``). Returns ``{stamp_ns: (H, W) depth}``; a stamp without a match raises
     :class:`CalibrationError`. Only messages of ``topic`` are deserialised."""
-    from robotrack_data.bags import BagError, open_bag
+    from robotrack_data.bags import BagError, header_stamp_ns, open_bag
 
     wanted = np.array(sorted({int(s) for s in stamps_ns}), dtype=np.int64)
     best: dict[int, tuple[int, Any]] = {}
@@ -57,7 +57,7 @@ def read_depth_frames(
                 raise CalibrationError(f"{bag}: no depth topic {topic}")
             for conn, _, raw in reader.messages(connections=conns):  # type: ignore[attr-defined]
                 msg = reader.deserialize(raw, conn.msgtype)  # type: ignore[attr-defined]
-                stamp = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+                stamp = header_stamp_ns(msg)
                 k = int(np.argmin(np.abs(wanted - stamp)))
                 dt = abs(int(wanted[k]) - stamp)
                 if dt <= tolerance_ns and (int(wanted[k]) not in best or dt < best[int(wanted[k])][0]):

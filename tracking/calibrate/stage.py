@@ -224,10 +224,11 @@ def calibrate_sequence(
         raise CalibrationError(str(err)) from err
     q = seq.joint_positions_for(robot.joint_names)
     stamps = [int(s) for s in seq.stamps_ns[frames]]
+    images = {i: seq.frame(i) for i in frames}  # decoded once: the stillness check, and stereo depth
     stillness = check_stillness(
         frames,
         segs,
-        [seq.frame(i).left for i in frames],
+        [images[i].left for i in frames],
         q[frames],
         min_mask_iou=cfg.min_mask_iou,
         max_background_shift_px=cfg.max_background_shift_px,
@@ -258,7 +259,7 @@ def calibrate_sequence(
         depths = [by_stamp[s] for s in stamps]
     else:
         for k, i in enumerate(frames):
-            f = seq.frame(i)
+            f = images[i]
             depths.append(stereo_depth(f.left, f.right, rig))
             report("depth")(k + 1, len(frames))
     rng = np.random.default_rng(cfg.seed)
