@@ -17,8 +17,9 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
-# the whole chain on two synthetic sequences through pipelines/default.yaml: ingest -> reference -> ee-tag ->
-# track (forward and reverse, from the calibrated start / end) -> score -> the paper-style table of the dataset.
+# the whole chain on two synthetic sequences through pipelines/default.yaml, with no ground truth: ingest ->
+# reference -> calibrate (start, end) -> ee-tag -> track (forward from the start calibration, reverse from the end
+# one) -> fuse -> score -> the paper-style tables of the dataset (also scored against the synthetic truth).
 # A second `make demo` reruns only what changed (demo/data/rtd.lock); `rtd status` says what that would be.
 SEQS := robot_fast camera_mild
 demo: $(STAMP)

@@ -20,6 +20,7 @@ import sys
 import tempfile
 import threading
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -31,10 +32,10 @@ from robotrack_data.robot import load_robot  # noqa: E402
 from robotrack_data.score.poses import read_track  # noqa: E402
 from robotrack_data.synth import SynthConfig, synthesize  # noqa: E402
 from robotrack_data.tables import column_matrices, read_table  # noqa: E402
+from tracking.config import PAPER  # noqa: E402
 from tracking.live import track_live  # noqa: E402
 from tracking.segment import make_segmenter  # noqa: E402
 from tracking.segment.precomputed import PrecomputedSegmenter  # noqa: E402
-from tracking.tracker import TrackerConfig  # noqa: E402
 
 
 def record_boundaries(path: Path) -> list[tuple[int, int]]:
@@ -104,7 +105,7 @@ def main() -> None:
             segmenter,
             T_true[0],
             load_robot("med7"),
-            TrackerConfig(iters=args.iters),
+            replace(PAPER, iters=args.iters),
             Path(tmp) / "out",
             name="live",
             max_lag=max_lag,

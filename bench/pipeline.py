@@ -55,6 +55,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -71,6 +72,7 @@ from robotrack_data.score.poses import read_track  # noqa: E402
 from robotrack_data.sequence import Sequence  # noqa: E402
 from robotrack_data.synth import SynthConfig, synthesize  # noqa: E402
 from robotrack_data.tables import column_matrices, read_table  # noqa: E402
+from tracking.config import PAPER  # noqa: E402
 from tracking.masks import probabilities  # noqa: E402
 from tracking.pipeline import intra_op_threads, run_pipeline  # noqa: E402
 from tracking.run import track_sequence  # noqa: E402
@@ -349,7 +351,7 @@ def main() -> None:
     args = ap.parse_args()
     width, height = (int(v) for v in args.resolution.lower().split("x"))
     load_before = os.getloadavg()
-    config = TrackerConfig(iters=args.iters)
+    config = replace(PAPER, iters=args.iters)
     share = max(1, args.threads // 2)
     result: dict = {}
 

@@ -11,15 +11,29 @@ of ``T_cam_base`` against the truth:
 Bias (``--part bias``): where the loss's minimum lies for a still robot, per Tversky alpha (beta = 1 − alpha):
 the error after converging from the truth on static frames.
 
-Speed (``--part speed``): stereo iterations/s and frames/s of ``StereoTracker.step`` at ``--iters`` on a
-static synthetic frame at 960x540 and 1920x1080 with the built-in Med 7 and, when present, the real LBR
-Med 7 (``$RTD_MED7_DIR``; 73k triangles, and decimated variants): ``--speed-rounds`` rounds of
-``--speed-frames`` frames after warm-up, the median frame time of each round; the best round is the headline
-figure and the worst is reported beside it (the benchmark machines are shared, and rounds differ by up to
-1.5x). With a profile of one frame.
+Stress (``--part stress``, :mod:`bench.stress`): the tracker on segmentations and motion it was not tuned on
+(edge bias of both signs, low-resolution masks, thin attached false positives, flicker, fast robot and
+camera motion, an operator's arm; ``hard``: all at once), 10 conditions x ``--stress-seeds`` sequences of the
+real Med 7 at 960x540, forward and reverse from the true start: the default tracker, the real-time setting
+(``tracking.config.REALTIME``: at most 3 contour steps, no AdamW step) and the default tracker on the exact
+silhouettes; the paper's metrics per condition and pooled. JSON and a markdown table in
+``bench/results/`` (``stress.json``, ``stress.md``); the synthesised sequences are cached in
+``bench/results/stress_cache/`` and reused while their configuration is unchanged.
 
-    .venv/bin/python bench/track.py [--part accuracy|bias|speed|all] [--resolution 960x540] [--frames 40]
-        [--seeds 3] [--modes adaptive,fixed,fixed-aggressive] [--predict none] [--alpha 0.7 --beta 0.3]
+Ablation (``--part ablation``): the stress suite with each part of the robust tracker switched off alone
+(``tracking.config.ABLATIONS``), and the paper's tracker (``tracking.config.PAPER``), pooled and worst
+condition (``ablation.json``, ``ablation.md``).
+
+Speed (``--part speed``): the optimisation frames/s of the default, real-time and paper settings on a moving
+960x540 sequence with the built-in model; and stereo iterations/s and frames/s of the paper's
+``StereoTracker.step`` at ``--iters`` on a static synthetic frame at 960x540 and 1920x1080 with the built-in
+Med 7 and, when present, the real LBR Med 7 (``$RTD_MED7_DIR``; 73k triangles, and decimated variants):
+``--speed-rounds`` rounds of ``--speed-frames`` frames after warm-up, the median frame time of each round; the
+best round is the headline figure and the worst is reported beside it (the benchmark machines are shared, and
+rounds differ by up to 1.5x). With a profile of one frame.
+
+    .venv/bin/python bench/track.py [--part accuracy|bias|speed|stress|ablation|all] [--resolution 960x540]
+        [--frames 40] [--seeds 3] [--modes adaptive,fixed,fixed-aggressive] [--predict none] [--alpha 0.7 --beta 0.3]
         [--no-plate] [--out bench/results/track.json]
 """
 
@@ -33,6 +47,7 @@ import pstats
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -49,10 +64,14 @@ from robotrack_data.robot import RobotModel, load_robot  # noqa: E402
 from robotrack_data.synth import SynthConfig, synthesize  # noqa: E402
 from robotrack_data.tables import column_matrices, read_table  # noqa: E402
 from tracking import _edges  # noqa: E402
+from tracking.config import ABLATIONS, PAPER, REALTIME, TRACKER_DEFAULTS  # noqa: E402
 from tracking.masks import open_masks  # noqa: E402
 from tracking.occluders import tag_plate  # noqa: E402
 from tracking.silhouette import Roi, coverage, shift_intrinsics  # noqa: E402
 from tracking.tracker import StereoTracker, TrackerConfig  # noqa: E402
+
+sys.path.insert(0, str(REPO / "bench"))
+import stress as stress_suite  # noqa: E402
 
 MODES = ("adaptive", "fixed", "fixed-aggressive")
 MED7_DIR = Path(os.environ.get("RTD_MED7_DIR", REPO.parent / "shared/robots/lbr_med7"))
@@ -97,8 +116,8 @@ def accuracy(args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
             T0 = column_matrices(read_table(seq / "truth.parquet", "truth"), "T_cam_base")[0]
             for mode in args.modes.split(","):
                 for predict in args.predict.split(","):
-                    config = TrackerConfig(
-                        iters=args.iters, mode=mode, alpha=args.alpha, beta=args.beta, predict=predict
+                    config = replace(
+                        PAPER, iters=args.iters, mode=mode, alpha=args.alpha, beta=args.beta, predict=predict
                     )  # type: ignore[arg-type]
                     t0 = time.perf_counter()
                     a = track(seq, config, T0, args.plate)
@@ -149,7 +168,7 @@ def bias(args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
             occluders = [tag_plate(np.array(meta["T_ee_tag"]), robot.ee_link)] if args.plate else []
             masks = open_masks(seq / "masks")
             for i in range(4):
-                config = TrackerConfig(iters=args.iters, mode="fixed", alpha=alpha, beta=1.0 - alpha)
+                config = replace(PAPER, iters=args.iters, mode="fixed", alpha=alpha, beta=1.0 - alpha)
                 tracker = StereoTracker(robot, zed2i_like(width, height), T_true[i], config, occluders=occluders)
                 segs = masks.read("left", i), masks.read("right", i)
                 for _ in range(12):
@@ -226,7 +245,7 @@ def speed_one(
     masks = open_masks(seq / "masks")
     segs = masks.read("left", 0), masks.read("right", 0)
     rig = zed2i_like(cams["width"], cams["height"])
-    tracker = StereoTracker(robot, rig, perturbed(T0, np.random.default_rng(0)), TrackerConfig(iters=iters))
+    tracker = StereoTracker(robot, rig, perturbed(T0, np.random.default_rng(0)), replace(PAPER, iters=iters))
     for _ in range(3):  # the first frames JIT-compile
         tracker.step(*segs, q)
     medians = [float(np.median([tracker.step(*segs, q).ms for _ in range(frames)])) for _ in range(rounds)]
@@ -284,9 +303,108 @@ def speed(args: argparse.Namespace, tmp: Path) -> list[dict[str, Any]]:
     return out
 
 
+STRESS_SETTINGS = {"default": TRACKER_DEFAULTS, "realtime": REALTIME}
+
+
+def frame_rates(args: argparse.Namespace, tmp: Path) -> list[dict[str, Any]]:
+    """Optimisation frames/s of the default, real-time and paper settings on a moving 960x540 sequence (the
+    built-in model's own synthetic robot motion, its masks; from the true start): per setting the best of
+    ``--speed-rounds`` rounds' median frame time, and the worst round's beside it."""
+    seq = tmp / "rates_960x540"
+    if not seq.exists():
+        synthesize(seq, SynthConfig(frames=60, width=960, height=540, seed=3, kind="robot", images=False))
+    meta = json.loads((seq / "synth.json").read_text())
+    T0 = column_matrices(read_table(seq / "truth.parquet", "truth"), "T_cam_base")[0]
+    robot = load_robot("med7")
+    q = np.array(meta["joint_positions_rad"])
+    masks = open_masks(seq / "masks")
+    segs = [(masks.read("left", i), masks.read("right", i)) for i in range(60)]
+    plate = tag_plate(np.array(meta["T_ee_tag"]), robot.ee_link)
+    out = []
+    for name, config in {"default": TRACKER_DEFAULTS, "realtime": REALTIME, "paper": PAPER}.items():
+        medians = []
+        for _ in range(args.speed_rounds):
+            tracker = StereoTracker(robot, zed2i_like(960, 540), T0, config, occluders=[plate])
+            medians.append(float(np.median([tracker.step(*pair, q).ms for pair in segs][1:])))
+        row = {
+            "setting": name,
+            "robot": robot.name,
+            "faces": robot.n_faces,
+            "round_medians_ms_per_frame": [round(m, 2) for m in medians],
+            "frames_per_s": round(1000 / min(medians), 1),
+            "worst_round_frames_per_s": round(1000 / max(medians), 1),
+        }
+        out.append(row)
+        print(
+            f"{name:9s} built-in Med 7 960x540, moving: {row['frames_per_s']} frames/s "
+            f"(worst round {row['worst_round_frames_per_s']})",
+            flush=True,
+        )
+    return out
+
+
+def _stress_runs(args: argparse.Namespace) -> tuple[list, Any]:
+    cache = args.out.parent / "stress_cache"
+    t0 = time.perf_counter()
+    suite = stress_suite.build_suite(cache, seeds=args.stress_seeds, frames=args.stress_frames)
+    print(f"stress suite: {len(suite)} sequences ({time.perf_counter() - t0:.0f} s to synthesise or reuse)", flush=True)
+    return suite, stress_suite.real_med7()
+
+
+def stress(args: argparse.Namespace) -> dict[str, Any]:
+    """Every stress setting, plus the default tracker on the exact silhouettes; tables into stress.md."""
+    suite, robot = _stress_runs(args)
+    out: dict[str, Any] = {"conditions": {c.name: c.description for c in stress_suite.CONDITIONS}, "settings": {}}
+    md = []
+    settings = [(name, cfg, "masks") for name, cfg in STRESS_SETTINGS.items()]
+    settings.append(("exact-silhouettes", TRACKER_DEFAULTS, "silhouettes"))
+    for name, cfg, masks in settings:
+        t0 = time.perf_counter()
+        print(f"stress: {name}", flush=True)
+        runs = stress_suite.track_suite(suite, robot, cfg, masks=masks)
+        summary = stress_suite.summarise(runs)
+        out["settings"][name] = {
+            "config": stress_suite.config_dict(cfg),
+            "masks": masks,
+            "summary": summary,
+            "seconds": round(time.perf_counter() - t0, 1),
+        }
+        md.append(stress_suite.table_markdown(summary, f"{name} ({masks}, forward + reverse)"))
+        print(md[-1], flush=True)
+    (args.out.parent / "stress.md").write_text("\n".join(md))
+    return out
+
+
+def ablation(args: argparse.Namespace) -> dict[str, Any]:
+    """The stress suite with each part of the robust tracker off alone; pooled and worst condition."""
+    suite, robot = _stress_runs(args)
+    out: dict[str, Any] = {}
+    lines = [
+        "| setting | mean ± σ (cm) | < 1 cm | > 5 cm | max (cm) | worst condition mean (cm) | endpoint tag (cm) "
+        "| frames/s |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for name, cfg in {"default": TRACKER_DEFAULTS, **ABLATIONS, "paper": PAPER}.items():
+        print(f"ablation: {name}", flush=True)
+        summary = stress_suite.summarise(stress_suite.track_suite(suite, robot, cfg))
+        out[name] = {"config": stress_suite.config_dict(cfg), "summary": summary}
+        p = summary["pooled"]
+        worst = max((c for c in summary if c != "pooled"), key=lambda c: summary[c]["mean_cm"])
+        lines.append(
+            f"| {name} | {p['mean_cm']:.2f} ± {p['std_cm']:.2f} | {p['pct_below_1cm']:.1f} % | "
+            f"{p['pct_above_5cm']:.2f} % | {p['max_cm']:.2f} | {summary[worst]['mean_cm']:.2f} ({worst}) | "
+            f"{p['endpoint_tag_cm']:.2f} | {p['frames_per_s']:.1f} |"
+        )
+        print(lines[-1], flush=True)
+    (args.out.parent / "ablation.md").write_text("\n".join(lines) + "\n")
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--part", choices=["accuracy", "bias", "speed", "all"], default="all")
+    parser.add_argument("--part", choices=["accuracy", "bias", "speed", "stress", "ablation", "all"], default="all")
+    parser.add_argument("--stress-frames", type=int, default=60, help="frames per stress sequence")
+    parser.add_argument("--stress-seeds", type=int, default=2, help="sequences per stress condition")
     parser.add_argument("--alphas", default="0.3,0.5,0.6,0.7", help="Tversky alphas of --part bias")
     parser.add_argument("--resolution", default="960x540")
     parser.add_argument("--frames", type=int, default=40)
@@ -300,8 +418,11 @@ def main() -> None:
     parser.add_argument("--no-plate", dest="plate", action="store_false", help="do not model the tag plate")
     parser.add_argument("--speed-frames", type=int, default=30, help="frames per speed round")
     parser.add_argument("--speed-rounds", type=int, default=3, help="speed rounds (best and worst reported)")
-    parser.add_argument("--out", type=Path, default=Path("bench/results/track.json"))
+    parser.add_argument("--out", type=Path, default=None, help="default: bench/results/<part or track>.json")
     args = parser.parse_args()
+    if args.out is None:
+        stem = args.part if args.part in ("stress", "ablation") else "track"
+        args.out = Path(f"bench/results/{stem}.json")
     results: dict[str, Any] = {
         "benchmark": "track",
         "cpu_count": os.cpu_count(),
@@ -317,6 +438,11 @@ def main() -> None:
             results["bias"] = bias(args, Path(tmp))
         if args.part in ("speed", "all"):
             results["speed"] = speed(args, Path(tmp))
+            results["frame_rates"] = frame_rates(args, Path(tmp))
+        if args.part in ("stress", "all"):
+            results["stress"] = stress(args)
+        if args.part == "ablation":
+            results["ablation"] = ablation(args)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(results, indent=2) + "\n")
     print(f"wrote {args.out}")

@@ -1,25 +1,30 @@
-# The default chain, per sequence: ingest -> reference -> ee-tag -> track (forward and reverse) -> score,
-# then the paper-style dataset tables. `make demo` runs it:
+# The default chain, per sequence, with no ground truth: ingest -> reference -> calibrate the static start and end
+# frames -> ee-tag from the start calibration -> track forward from the start calibration and in reverse from the
+# end one -> fuse the two per frame -> score against the AprilTag reference, then the paper-style dataset tables
+# and the HTML report. A sequence with a truth.parquet (rtd synth) is also scored against it (an extra: nothing
+# upstream reads it). `make demo` runs it:
 #
 #   rtd run pipelines/default.yaml --data demo/data --sources demo/raw --jobs 2
 #
-# Sources: one folder per sequence, as `rtd synth OUT/<name>` writes it: <name>/ (the bag), masks/{left,right}/,
-# truth.parquet (the calibrated start and end poses come from it, and the ee-tag mount). Format: pipelines/README.md.
+# Sources: one folder per sequence, as `rtd synth OUT/<name>` writes it: <name>/ (the bag) and masks/{left,right}/
+# (the segmentation; a real recording's come from a segmenter). Format: pipelines/README.md.
 rtd_pipeline: 1
 name: default
-description: ingest, AprilTag reference, tag mount, adaptive 5-iteration tracking forward and reverse, scores
+description: ingest, AprilTag reference, static calibrations, tag mount, robust tracking forward and reverse, fusion, scores
 
 sources:
   dir: sources                 # DATASET/sources/<name>/; `rtd run --sources DIR` points elsewhere
-  require: ["${seq}", masks, truth.parquet]
+  require: ["${seq}", masks]
 
 axes:
-  variant:                     # the tracker settings; pipelines/paper-ablation.yaml widens this matrix
-    matrix: {mode: [adaptive], iters: [5], resolution: [full]}
-    id: "${mode}-${iters}it-${resolution}"
+  variant:                     # the tracker settings; pipelines/paper-ablation.yaml widens this
+    - {id: robust-full, preset: robust, resolution: full}
   direction:
-    - {id: forward, flag: "", suffix: ""}
-    - {id: reverse, flag: --reverse, suffix: -rev}
+    - {id: forward, flag: "", suffix: "", init: calib_start.json, final: calib_end.json}
+    - {id: reverse, flag: --reverse, suffix: -rev, init: calib_end.json, final: calib_start.json}
+  end:                         # the static ends calibrated
+    - {id: start, file: calib_start.json}
+    - {id: end, file: calib_end.json}
 
 stages:
   ingest:
@@ -50,25 +55,13 @@ stages:
       - ${seqdir}/video/right.mp4
     outputs: ["${seqdir}/reference.parquet", "${seqdir}/reference_summary.json"]
 
-  ee_tag:
-    description: the tag mount T_ee_tag from the reference and the synthetic truth's T_cam_base
-    cmd: rtd ee-tag ${seqdir} --poses ${source}/truth.parquet --tag-size ${params.tag_size} --out ${seqdir}/ee_tag.json --force
-    params: {tag_size: 0.06}
-    inputs:
-      - ${seqdir}/reference.parquet
-      - ${seqdir}/frame_joints.parquet
-      - ${seqdir}/frames.parquet
-      - ${source}/truth.parquet
-    outputs: ["${seqdir}/ee_tag.json"]
-
-  track:
-    description: the stereo differentiable-rendering tracker from the calibrated start (reverse - the end)
-    foreach: [sequence, variant, direction]
+  calibrate:
+    description: static T_cam_base and the masks' edge bias of the first / last frames (depth, ICP, rendering)
+    foreach: [sequence, end]
     cmd: >-
-      rtd track ${seqdir} --masks ${source}/masks --init ${source}/truth.parquet --tag-plate ${seqdir}/ee_tag.json
-      --mode ${params.mode} --iters ${params.iters} --resolution ${params.resolution} ${direction.flag}
-      --name ${variant.id}${direction.suffix} --force
-    params: {mode: "${variant.mode}", iters: "${variant.iters}", resolution: "${variant.resolution}"}
+      rtd calibrate ${seqdir} --masks ${source}/masks --frames ${end.id} --static-count ${params.static_count}
+      --out ${seqdir}/${end.file} --force
+    params: {static_count: 5}
     inputs:
       - ${seqdir}/meta.json
       - ${seqdir}/frames.parquet
@@ -77,31 +70,97 @@ stages:
       - ${seqdir}/video/left.mp4
       - ${seqdir}/video/right.mp4
       - ${source}/masks
-      - ${source}/truth.parquet
+    outputs: ["${seqdir}/${end.file}"]
+
+  ee_tag:
+    description: the tag mount T_ee_tag from the reference and the start calibration (its frames)
+    cmd: rtd ee-tag ${seqdir} --poses ${seqdir}/calib_start.json --tag-size ${params.tag_size} --out ${seqdir}/ee_tag.json --force
+    params: {tag_size: 0.06}
+    inputs:
+      - ${seqdir}/reference.parquet
+      - ${seqdir}/frame_joints.parquet
+      - ${seqdir}/frames.parquet
+      - ${seqdir}/calib_start.json
+    outputs: ["${seqdir}/ee_tag.json"]
+
+  track:
+    description: the robust stereo tracker from the start calibration (reverse - from the end one)
+    foreach: [sequence, variant, direction]
+    cmd: >-
+      rtd track ${seqdir} --masks ${source}/masks --init ${seqdir}/${direction.init} --tag-plate ${seqdir}/ee_tag.json
+      --preset ${params.preset} --resolution ${params.resolution} ${direction.flag}
+      --name ${variant.id}${direction.suffix} --force
+    params: {preset: "${variant.preset}", resolution: "${variant.resolution}"}
+    inputs:
+      - ${seqdir}/meta.json
+      - ${seqdir}/frames.parquet
+      - ${seqdir}/calibration.parquet
+      - ${seqdir}/frame_joints.parquet
+      - ${seqdir}/video/left.mp4
+      - ${seqdir}/video/right.mp4
+      - ${source}/masks
+      - ${seqdir}/${direction.init}
       - ${seqdir}/ee_tag.json      # the tag plate, rendered as an occluder
-    outputs: ["${seqdir}/tracks/${variant.id}${direction.suffix}"]
+    outputs:   # the files, not the folder: rtd report adds its overlays there, and they are no output of tracking
+      - ${seqdir}/tracks/${variant.id}${direction.suffix}/poses.parquet
+      - ${seqdir}/tracks/${variant.id}${direction.suffix}/meta.json
     resources: {cpus: 1, gpus: 0}   # gpus: 1 asks Ray for a GPU per tracking task
 
+  fuse:
+    description: per frame the better of the forward and the reverse track (quality flag, then loss)
+    foreach: [sequence, variant]
+    cmd: >-
+      rtd fuse ${seqdir} --forward ${variant.id} --reverse ${variant.id}-rev --name ${variant.id}-fused --force
+    inputs:
+      - ${seqdir}/tracks/${variant.id}/poses.parquet
+      - ${seqdir}/tracks/${variant.id}/meta.json
+      - ${seqdir}/tracks/${variant.id}-rev/poses.parquet
+      - ${seqdir}/tracks/${variant.id}-rev/meta.json
+    outputs: ["${seqdir}/tracks/${variant.id}-fused/poses.parquet", "${seqdir}/tracks/${variant.id}-fused/meta.json"]
+
   score:
-    description: per-frame errors against the AprilTag reference, the paper's statistics, plots
+    description: per-frame errors against the AprilTag reference (and the synthetic truth, where there is one)
     foreach: [sequence, variant, direction]
     cmd: >-
       rtd score ${seqdir} --track ${variant.id}${direction.suffix} --ee-tag ${seqdir}/ee_tag.json
-      --truth ${source}/truth.parquet --plots --force
+      --static-ref ${seqdir}/${direction.final} --plots --force
     inputs:
-      - ${seqdir}/tracks/${variant.id}${direction.suffix}
+      - ${seqdir}/tracks/${variant.id}${direction.suffix}/poses.parquet
+      - ${seqdir}/tracks/${variant.id}${direction.suffix}/meta.json
       - ${seqdir}/ee_tag.json
       - ${seqdir}/reference.parquet
       - ${seqdir}/frame_joints.parquet
       - ${seqdir}/frames.parquet
-      - ${source}/truth.parquet
+      - ${seqdir}/${direction.final}   # the run's last frame is scored against the other end's calibration
+    optional:
+      - {path: "${source}/truth.parquet", args: "--truth ${source}/truth.parquet"}
     outputs: ["${seqdir}/scores/${variant.id}${direction.suffix}"]
 
+  score_fused:
+    description: the fused track's per-frame errors
+    foreach: [sequence, variant]
+    cmd: >-
+      rtd score ${seqdir} --track ${variant.id}-fused --ee-tag ${seqdir}/ee_tag.json --static-ref ${seqdir}/calib_end.json
+      --plots --force
+    inputs:
+      - ${seqdir}/tracks/${variant.id}-fused/poses.parquet
+      - ${seqdir}/tracks/${variant.id}-fused/meta.json
+      - ${seqdir}/ee_tag.json
+      - ${seqdir}/reference.parquet
+      - ${seqdir}/frame_joints.parquet
+      - ${seqdir}/frames.parquet
+      - ${seqdir}/calib_end.json
+    optional:
+      - {path: "${source}/truth.parquet", args: "--truth ${source}/truth.parquet"}
+    outputs: ["${seqdir}/scores/${variant.id}-fused"]
+
   tables:
-    description: the paper-style tables (forward / reverse / combined) over every sequence, methods side by side
+    description: the paper-style tables (forward / reverse / combined, and fused) over every sequence
     foreach: []
-    cmd: rtd score ${data} --tracks ${all.variant.id} --plots --force
-    inputs: ["${seqdir}/scores/${variant.id}${direction.suffix}"]   # every sequence, variant and direction
+    cmd: rtd score ${data} --tracks ${all.variant.id} --fused --plots --force
+    inputs:
+      - ${seqdir}/scores/${variant.id}${direction.suffix}   # every sequence, variant and direction
+      - ${seqdir}/scores/${variant.id}-fused
     outputs: ["${data}/scores"]
 
   report:
@@ -110,5 +169,6 @@ stages:
     cmd: rtd report ${data} --tracks ${all.variant.id} --out ${data}/report --force
     inputs:
       - ${data}/scores
-      - ${seqdir}/tracks/${variant.id}${direction.suffix}
+      - ${seqdir}/tracks/${variant.id}${direction.suffix}/poses.parquet
+      - ${seqdir}/tracks/${variant.id}${direction.suffix}/meta.json
     outputs: ["${data}/report"]

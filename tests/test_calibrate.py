@@ -176,11 +176,12 @@ def sequence_with_depth(synth_small, tmp_path_factory):
 
 
 def test_rtd_calibrate_end_to_end_is_usable_by_track_and_score(sequence_with_depth, tmp_path):
-    """From no prior pose: within 5 mm and 0.3° of the truth on the static start; read by track and score."""
+    """From no prior pose: within 5 mm and 0.3° of the truth on the static start; read by track and score, and
+    its edge-bias estimate by rtd track --init."""
     from robotrack_data.cli.main import cli
     from robotrack_data.score.stage import read_static_ref
     from robotrack_data.tables import column_matrices, read_table
-    from tracking.run import read_init
+    from tracking.run import read_edge_bias, read_init
 
     synth, seqdir = sequence_with_depth
     out = tmp_path / "calib.json"
@@ -189,10 +190,16 @@ def test_rtd_calibrate_end_to_end_is_usable_by_track_and_score(sequence_with_dep
     plate = tmp_path / "ee_tag.json"  # the tag plate on the flange, rendered as an occluder in the refinement
     T_ee_tag = json.loads((synth.out_dir / "synth.json").read_text())["T_ee_tag"]
     plate.write_text(json.dumps({"T_ee_tag": T_ee_tag, "ee_link": "lbr_link_ee"}))
-    res = CliRunner().invoke(cli, [*args, "--iters", "60", "--polish-iters", "40", "--tag-plate", str(plate)])
+    res = CliRunner().invoke(cli, [*args, "--tag-plate", str(plate)])
     assert res.exit_code == 0, res.output
+    assert "edge bias" in res.output
     doc = json.loads(out.read_text())
     assert doc["frames"] == [0, 1] and doc["method"]["depth"] == "topic"
+    assert doc["edge_bias"]["mode"] == "auto" and doc["edge_bias"]["resolution"] == [320, 180]
+    assert isinstance(doc["edge_bias_px"], float) and abs(doc["edge_bias_px"]) < 0.5  # the masks are unbiased
+    assert read_edge_bias(out) == (doc["edge_bias_px"], doc["edge_bias"]["resolution"][0])
+    assert "edge-bias" in doc["method"]["refinement"] and doc["method"]["refinement_depth_term"] is True
+    assert doc["contour"]["steps"] and "refine" not in doc  # the torch refinement is off by default
     assert [o["name"] for o in doc["occluders"]] == ["tag_plate"] and doc["occluders"][0]["link"] == "lbr_link_ee"
     assert {"left", "right"} <= set(doc["iou_mean"]) and doc["iou_mean"]["left"] > 0.6
     T_true = column_matrices(read_table(synth.truth_path, "truth"), "T_cam_base")[0]
@@ -218,18 +225,20 @@ def test_stereo_depth_calibration_without_refinement(sequence_with_depth, robot)
     from tracking.calibrate import CalibrationConfig, calibrate_sequence, calibration_document
 
     synth, seqdir = sequence_with_depth
-    config = CalibrationConfig(depth="stereo", refine=None)
+    config = CalibrationConfig(depth="stereo", refine=None, contour=None)
     res = calibrate_sequence(Sequence.open(seqdir), synth.out_dir / "masks", robot, [0, 1], config)
     T_true = column_matrices(read_table(synth.truth_path, "truth"), "T_cam_base")[0]
     t_err, r_err = _errors(res.T_cam_base, T_true)
     assert t_err < 0.05 and r_err < 6.0, (t_err, r_err)
     doc = calibration_document(res)
     assert doc["method"]["depth"] == "stereo" and doc["method"]["refinement"] is None and "iou" not in doc
+    assert "edge_bias_px" not in doc and res.edge_bias_px is None
 
 
 def test_frames_where_the_base_moved_are_refused_unless_told(sequence_with_depth, tmp_path):
     """The synthetic base moves after frame 1 (14 mm by frame 2, with the joints unchanged): calibrating from
-    frames 0 and 2 is refused; with --no-still-check it runs, and the JSON and the output say why it is wrong."""
+    frames 0 and 2 is refused; looser thresholds let it through; with --no-still-check it runs, and the JSON
+    and the output say why it is wrong."""
     from robotrack_data.cli.main import cli
 
     synth, seqdir = sequence_with_depth
@@ -240,14 +249,22 @@ def test_frames_where_the_base_moved_are_refused_unless_told(sequence_with_depth
     assert res.exit_code == 1 and "not still" in res.output and "frame 2" in res.output
     assert "--no-still-check" in res.output
     assert not out.exists()
-    res = CliRunner().invoke(cli, [*args, "--still-iou", "0.9"])  # a looser threshold lets 0.94 through
+    # these masks' edges are steady (edge noise at the 0.25 px floor): the thresholds shrink to a fifth, 0.3 px
+    # and 0.24 %; the move shifts the outline by ~0.4 px and shrinks it by ~0.7 %
+    loose = ["--still-mask-shift-px", "5", "--still-mask-scale", "0.05"]
+    res = CliRunner().invoke(cli, [*args, *loose])
     assert res.exit_code == 0, res.output
     assert json.loads(out.read_text())["stillness"]["still"] is True
     res = CliRunner().invoke(cli, [*args, "--no-still-check", "--force"])
     assert res.exit_code == 0, res.output
-    assert "warning: frame 2 has the joints of frame 0 but another robot silhouette" in res.output
+    assert "warning: frame 2 has the joints of frame 0 but its robot silhouette" in res.output
     still = json.loads(out.read_text())["stillness"]
     assert still["still"] is False and still["mask_iou"][0]["frame_index"] == 2 and still["mask_iou"][0]["left"] < 0.95
+    motion = still["mask_motion"][0]
+    assert motion["frame_index"] == 2 and motion["shift_px"] > motion["max_shift_px"]
+    assert motion["max_shift_px"] == pytest.approx(0.3) and abs(motion["left"]["scale"]) > 0.004
+    res = CliRunner().invoke(cli, [*args, *loose, "--still-iou", "0.95", "--force"])  # the old IoU test, on request
+    assert res.exit_code == 1 and "mask IoU" in res.output
 
 
 def test_stillness_checks_on_still_moved_and_shifted_frames(sequence_with_depth, robot):
@@ -265,6 +282,7 @@ def test_stillness_checks_on_still_moved_and_shifted_frames(sequence_with_depth,
     q = seq.joint_positions_for(robot.joint_names)[frames]
     still = check_stillness(frames[:2], segs[:2], lefts[:2], q[:2])
     assert still.still and not still.warnings and still.mask_iou[1]["left"] > 0.98
+    assert still.mask_motion[1]["left"].shift < 0.1 and abs(still.mask_motion[1]["right"].scale) < 0.001
     assert still.background_shift_px[1] < 0.05
     moved = check_stillness(frames, segs, lefts, q)
     assert not moved.still and len(moved.errors) == 1 and "frame 2" in moved.errors[0]
@@ -274,6 +292,141 @@ def test_stillness_checks_on_still_moved_and_shifted_frames(sequence_with_depth,
     shifted = np.roll(lefts[0], 3, axis=1)  # the camera turned: the whole image moved by 3 px
     camera = check_stillness(frames[:2], segs[:2], [lefts[0], shifted], q[:2])
     assert camera.background_shift_px[1] == pytest.approx(3.0, abs=0.3) and "did the camera move" in camera.warnings[0]
+
+
+def test_mask_motion_measures_a_known_shift_and_scale():
+    """A disc-and-bar mask moved by (2.5, -1.25) px, and a disc scaled by 1 % about its centre: the fit finds
+    both, either way round (the scale is about the outline's centroid)."""
+    import cv2
+
+    from tracking.calibrate.stillness import mask_motion
+
+    def shape(dx: float, dy: float, s: float, bar: bool = True) -> np.ndarray:
+        """Probabilities from the exact signed distance (px) to a disc (radius 60 s) and a 10 x 100 px bar."""
+        y, x = np.mgrid[0:240, 0:320].astype(np.float64)
+        x, y = x - 160.0 - dx, y - 120.0 - dy
+        sd = np.hypot(x, y) - 60.0 * s
+        if bar:
+            qx, qy = np.abs(x) - 5.0, np.abs(y + 50.0) - 50.0
+            box = np.hypot(np.maximum(qx, 0), np.maximum(qy, 0)) + np.minimum(np.maximum(qx, qy), 0)
+            sd = np.minimum(sd, box)
+        return cv2.GaussianBlur(np.clip(0.5 - sd, 0.0, 1.0).astype(np.float32), (0, 0), 1.0)
+
+    m = mask_motion(shape(0, 0, 1.0), shape(2.5, -1.25, 1.0))
+    assert m is not None and m.inliers > 0.95
+    assert m.shift_px == pytest.approx((2.5, -1.25), abs=0.05) and abs(m.scale) < 5e-4 and abs(m.rotation_deg) < 0.05
+    back = mask_motion(shape(2.5, -1.25, 1.0), shape(0, 0, 1.0))
+    assert back.shift_px == pytest.approx((-2.5, 1.25), abs=0.05)
+    grown = mask_motion(shape(0, 0, 1.0, bar=False), shape(0, 0, 1.01, bar=False))
+    assert grown.scale == pytest.approx(0.01, abs=0.001) and grown.shift < 0.05
+    assert mask_motion(shape(0, 0, 1.0), np.zeros((240, 320))) is None
+
+
+@pytest.fixture(scope="module")
+def flickering_masks(tmp_path_factory):
+    """Masks only, 960x540: a still start (frames 0-2) with noise that flickers from frame to frame (70 % of it
+    redrawn each frame, ``rtd synth --temporal-coherence 0.3``), and the same with the ``hard`` preset."""
+    from robotrack_data.synth import SynthConfig, mask_preset, synthesize
+
+    out = {}
+    for name, mask in (
+        ("flicker", mask_preset("default", (960, 540), temporal_coherence=0.3)),
+        ("hard", mask_preset("hard", (960, 540))),
+    ):
+        config = SynthConfig(frames=20, width=960, height=540, seed=21, images=False, mask=mask)
+        out[name] = synthesize(tmp_path_factory.mktemp("flicker") / name, config)
+    return out
+
+
+def _read_masks(out_dir, i: int) -> dict[str, np.ndarray]:
+    import cv2
+
+    return {
+        v: cv2.imread(str(out_dir / "masks" / v / f"{i:06d}.png"), cv2.IMREAD_GRAYSCALE) / 255.0
+        for v in ("left", "right")
+    }
+
+
+def test_stillness_passes_flickering_still_masks_and_refuses_a_centimetre(flickering_masks):
+    """Still frames of flickering noisy masks overlap by IoU < 0.95 (the old test refused them) but pass; the same
+    frames with one frame's masks shifted as a 1 cm sideways base move would shift them are refused."""
+    import cv2
+
+    from robotrack_data.camera import zed2i_like
+    from robotrack_data.tables import column_matrices, read_table
+    from tracking.calibrate.stillness import check_stillness
+
+    for name, synth in flickering_masks.items():
+        frames = [0, 1, 2]
+        segs = [_read_masks(synth.out_dir, i) for i in frames]
+        lefts = [np.zeros((540, 960, 3), np.uint8)] * 3
+        q = np.zeros((3, 7))
+        res = check_stillness(frames, segs, lefts, q)
+        assert res.still, (name, res.errors)
+        assert min(v["left"] for v in res.mask_iou.values()) < 0.95, name
+        noise = np.mean([m.shift_px[0] for m in res.mask_motion[2].values()])  # frame 2's own, still
+
+        T = column_matrices(read_table(synth.truth_path, "truth"), "T_cam_base")[0]
+        du = zed2i_like(960, 540).left.fx * 0.01 / T[2, 3]  # 1 cm sideways at the base's depth: ~2.5-3 px
+        shift = np.float32([[1, 0, du], [0, 1, 0]])
+        moved = {v: cv2.warpAffine(s, shift, (960, 540), flags=cv2.INTER_LINEAR) for v, s in segs[2].items()}
+        res = check_stillness(frames, [segs[0], segs[1], moved], lefts, q)
+        assert not res.still and "frame 2" in res.errors[0], name
+        measured = np.mean([m.shift_px[0] for m in res.mask_motion[2].values()])  # the decision's mean of the views
+        assert measured - noise == pytest.approx(du, abs=0.2), name
+
+
+def test_edge_bias_estimate_recovers_a_dilation(tmp_path, robot):
+    """Masks dilated (eroded) by 0.75 px with soft edges: the joint pose + bias fit recovers the bias within
+    0.15 px and the pose within 3 mm / 0.2°; the same fit without the bias lands more than a centimetre off."""
+    from robotrack_data.camera import zed2i_like
+    from robotrack_data.synth import SynthConfig, mask_preset, synthesize
+    from robotrack_data.tables import column_matrices, read_table
+    from tracking.calibrate import CalibrationConfig, refine_static
+
+    for bias in (0.75, -0.75):
+        mask = mask_preset("clean", (480, 270), edge_bias_px=(bias, bias), edge_softness_px=1.0)
+        synth = synthesize(
+            tmp_path / f"b{bias}", SynthConfig(frames=8, width=480, height=270, seed=3, images=False, mask=mask)
+        )
+        meta = json.loads((synth.out_dir / "synth.json").read_text())
+        q = np.array([meta["joint_positions_rad"]] * 2)
+        T_true = column_matrices(read_table(synth.truth_path, "truth"), "T_cam_base")[0]
+        segs = [_read_masks(synth.out_dir, i) for i in (0, 1)]
+        start = _perturb(T_true, 0.5, 0.004)
+        rig = zed2i_like(480, 270)
+        fit = refine_static(rig, (480, 270), robot, q, segs, start, CalibrationConfig())
+        assert fit.edge_bias_px == pytest.approx(bias, abs=0.15)
+        assert fit.contour is not None and fit.contour.converged and fit.iou.min() > 0.9
+        t_err, r_err = _errors(fit.T_cam_base, T_true)
+        assert t_err < 0.003 and r_err < 0.2, (t_err, r_err)
+        plain = refine_static(rig, (480, 270), robot, q, segs, start, CalibrationConfig(edge_bias="off"))
+        assert plain.edge_bias_px is None and _errors(plain.T_cam_base, T_true)[0] > 0.01
+        known = refine_static(rig, (480, 270), robot, q, segs, start, CalibrationConfig(edge_bias=bias))
+        assert known.edge_bias_px == bias and _errors(known.T_cam_base, T_true)[0] < 0.003
+
+
+def test_edge_bias_options_and_the_torch_refiner(robot):
+    """--edge-bias values are parsed and checked; the torch refinement (still available) cannot estimate the bias."""
+    from tracking.calibrate import CalibrationConfig, RefineOptions, parse_edge_bias
+
+    assert parse_edge_bias("auto") == "auto" and parse_edge_bias(" OFF ") == "off" and parse_edge_bias("-0.5") == -0.5
+    for bad in ("x", "4", "nan"):
+        with pytest.raises(CalibrationError):
+            parse_edge_bias(bad)
+    with pytest.raises(CalibrationError, match="contour"):
+        CalibrationConfig(refine=RefineOptions(), contour=None)
+    assert CalibrationConfig(refine=RefineOptions(), contour=None, edge_bias="0.5").edge_bias == 0.5
+
+
+def test_cli_stillness_defaults_are_the_library_defaults():
+    from robotrack_data.cli.calibrate import calibrate
+    from tracking.calibrate import StillOptions
+
+    defaults = {p.name: p.default for p in calibrate.params}
+    o = StillOptions()
+    assert defaults["still_mask_shift_px"] == o.max_shift_px and defaults["still_mask_scale"] == o.max_scale
+    assert defaults["still_shift_px"] == o.max_background_shift_px and defaults["still_iou"] is o.min_iou
 
 
 def test_calibrate_from_the_depth_the_sequence_kept_needs_no_bag(synth_small, robot, tmp_path):
@@ -290,7 +443,7 @@ def test_calibrate_from_the_depth_the_sequence_kept_needs_no_bag(synth_small, ro
     meta["source"]["path"] = str(tmp_path / "moved-away.mcap")  # the bag is not where it was ingested from
     meta_path.write_text(json.dumps(meta))
     seq = Sequence.open(tmp_path / "seq")
-    res = calibrate_sequence(seq, synth.out_dir / "masks", robot, [0, 1], CalibrationConfig(refine=None))
+    res = calibrate_sequence(seq, synth.out_dir / "masks", robot, [0, 1], CalibrationConfig(contour=None))
     assert res.depth_source == "topic" and res.depth_from == "sequence"
     assert calibration_document(res)["method"]["depth_from"] == "sequence"
     T_true = column_matrices(read_table(synth.truth_path, "truth"), "T_cam_base")[0]

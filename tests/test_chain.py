@@ -53,7 +53,7 @@ def test_synth_ingest_reference_ee_tag_track_score(tmp_path):
     T_last = column_matrices(truth, "T_cam_base")[-1]  # a reverse run starts from the end's calibration
     (tmp_path / "init_end.json").write_text(json.dumps({"T_cam_base": T_last.tolist()}))
     run("track", str(seq), "--masks", str(raw / "masks"), "--init", str(tmp_path / "init_end.json"), "--reverse")
-    for run_name in ("adaptive-5it-full", "adaptive-5it-full-rev"):
+    for run_name in ("robust-full", "robust-full-rev"):
         run(
             "score",
             str(seq),
@@ -66,11 +66,16 @@ def test_synth_ingest_reference_ee_tag_track_score(tmp_path):
         )
         summary = json.loads((seq / "scores" / run_name / "summary.json").read_text())
         assert summary["n_valid"] >= 10 and summary["n_frames"] == 12
-    errors = read_table(seq / "scores" / "adaptive-5it-full" / "errors.parquet", "errors")
+    errors = read_table(seq / "scores" / "robust-full" / "errors.parquet", "errors")
     trans = np.array(errors.column("trans_err_m").to_pylist())
     assert np.nanmean(trans) < 0.03, "tracking from the true start stays within a few cm on noisy masks"
-    out = run("score", str(tmp_path / "data"), "--tracks", "adaptive-5it-full")
-    assert (tmp_path / "data" / "scores" / "tables.md").is_file()
+    summary = json.loads((seq / "scores" / "robust-full" / "summary.json").read_text())
+    assert sum(q["n_all"] for q in summary["by_quality"].values()) == 12, "the error by quality flag covers every frame"
+    out = run("fuse", str(seq), "--forward", "robust-full", "--reverse", "robust-full-rev", "--name", "robust-full-fused")
+    assert "12 frames" in out
+    run("score", str(seq), "--track", "robust-full-fused", "--ee-tag", str(tmp_path / "ee_tag.json"))
+    out = run("score", str(tmp_path / "data"), "--tracks", "robust-full", "--fused")
+    assert (tmp_path / "data" / "scores" / "tables.md").is_file() and "robust-full-fused" in out
 
     res = runner.invoke(cli, ["reference", str(seq)])
     assert res.exit_code == 1 and "--force" in res.output

@@ -26,7 +26,7 @@ from robotrack_data.video import VideoReader
 
 FRAMES = 8
 WIDTH, HEIGHT = 640, 360
-TRACKER_RUN = "adaptive-5it-full"
+TRACKER_RUN = "robust-full"
 # the dataset folder's name has HTML-special characters: the report must escape it (tests/test_report.py)
 DATASET_NAME = "data & <i>"
 

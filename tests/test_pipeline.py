@@ -294,34 +294,66 @@ def test_shipped_pipelines_plan_the_demo_chain_and_the_ablation(tmp_path):
     assert [s.name for s in plan.sequences] == ["camera_mild", "robot_fast"]
     assert plan.skipped_sources and "notes" in plan.skipped_sources[0][0]
     ids = [i.id for i in plan.instances]
-    assert len(ids) == 2 * (3 + 2 + 2) + 2  # + the dataset tables and the report
-    track = plan.by_id["track@robot_fast,adaptive-5it-full,reverse"]
+    # per sequence: ingest, reference, 2 calibrations, ee-tag, 2 tracks, fuse, 2 + 1 scores; the tables and report
+    assert len(ids) == 2 * (2 + 2 + 1 + 2 + 1 + 3) + 2
+    track = plan.by_id["track@robot_fast,robust-full,reverse"]
     assert track.argv[:3] == ("rtd", "track", "sequences/robot_fast")
-    assert "--reverse" in track.argv and track.argv[track.argv.index("--name") + 1] == "adaptive-5it-full-rev"
-    assert track.params == {"mode": "adaptive", "iters": 5, "resolution": "full"}
-    assert "--reverse" not in plan.by_id["track@robot_fast,adaptive-5it-full,forward"].argv
-    assert set(plan.by_id["score@robot_fast,adaptive-5it-full,reverse"].upstream) == {
-        "track@robot_fast,adaptive-5it-full,reverse",
-        "ee_tag@robot_fast",
+    assert "--reverse" in track.argv and track.argv[track.argv.index("--name") + 1] == "robust-full-rev"
+    assert track.argv[track.argv.index("--init") + 1] == "sequences/robot_fast/calib_end.json"
+    assert track.params == {"preset": "robust", "resolution": "full"}
+    forward = plan.by_id["track@robot_fast,robust-full,forward"]
+    assert "--reverse" not in forward.argv and "sequences/robot_fast/calib_start.json" in forward.argv
+    assert "calibrate@robot_fast,start" in forward.upstream and "ee_tag@robot_fast" in forward.upstream
+    assert set(plan.by_id["ee_tag@robot_fast"].upstream) == {
+        "calibrate@robot_fast,start",
         "reference@robot_fast",
         "ingest@robot_fast",
     }
-    assert len(plan.by_id["tables"].upstream) == 4 and plan.by_id["tables"].argv[-4:-2] == (
-        "--tracks",
-        "adaptive-5it-full",
-    )
+    readers = [i for i in plan.instances if i.stage not in ("score", "score_fused")]
+    assert not any("truth" in a for i in readers for a in i.argv), "no stage but the scores reads the truth"
+    score = plan.by_id["score@robot_fast,robust-full,reverse"]
+    assert set(score.upstream) == {
+        "track@robot_fast,robust-full,reverse",
+        "ee_tag@robot_fast",
+        "reference@robot_fast",
+        "ingest@robot_fast",
+        "calibrate@robot_fast,start",
+    }
+    # the truth is an extra where a source has it: scored against, never read upstream
+    assert "--truth" in score.argv and "../raw/robot_fast/truth.parquet" in score.inputs
+    assert score.argv[score.argv.index("--static-ref") + 1] == "sequences/robot_fast/calib_start.json"
+    fused = plan.by_id["fuse@robot_fast,robust-full"]
+    assert set(fused.upstream) == {"track@robot_fast,robust-full,forward", "track@robot_fast,robust-full,reverse"}
+    tables = plan.by_id["tables"]
+    assert len(tables.upstream) == 6 and tables.argv[-5:-2] == ("--tracks", "robust-full", "--fused")
     assert ids.index("ingest@robot_fast") < ids.index("reference@robot_fast") < ids.index("tables")
 
     ablation = build_plan(load_pipeline(ROOT / "pipelines" / "paper-ablation.yaml"), tmp_path / "data", sources=sources)
-    assert len(ablation.instances) == 2 * (3 + 24 + 24) + 2
+    assert len(ablation.instances) == 2 * (2 + 2 + 1 + 24 + 12 + 36) + 2
     tracks = ablation.by_id["tables"].argv[ablation.by_id["tables"].argv.index("--tracks") + 1].split(",")
     assert len(tracks) == 12 and "fixed-aggressive-10it-low" in tracks
     low = ablation.by_id["track@camera_mild,fixed-10it-low,reverse"]
-    assert low.params == {"mode": "fixed", "iters": 10, "resolution": "low"}
+    assert low.params == {"preset": "paper", "mode": "fixed", "iters": 10, "resolution": "low"}
+    assert low.argv[low.argv.index("--preset") + 1] == "paper"
     # the stages are default.yaml's: the instances both pipelines have are the same commands (shared lock entries)
     for inst in plan.instances:
-        if inst.id not in ("tables", "report"):  # the dataset-wide stages differ
+        if inst.id in ablation.by_id and inst.id not in ("tables", "report"):  # the dataset-wide stages differ
             assert ablation.by_id[inst.id].argv == inst.argv
+
+
+def test_optional_inputs_join_when_present(tmp_path):
+    sources = _fake_sources(tmp_path / "raw")
+    (sources / "camera_mild" / "truth.parquet").unlink()
+    plan = build_plan(load_pipeline(ROOT / "pipelines" / "default.yaml"), tmp_path / "data", sources=sources)
+    with_truth = plan.by_id["score@robot_fast,robust-full,forward"]
+    without = plan.by_id["score@camera_mild,robust-full,forward"]
+    assert "--truth" in with_truth.argv and "--truth" not in without.argv
+    assert not any("truth" in p for p in without.inputs)
+    (tmp_path / "bad").mkdir()
+    path = write_toy(tmp_path / "bad")
+    path.write_text(path.read_text().replace("    outputs: [total.txt]", "    outputs: [total.txt]\n    optional: [x]"))
+    with pytest.raises(PipelineError, match="optional"):
+        load_pipeline(path)
 
 
 def test_export_dvc_shape(tmp_path):
@@ -333,10 +365,15 @@ def test_export_dvc_shape(tmp_path):
     doc = yaml.safe_load(path.read_text())
     assert doc == dvc_document(plan)
     assert list(doc) == ["stages"] and len(doc["stages"]) == len(plan.instances)
-    stage = doc["stages"]["track-s1-adaptive-5it-full-reverse"]
+    stage = doc["stages"]["track-s1-robust-full-reverse"]
     assert set(stage) <= {"cmd", "deps", "outs", "desc"}
     assert stage["cmd"].startswith("rtd track sequences/s1 --masks ../raw/s1/masks")
-    assert "../raw/s1/truth.parquet" in stage["deps"] and stage["outs"] == ["sequences/s1/tracks/adaptive-5it-full-rev"]
+    assert "sequences/s1/calib_end.json" in stage["deps"]
+    assert stage["outs"] == [
+        "sequences/s1/tracks/robust-full-rev/poses.parquet",
+        "sequences/s1/tracks/robust-full-rev/meta.json",
+    ]
+    assert "../raw/s1/truth.parquet" in doc["stages"]["score-s1-robust-full-reverse"]["deps"]
     assert doc["stages"]["tables"]["outs"] == ["scores"]
     for name in doc["stages"]:
         assert all(c.isalnum() or c in "_-" for c in name), name
@@ -397,10 +434,10 @@ def test_a_new_stage_slots_in_by_its_paths(tmp_path):
     path = tmp_path / "segmented.yaml"
     path.write_text(yaml.safe_dump(extension))
     plan = build_plan(load_pipeline(path), tmp_path / "data", sources=_fake_sources(tmp_path / "raw", names=("s1",)))
-    track = plan.by_id["track@s1,adaptive-5it-full,forward"]
+    track = plan.by_id["track@s1,robust-full,forward"]
     assert "segment@s1" in track.upstream and "sequences/s1/masks" in track.argv
     ids = [i.id for i in plan.instances]
-    assert ids.index("ingest@s1") < ids.index("segment@s1") < ids.index("track@s1,adaptive-5it-full,forward")
+    assert ids.index("ingest@s1") < ids.index("segment@s1") < ids.index("track@s1,robust-full,forward")
 
 
 def test_sources_list_and_a_stage_that_writes_nothing(tmp_path):

@@ -164,7 +164,7 @@ def test_cli_follow(recording, tmp_path):
     res = runner.invoke(cli, ["track", "--follow", str(tmp_path / "rec"), "--out", str(tmp_path / "out"), *common])
     assert res.exit_code == 0, res.output
     assert "10 frames live" in res.output and "closed by the recorder" in res.output
-    assert (tmp_path / "out" / "tracks" / "live-adaptive-2it-full" / "poses.parquet").is_file()
+    assert (tmp_path / "out" / "tracks" / "live-robust-2it-full" / "poses.parquet").is_file()
     res = runner.invoke(cli, ["track", "--follow", str(tmp_path / "rec"), *common])
     assert res.exit_code != 0 and "--follow needs --out" in res.output
     res = runner.invoke(cli, ["track", *common])
@@ -174,7 +174,7 @@ def test_cli_follow(recording, tmp_path):
         cli, ["track", "--follow", str(tmp_path / "rec"), "--out", str(tmp_path / "swapped"), *topics, *common]
     )
     assert res.exit_code == 0, res.output  # the chosen topics are used (here: the cameras swapped)
-    meta = json.loads((tmp_path / "swapped" / "tracks" / "live-adaptive-2it-full" / "meta.json").read_text())
+    meta = json.loads((tmp_path / "swapped" / "tracks" / "live-robust-2it-full" / "meta.json").read_text())
     assert meta["live"]["topics"]["left"] == "/zed/zed_node/right/image_rect_color"
     res = runner.invoke(cli, ["track", str(tmp_path), "--joints", "/lbr/joint_states", *common])
     assert res.exit_code != 0 and "go with --follow" in res.output

@@ -74,7 +74,7 @@ def test_pipelined_and_sequential_runs_give_the_same_poses(case):
     assert s.meta["pipeline"]["intra_op_threads"] == torch.get_num_threads()
     T = case[3]
     assert np.all(np.isfinite(p.T_cam_base)) and res_p.held == 0
-    assert np.linalg.norm(p.T_cam_base[0, :3, 3] - T[0, :3, 3]) < 0.01, "the first frame starts from the truth"
+    assert np.linalg.norm(p.T_cam_base[0, :3, 3] - T[0, :3, 3]) < 0.03, "the first frame starts near the truth"
 
 
 def test_reverse_runs_decode_backwards_in_chunks(case):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import cv2
 import numpy as np
@@ -13,6 +14,7 @@ from robotrack_data.geometry import axis_angle_to_matrix, make_T
 from robotrack_data.robot import load_robot
 from robotrack_data.synth import SynthConfig, synthesize
 from robotrack_data.tables import column_matrices, read_table
+from tracking.config import PAPER
 from tracking.tracker import StereoTracker, TrackerConfig
 
 
@@ -36,9 +38,9 @@ def _perturbed(T: np.ndarray) -> np.ndarray:
     return make_T(axis_angle_to_matrix(np.deg2rad(0.5) * np.array([0.0, 0.6, 0.8])), np.array([0.006, -0.008, 0.0])) @ T
 
 
-def _track(sequence, mode: str, predict: str = "none") -> tuple[np.ndarray, list]:
+def _track(sequence, mode: str, predict: str = "none", base: TrackerConfig = PAPER) -> tuple[np.ndarray, list]:
     q, T_true, masks = sequence
-    config = TrackerConfig(mode=mode, predict=predict)
+    config = replace(base, mode=mode, predict=predict)
     tracker = StereoTracker(load_robot("med7"), zed2i_like(480, 270), _perturbed(T_true[0]), config)
     results = [tracker.step(left, right, q) for left, right in masks]
     errors = np.array([np.linalg.norm(r.T_cam_base[:3, 3] - T[:3, 3]) for r, T in zip(results, T_true, strict=True)])
@@ -59,8 +61,15 @@ def test_constant_velocity_prediction_tracks_too(sequence):
     assert all(not r.held for r in results)
 
 
+def test_the_robust_tracker_is_closer_than_the_papers(sequence):
+    paper, _ = _track(sequence, "adaptive")
+    robust, results = _track(sequence, "adaptive", predict="constant-velocity", base=TrackerConfig())
+    assert robust.mean() < 0.7 * paper.mean(), f"robust {robust.mean():.4f} m, paper {paper.mean():.4f} m"
+    assert {r.quality for r in results} <= {"converged", "lagging"} and all(r.contour_steps >= 0 for r in results)
+
+
 def test_bad_configs_are_refused():
-    for bad in ({"predict": "kalman"}, {"alpha": 1.5}, {"iters": 0}, {"mode": "fast"}):
+    for bad in ({"predict": "kalman"}, {"alpha": 1.5}, {"iters": 0, "contour_iters": 0}, {"mode": "fast"}):
         with pytest.raises(ValueError):
             TrackerConfig(**bad)
 

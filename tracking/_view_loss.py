@@ -60,6 +60,145 @@ def _roi(uv: np.ndarray, z_min: float, near: float, width: int, height: int, mar
 
 
 @numba.njit(cache=True, nogil=True)
+def project_view(
+    verts_base: np.ndarray, M: np.ndarray, K: np.ndarray, near: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+    """Vertices posed into the view's camera ``(V, 3)``, their full-image pixels ``(V, 2)`` (z clamped to the
+    near plane), whether each is in front of it, and whether everything is finite."""
+    n_v = verts_base.shape[0]
+    cam = np.empty((n_v, 3))
+    uv = np.empty((n_v, 2))
+    usable = np.empty(n_v, dtype=np.bool_)
+    fx, skew, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
+    for i in range(n_v):
+        px, py, pz = verts_base[i, 0], verts_base[i, 1], verts_base[i, 2]
+        for r in range(3):
+            cam[i, r] = M[r, 0] * px + M[r, 1] * py + M[r, 2] * pz + M[r, 3]
+        z = cam[i, 2]
+        usable[i] = z >= near
+        zc = max(z, near)
+        xn = cam[i, 0] / zc
+        yn = cam[i, 1] / zc
+        uv[i, 0] = fx * xn + skew * yn + cx
+        uv[i, 1] = fy * yn + cy
+    return cam, uv, usable, bool(np.isfinite(cam).all() and np.isfinite(uv).all())
+
+
+@numba.njit(cache=True, nogil=True)
+def render_window(
+    cam: np.ndarray,
+    uv: np.ndarray,
+    K: np.ndarray,
+    width: int,
+    height: int,
+    faces: np.ndarray,
+    cull: np.ndarray,
+    near: float,
+    margin: int,
+) -> tuple[int, int, int, int, np.ndarray]:
+    """The robot's window ``(u0, v0, w, h)`` and its z-buffered face ids ``(h, w)`` int32 (-1 empty); ``uv`` is
+    changed in place to the window's pixel coordinates."""
+    z_min = np.inf
+    for i in range(cam.shape[0]):
+        z_min = min(z_min, cam[i, 2])
+    u0, v0, w, h = _roi(uv, z_min, near, width, height, margin)
+    fx, skew, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
+    cxr = cx - u0
+    cyr = cy - v0
+    for i in range(cam.shape[0]):  # the window's pixel coordinates, as the window's intrinsics give them
+        zc = max(cam[i, 2], near)
+        xn = cam[i, 0] / zc
+        yn = cam[i, 1] / zc
+        uv[i, 0] = fx * xn + skew * yn + cxr
+        uv[i, 1] = fy * yn + cyr
+    depth = np.full((h, w), np.inf, dtype=np.float32)
+    fid2 = np.full((h, w), -1, dtype=np.int32)
+    no_bary = np.zeros((1, 1, 3), dtype=np.float32)
+    if faces.shape[0]:
+        txy, tbox, tface, tbary, n_tri = _setup_triangles(
+            cam, uv, faces, fx, skew, cxr, fy, cyr, near, w, h, cull, False
+        )
+        _raster_band(txy, tbox, tface, tbary, n_tri, 0, 1, False, depth, fid2, no_bary)
+    return u0, v0, w, h, fid2
+
+
+@numba.njit(cache=True, nogil=True)
+def _chain_uv(
+    gu: float, gv: float, x: float, y: float, z: float, fx: float, skew: float, fy: float
+) -> tuple[float, float, float]:
+    """``dq/dX`` of ``q = gu u + gv v`` at a camera-frame point ``X = (x, y, z)`` (``z >= near``), through the
+    pinhole projection ``u = (fx x + skew y) / z + cx``, ``v = fy y / z + cy``."""
+    iz = 1.0 / z
+    return gu * fx * iz, (gu * skew + gv * fy) * iz, -(gu * (fx * x + skew * y) + gv * fy * y) * iz * iz
+
+
+@numba.njit(cache=True, nogil=True)
+def _silhouette_loss(
+    fid2: np.ndarray,
+    u0: int,
+    v0: int,
+    n_silhouette_faces: int,
+    faces: np.ndarray,
+    nbr: np.ndarray,
+    uv: np.ndarray,
+    usable: np.ndarray,
+    seg: np.ndarray,
+    seg_sum: float,
+    alpha: float,
+    beta: float,
+    eps: float,
+):
+    """Coverage, boundary blending and the Tversky loss of one window render ``fid2`` (modified: occluder
+    pixels become -2). Returns ``(loss, denom, tp, mask, pix, ia, ib, dt, ok, state)``: the loss, its
+    denominator and true positives, the blended ``(h * w,)`` mask, the blended pairs of
+    :func:`tracking._edges.antialias_forward` and each pixel's state (0 untouched, 1 blended, 2 clamped)."""
+    h, w = fid2.shape
+    fid = fid2.reshape(-1)
+    # hard coverage: |M| and |M S| of the window; what an occluder hides is out of the loss
+    mask = np.zeros(h * w)
+    m_sum = 0.0
+    tp = 0.0
+    s_hidden = 0.0
+    for v in range(h):
+        for u in range(w):
+            p = v * w + u
+            f = fid[p]
+            s = seg[v0 + v, u0 + u]
+            if f >= n_silhouette_faces:
+                fid[p] = -2
+                s_hidden += s
+            elif f >= 0:
+                mask[p] = 1.0
+                m_sum += 1.0
+                tp += s
+
+    # boundary pairs in raster order (tracking._edges.boundary_pairs), each blended by its crossing
+    covered = fid2 >= 0
+    pairs = np.empty((_count_pairs(covered), 3), dtype=np.int64)
+    _fill_pairs(covered, pairs)
+    pix, ia, ib, dt, ok = antialias_forward(mask, fid, w, pairs, faces, nbr, uv, usable)
+
+    # clamp the blended pixels to [0, 1] (once each); a clamped pixel passes no gradient
+    state = np.zeros(h * w, dtype=np.int8)
+    for i in range(pix.shape[0]):
+        p = pix[i]
+        if not ok[i] or state[p] != 0:
+            continue
+        raw = mask[p]
+        value = min(max(raw, 0.0), 1.0)
+        state[p] = 1 if value == raw else 2
+        base = 1.0 if fid[p] >= 0 else 0.0
+        s = seg[v0 + p // w, u0 + p % w]
+        m_sum += value - base
+        tp += (value - base) * s
+        mask[p] = value
+
+    s_total = seg_sum - s_hidden
+    denom = tp + alpha * (m_sum - tp) + beta * (s_total - tp) + eps
+    return 1.0 - tp / denom, denom, tp, mask, pix, ia, ib, dt, ok, state
+
+
+@numba.njit(cache=True, nogil=True)
 def view_loss(
     verts_base: np.ndarray,
     M: np.ndarray,
@@ -105,90 +244,16 @@ def view_loss(
         the window ``(h, w)`` float64; its face ids ``(h, w)`` int32 (-1 empty, -2 an occluder is visible);
         ``roi`` ``(4,)`` int64 ``(u0, v0, w, h)``.
     """
-    n_v = verts_base.shape[0]
-    cam = np.empty((n_v, 3))
-    uv = np.empty((n_v, 2))
-    usable = np.empty(n_v, dtype=np.bool_)
-    fx, skew, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
-    z_min = np.inf
-    for i in range(n_v):
-        px, py, pz = verts_base[i, 0], verts_base[i, 1], verts_base[i, 2]
-        for r in range(3):
-            cam[i, r] = M[r, 0] * px + M[r, 1] * py + M[r, 2] * pz + M[r, 3]
-        z = cam[i, 2]
-        z_min = min(z_min, z)
-        usable[i] = z >= near
-        zc = max(z, near)
-        xn = cam[i, 0] / zc
-        yn = cam[i, 1] / zc
-        uv[i, 0] = fx * xn + skew * yn + cx
-        uv[i, 1] = fy * yn + cy
-    if not (np.isfinite(cam).all() and np.isfinite(uv).all()):  # a non-finite pose: no render, a NaN loss
+    cam, uv, usable, finite = project_view(verts_base, M, K, near)
+    if not finite:  # a non-finite pose: no render, a NaN loss
         return np.nan, np.zeros((3, 4)), np.zeros((1, 1)), np.full((1, 1), -1, np.int32), np.array([0, 0, 1, 1])
-    u0, v0, w, h = _roi(uv, z_min, near, width, height, margin)
-    cxr = cx - u0
-    cyr = cy - v0
-    for i in range(n_v):  # the window's pixel coordinates, as the window's intrinsics give them
-        zc = max(cam[i, 2], near)
-        xn = cam[i, 0] / zc
-        yn = cam[i, 1] / zc
-        uv[i, 0] = fx * xn + skew * yn + cxr
-        uv[i, 1] = fy * yn + cyr
-
-    depth = np.full((h, w), np.inf, dtype=np.float32)
-    fid2 = np.full((h, w), -1, dtype=np.int32)
-    no_bary = np.zeros((1, 1, 3), dtype=np.float32)
-    if faces.shape[0]:
-        txy, tbox, tface, tbary, n_tri = _setup_triangles(
-            cam, uv, faces, fx, skew, cxr, fy, cyr, near, w, h, cull, False
-        )
-        _raster_band(txy, tbox, tface, tbary, n_tri, 0, 1, False, depth, fid2, no_bary)
-    fid = fid2.reshape(-1)
-
-    # hard coverage: |M| and |M S| of the window; what an occluder hides is out of the loss
-    mask = np.zeros(h * w)
-    m_sum = 0.0
-    tp = 0.0
-    s_hidden = 0.0
-    for v in range(h):
-        for u in range(w):
-            p = v * w + u
-            f = fid[p]
-            s = seg[v0 + v, u0 + u]
-            if f >= n_silhouette_faces:
-                fid[p] = -2
-                s_hidden += s
-            elif f >= 0:
-                mask[p] = 1.0
-                m_sum += 1.0
-                tp += s
-
-    # boundary pairs in raster order (tracking._edges.boundary_pairs), each blended by its crossing
-    covered = fid2 >= 0
-    pairs = np.empty((_count_pairs(covered), 3), dtype=np.int64)
-    _fill_pairs(covered, pairs)
-    pix, ia, ib, dt, ok = antialias_forward(mask, fid, w, pairs, faces, nbr, uv, usable)
-
-    # clamp the blended pixels to [0, 1] (once each); a clamped pixel passes no gradient
-    state = np.zeros(h * w, dtype=np.int8)  # 0 untouched, 1 blended, 2 clamped
-    n = pix.shape[0]
-    for i in range(n):
-        p = pix[i]
-        if not ok[i] or state[p] != 0:
-            continue
-        raw = mask[p]
-        value = min(max(raw, 0.0), 1.0)
-        state[p] = 1 if value == raw else 2
-        base = 1.0 if fid[p] >= 0 else 0.0
-        s = seg[v0 + p // w, u0 + p % w]
-        m_sum += value - base
-        tp += (value - base) * s
-        mask[p] = value
-
-    s_total = seg_sum - s_hidden
-    denom = tp + alpha * (m_sum - tp) + beta * (s_total - tp) + eps
-    loss = 1.0 - tp / denom
+    u0, v0, w, h, fid2 = render_window(cam, uv, K, width, height, faces, cull, near, margin)
+    loss, denom, tp, mask, pix, ia, ib, dt, ok, state = _silhouette_loss(
+        fid2, u0, v0, n_silhouette_faces, faces, nbr, uv, usable, seg, seg_sum, alpha, beta, eps
+    )
+    fx, skew, fy = K[0, 0], K[0, 1], K[1, 1]
     grad = np.zeros((3, 4))
+    n = pix.shape[0]
     if want_grad and n:
         # L = 1 - tp / D with D = (1 - a - b) tp + a |M| + b |S| + eps
         dl_dtp = -1.0 / denom + tp * (1.0 - alpha - beta) / (denom * denom)
@@ -202,13 +267,9 @@ def view_loss(
                 continue
             for j in range(2):
                 a = ia[i] if j == 0 else ib[i]
-                gu = g * dt[i, 2 * j]
-                gv = g * dt[i, 2 * j + 1]
-                x, y, z = cam[a, 0], cam[a, 1], cam[a, 2]  # usable: z >= near
-                iz = 1.0 / z
-                gx = gu * fx * iz
-                gy = (gu * skew + gv * fy) * iz
-                gz = -(gu * (fx * x + skew * y) + gv * fy * y) * iz * iz
+                gx, gy, gz = _chain_uv(
+                    g * dt[i, 2 * j], g * dt[i, 2 * j + 1], cam[a, 0], cam[a, 1], cam[a, 2], fx, skew, fy
+                )
                 pa0, pa1, pa2 = verts_base[a, 0], verts_base[a, 1], verts_base[a, 2]
                 grad[0, 0] += gx * pa0
                 grad[0, 1] += gx * pa1

@@ -1,14 +1,24 @@
-"""Tracker parameters (no heavy imports: the CLI reads the defaults for its ``--help``)."""
+"""Tracker parameters (no heavy imports: the CLI reads the defaults for its ``--help``).
+
+The defaults are the robust tracker (README, "Tracking"): iterations until the loss stops improving,
+a constant-velocity start chosen by the loss, a hyperparameter regime judged on the fit, the segmentation's
+edge bias estimated and taken out. :data:`PAPER` is the paper's tracker (5 iterations from the previous pose,
+the regime from mask-to-mask cues, no bias compensation); each robust part can be switched off alone
+(``bench/track.py --part ablation``).
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal
 
 Mode = Literal["adaptive", "fixed", "fixed-aggressive"]
 MODES = ("adaptive", "fixed", "fixed-aggressive")
 #: how a frame's start pose is chosen: the previous pose (the paper), or also a constant-velocity guess
 PREDICTIONS = ("none", "constant-velocity")
+#: what the adaptive regime is judged on: the fit of the start pose (robust), or consecutive masks (the paper)
+REGIME_CUES = ("fit", "masks")
+QUALITIES = ("converged", "lagging", "lost")
 
 #: the plate of rtd synth's tag (9 cm square, 4 mm thick), the default of ``rtd track --tag-plate``
 DEFAULT_PLATE_SIZE_M = 0.09
@@ -19,27 +29,110 @@ DEFAULT_PLATE_THICKNESS_M = 0.004
 class TrackerConfig:
     """Tracker parameters (recorded in a run's meta.json).
 
-    ``alpha`` / ``beta``: Tversky weights of false positives (rendered, not segmented) and false negatives
-    (segmented, not rendered); ``predict``: one of :data:`PREDICTIONS`.
+    ``iters``: AdamW steps per frame on the Tversky loss, or ``"auto"``: until the best loss has not improved
+    by a relative ``tol`` for ``patience`` steps (at least ``min_iters``, at most ``max_iters``; a step that
+    raises the loss multiplies the learning rate by ``overshoot_decay`` for the rest of the frame); 0 is
+    allowed after a contour alignment. ``budget_ms``: a frame's optimisation stops at this time (the contour
+    steps and the AdamW steps). ``mode``: ``adaptive`` (regimes) or a fixed learning rate; ``regime_cue``:
+    what the adaptive regime looks at (:data:`REGIME_CUES`). ``alpha`` / ``beta``: Tversky weights of false
+    positives (rendered, not segmented) and false negatives (segmented, not rendered); ``predict``: one of
+    :data:`PREDICTIONS`. ``edge_bias_px``: the segmentation's edge bias to take out at the start (> 0:
+    dilated masks; :mod:`tracking.edge_bias`), ``adapt_edge_bias``: estimate it from the fit as the sequence
+    goes. ``lost_iou`` / ``lag_iou_drop``: the per-frame quality thresholds (:mod:`tracking.quality`).
+    ``contour_iters``: the most Levenberg–Marquardt steps of the contour alignment (:mod:`tracking._contour`)
+    before the AdamW steps (0: none, as in the paper), searching the segmentation's edge up to ``search_px``
+    pixels from the render's at 960 px image width, in proportion at other widths. ``thin_radius_px``: thin
+    false positives (narrower than ``2 r + 1`` px) farther than ``thin_keep_px`` from the previous render are
+    opened out of the masks (:mod:`tracking.thin_structures`; 0: off). ``image_shift``: when the start's fit
+    shows motion, also try the start that lays its silhouette onto the masks by their image shift
+    (:mod:`tracking.image_shift`; with the contour alignment only).
     """
 
-    iters: int = 5
+    iters: int | Literal["auto"] = 1
     mode: Mode = "adaptive"
     alpha: float = 0.5
     beta: float = 0.5
     eps: float = 1e-6
-    predict: str = "none"
+    predict: str = "constant-velocity"
+    regime_cue: str = "fit"
+    max_iters: int = 30
+    min_iters: int = 3
+    patience: int = 3
+    tol: float = 1e-3
+    budget_ms: float | None = None
+    overshoot_decay: float = 0.5
+    edge_bias_px: float = 0.0
+    adapt_edge_bias: bool = True
+    lost_iou: float = 0.5
+    lag_iou_drop: float = 0.03
+    contour_iters: int = 12
+    search_px: int = 32
+    thin_radius_px: int = 3
+    thin_keep_px: int = 3
+    image_shift: bool = True
 
     def __post_init__(self) -> None:
-        if not isinstance(self.iters, int) or self.iters < 1:
-            raise ValueError("iters must be at least 1")
+        least = 0 if self.contour_iters > 0 else 1  # without the contour alignment a frame needs AdamW steps
+        if self.iters != "auto" and (not isinstance(self.iters, int) or self.iters < least):
+            raise ValueError(f"iters must be 'auto' or at least {least}, got {self.iters!r}")
         if self.mode not in MODES:
             raise ValueError(f"unknown mode {self.mode!r}; use adaptive, fixed or fixed-aggressive")
         if self.predict not in PREDICTIONS:
             raise ValueError(f"unknown prediction {self.predict!r}; use one of {', '.join(PREDICTIONS)}")
+        if self.regime_cue not in REGIME_CUES:
+            raise ValueError(f"unknown regime cue {self.regime_cue!r}; use one of {', '.join(REGIME_CUES)}")
         for name in ("alpha", "beta"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
+        if not 1 <= self.min_iters <= self.max_iters:
+            raise ValueError(f"need 1 <= min_iters <= max_iters, got {self.min_iters}, {self.max_iters}")
+        if self.patience < 1 or not 0.0 <= self.tol < 1.0:
+            raise ValueError(f"patience must be at least 1 and tol in [0, 1), got {self.patience}, {self.tol}")
+        if not 0.0 < self.overshoot_decay <= 1.0:
+            raise ValueError(f"overshoot_decay must be in (0, 1], got {self.overshoot_decay}")
+        if self.budget_ms is not None and not self.budget_ms > 0:
+            raise ValueError(f"budget_ms must be positive, got {self.budget_ms}")
+        if not abs(self.edge_bias_px) <= 3.0:
+            raise ValueError(f"edge_bias_px must be within ±3 px, got {self.edge_bias_px}")
+        if self.contour_iters < 0 or self.search_px < 1:
+            raise ValueError(
+                f"contour_iters must be >= 0 and search_px >= 1, got {self.contour_iters}, {self.search_px}"
+            )
+        if self.thin_radius_px < 0 or self.thin_keep_px < 0:
+            raise ValueError("thin_radius_px and thin_keep_px must not be negative")
+        if not 0.0 <= self.lost_iou < 1.0 or not 0.0 < self.lag_iou_drop < 1.0:
+            raise ValueError(f"bad quality thresholds lost_iou={self.lost_iou}, lag_iou_drop={self.lag_iou_drop}")
+
+    @property
+    def cap(self) -> int:
+        """The most AdamW steps a frame may take."""
+        return self.max_iters if self.iters == "auto" else int(self.iters)
 
 
 TRACKER_DEFAULTS = TrackerConfig()
+
+#: the paper's tracker: 5 iterations from the previous pose, regimes from consecutive masks, no bias compensation
+PAPER = TrackerConfig(
+    iters=5,
+    predict="none",
+    regime_cue="masks",
+    adapt_edge_bias=False,
+    contour_iters=0,
+    thin_radius_px=0,
+    image_shift=False,
+)
+
+#: the real-time setting: the robust tracker with at most 3 contour steps and no AdamW step per frame, which keeps
+#: 30 frames/s of optimisation at 960x540 with the built-in model on 2 cores (``bench/track.py --part speed``);
+#: a step count, not a time budget, so that its poses do not depend on the machine's load
+REALTIME = replace(TRACKER_DEFAULTS, contour_iters=3, iters=0)
+
+#: ablations of the robust tracker: each part switched off alone (``bench/track.py --part ablation``)
+ABLATIONS: dict[str, TrackerConfig] = {
+    "no-prediction": replace(TRACKER_DEFAULTS, predict="none"),
+    "mask-regime": replace(TRACKER_DEFAULTS, regime_cue="masks"),
+    "no-edge-bias": replace(TRACKER_DEFAULTS, adapt_edge_bias=False),
+    "no-contour": replace(TRACKER_DEFAULTS, contour_iters=0),
+    "no-thin-suppression": replace(TRACKER_DEFAULTS, thin_radius_px=0),
+    "no-image-shift": replace(TRACKER_DEFAULTS, image_shift=False),
+}

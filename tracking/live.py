@@ -46,9 +46,10 @@ from robotrack_data.ingest.joints import JointRecorder, joints_at
 from robotrack_data.ingest.stage import BagPass, IngestOptions
 from robotrack_data.ingest.sync import PendingImage
 from robotrack_data.robot import RobotModel
-from robotrack_data.score.poses import poses_table, write_track
+from robotrack_data.score.poses import DIAGNOSTICS, poses_table, write_track
 from tracking.occluders import Occluder
 from tracking.pipeline import FrameTiming, intra_op_threads, run_pipeline, thread_plan
+from tracking.quality import QualitySummary, quality_thresholds, summarise_quality
 from tracking.run import TrackError, checked_probabilities
 from tracking.segment import Segmenter
 from tracking.segment.base import index_frame
@@ -72,6 +73,7 @@ class LiveRunResult:
     held: int
     interrupted: bool  # ended by Ctrl-C (or ``stop``): the frames tracked so far were written
     latency_ms: dict[str, float] = field(default_factory=dict)  # mean, median, p95, max
+    quality: QualitySummary | None = None  # the per-frame quality flags
 
 
 @dataclass
@@ -336,7 +338,7 @@ def track_live(
     tracker: StereoTracker | None = None
     size: tuple[int, int] = (0, 0)
     seg_size: tuple[int, int] = (0, 0)
-    rows: dict[str, list] = {k: [] for k in ("index", "stamp", "pose", "loss", "iou_left", "iou_right", "regime", "lr")}
+    rows: dict[str, list] = {k: [] for k in ("index", "stamp", "pose", "result")}
     timing: dict[str, list[float]] = {k: [] for k in ("ms", "decode_ms", "segment_ms", "latency_ms")}
     held = 0
     interrupted = False
@@ -355,8 +357,7 @@ def track_live(
         rows["index"].append(frame.frame_index)
         rows["stamp"].append(frame.stamp_ns)
         rows["pose"].append(r.T_cam_base)
-        for key in ("loss", "iou_left", "iou_right", "regime", "lr"):
-            rows[key].append(getattr(r, key))
+        rows["result"].append(r)
         timing["decode_ms"].append(decode_ms)
         timing["segment_ms"].append(stages.segment_ms)
         timing["ms"].append(r.ms)
@@ -403,10 +404,12 @@ def track_live(
     if n == 0:
         raise BagError(f"{bag}: the recording ended without a stereo pair to track")
     latency = np.asarray(timing["latency_ms"])
-    diagnostics: dict[str, Any] = {k: rows[k] for k in ("loss", "iou_left", "iou_right", "regime", "lr")}
+    diagnostics: dict[str, Any] = {
+        k: [getattr(r, k) for r in rows["result"]] for k in DIAGNOSTICS if hasattr(rows["result"][0], k)
+    }
     diagnostics["loss"] = [None if not np.isfinite(v) else v for v in diagnostics["loss"]]
-    diagnostics["iterations"] = [config.iters] * n
     diagnostics.update(timing)
+    quality = summarise_quality(rows["index"], rows["result"])
     table = poses_table(rows["index"], rows["stamp"], np.asarray(rows["pose"]), diagnostics)
     stats = {
         "mean": float(latency.mean()),
@@ -450,6 +453,7 @@ def track_live(
         "T_right_left": np.asarray(tracker.rig.T_right_left).tolist(),
         "frames": n,
         "held_frames": held,
+        "quality": {**quality_thresholds(config), **quality.to_dict()},
         "seconds": time.perf_counter() - t0,
     }
     out = write_track(Path(out_dir) / "tracks" / name, table, meta, force=force)
@@ -463,4 +467,5 @@ def track_live(
         held=held,
         interrupted=interrupted,
         latency_ms=stats,
+        quality=quality,
     )

@@ -24,10 +24,11 @@ import numpy as np
 
 from robotrack_data.camera import StereoRig
 from robotrack_data.render.raster import cull_faces
+from tracking._contour import CONTOUR_STATS, view_contour
 from tracking._view_loss import seg_stats, view_loss
 from tracking.silhouette import _NEAR, ROI_MARGIN_PX, FaceTopology, Roi
 
-__all__ = ["StereoObjective", "ViewRender"]
+__all__ = ["ContourSystem", "StereoObjective", "ViewRender"]
 
 VIEWS = ("left", "right")
 
@@ -63,6 +64,26 @@ class ViewRender:
     def occluded(self) -> np.ndarray:
         """``(h, w)`` bool, True where an occluder is the visible surface."""
         return self.face_id == -2
+
+
+@dataclass(frozen=True, eq=False)
+class ContourSystem:
+    """The stereo contour Gauss–Newton system at one pose (:meth:`StereoObjective.contour`).
+
+    ``H`` ``(6, 6)`` and ``g`` ``(6,)`` in the twist ``δ = (v, ω)`` of the LEFT camera's axes about the pivot (the
+    step is ``-(H + damping)⁻¹ g``); ``H7``, ``g7``: the same with a 7th parameter, an edge bias ``β`` (pixels,
+    the same in both views) added to every residual; ``loss`` the stereo Tversky loss of the same renders;
+    ``stats`` per view (:data:`tracking._contour.CONTOUR_STATS`: pairs, matched, inliers, robust scale, cost,
+    the weighted mean normal offset of the segmentation's edge beyond the render's, total weight, ``Σ w e``)."""
+
+    loss: float
+    H: np.ndarray
+    g: np.ndarray
+    H7: np.ndarray
+    g7: np.ndarray
+    cost: float
+    renders: dict[str, ViewRender]
+    stats: dict[str, dict[str, float]]
 
 
 class StereoObjective:
@@ -129,15 +150,13 @@ class StereoObjective:
     def _threads(self) -> int:
         return numba.get_num_threads() if self.threads is None else self.threads
 
-    def _one(self, view: str, M: np.ndarray, seg: np.ndarray, seg_sum: float, want_grad: bool):
+    def _scene_args(self, view: str, seg: np.ndarray, seg_sum: float) -> tuple:
+        """The kernels' common leading arguments for one view (checked: the segmentation has the view's size)."""
         assert self._verts is not None and self._topology is not None
         width, height = self._size[view]
         if seg.shape != (height, width):
             raise ValueError(f"{view} segmentation is {seg.shape[1]}x{seg.shape[0]}, the rig is {width}x{height}")
-        return view_loss(
-            self._verts,
-            M,
-            self._K[view],
+        return (
             width,
             height,
             self._topology.faces,
@@ -149,10 +168,84 @@ class StereoObjective:
             self.alpha,
             self.beta,
             self.eps,
-            bool(want_grad),
+        )
+
+    def _one(self, view: str, M: np.ndarray, seg: np.ndarray, seg_sum: float, want_grad: bool):
+        args = self._scene_args(view, seg, seg_sum)
+        return view_loss(self._verts, M, self._K[view], *args, bool(want_grad), _NEAR, ROI_MARGIN_PX)
+
+    def _one_contour(
+        self, view: str, M: np.ndarray, seg: np.ndarray, seg_sum: float, pivot: np.ndarray, search_px: int, options
+    ):
+        args = self._scene_args(view, seg, seg_sum)
+        min_scale, tukey_c, bias, scales = options
+        return view_contour(
+            self._verts,
+            M,
+            self._K[view],
+            *args,
             _NEAR,
             ROI_MARGIN_PX,
+            np.ascontiguousarray(pivot, dtype=np.float64),
+            int(search_px),
+            float(min_scale),
+            float(tukey_c),
+            float(bias),
+            float(scales.get(view, 0.0)),
         )
+
+    def contour(
+        self,
+        T_cam_base: np.ndarray,
+        segs: dict[str, np.ndarray],
+        seg_sums: dict[str, float],
+        pivot_left: np.ndarray,
+        *,
+        search_px: int = 20,
+        min_scale_px: float = 0.5,
+        tukey_c: float = 4.685,
+        bias_px: float = 0.0,
+        scale_px: dict[str, float] | None = None,
+    ) -> ContourSystem:
+        """The stereo contour system (:mod:`tracking._contour`) at ``T_cam_base``, for twists of the left camera's
+        axes about ``pivot_left`` ``(3,)`` (left camera frame); ``bias_px``: the edge bias expected in the
+        segmentations (added to every residual); ``scale_px``: per view, the robust scale to use (default: each
+        view's own estimate at this pose, in ``stats``)."""
+        if self._verts is None:
+            raise RuntimeError("StereoObjective.set_scene was not called")
+        T = np.asarray(T_cam_base, dtype=np.float64)
+        T_rl = self._T_right_left
+        M = {"left": np.ascontiguousarray(T[:3, :]), "right": np.ascontiguousarray((T_rl @ T)[:3, :])}
+        pivots = {"left": np.asarray(pivot_left, dtype=np.float64), "right": T_rl[:3, :3] @ pivot_left + T_rl[:3, 3]}
+        options = (min_scale_px, tukey_c, bias_px, scale_px or {})
+        args = {v: (v, M[v], segs[v], seg_sums[v], pivots[v], search_px, options) for v in VIEWS}
+        if self._threads() >= 2:
+            future = _view_pool().submit(self._one_contour, *args["right"])
+            left = self._one_contour(*args["left"])
+            right = future.result()
+        else:
+            left = self._one_contour(*args["left"])
+            right = self._one_contour(*args["right"])
+        # the right view's twist is the left one's rotated: v_r = R v, w_r = R w (B = diag(R, R))
+        B = np.zeros((6, 6))
+        B[:3, :3] = B[3:, 3:] = T_rl[:3, :3]
+        H = left[1] + B.T @ right[1] @ B
+        g = left[2] + B.T @ right[2]
+        H7 = np.zeros((7, 7))
+        H7[:6, :6] = H
+        H7[:6, 6] = H7[6, :6] = left[3] + B.T @ right[3]
+        H7[6, 6] = left[4][6] + right[4][6]
+        g7 = np.append(g, left[4][7] + right[4][7])
+        renders = {
+            view: ViewRender(mask=out[5], face_id=out[6], roi=Roi(*(int(x) for x in out[7])))
+            for view, out in (("left", left), ("right", right))
+        }
+        stats = {
+            view: dict(zip(CONTOUR_STATS, (float(x) for x in out[4]), strict=True))
+            for view, out in (("left", left), ("right", right))
+        }
+        cost = float(left[4][4] + right[4][4])
+        return ContourSystem(float(left[0] + right[0]), H, g, H7, g7, cost, renders, stats)
 
     def __call__(
         self,

@@ -22,9 +22,10 @@ synthetic ``truth.parquet`` (the calibrated start: its first frame, or its last 
 
 from __future__ import annotations
 
+import json
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Literal
 
@@ -42,6 +43,7 @@ from tracking.masks import probabilities
 from tracking.occluders import Occluder
 from tracking.pipeline import FrameTiming, intra_op_threads, run_pipeline, thread_plan
 from tracking.pipeline import Mode as PipelineMode
+from tracking.quality import QualitySummary, quality_thresholds, summarise_quality
 from tracking.segment import Segmenter, sequence_frames
 from tracking.segment.precomputed import PrecomputedSegmenter
 from tracking.tracker import StereoTracker, TrackerConfig
@@ -78,6 +80,8 @@ class TrackRunResult:
     pipeline: str = "sequential"
     loop_fps: float = float("nan")  # frames per second of the decode/segment/optimise loop alone
     stages: dict = field(default_factory=dict)  # meta.json's "pipeline": mode, threads, mean stage times
+    quality: QualitySummary | None = None  # the per-frame quality flags: counts, empty segmentations, lost frames
+    edge_bias_px: float = 0.0  # the edge-bias estimate at the run's last frame
 
     @property
     def fps(self) -> float:
@@ -106,6 +110,40 @@ def read_init(path: str | Path, *, reverse: bool = False) -> np.ndarray:
         raise TrackError(str(err)) from err
 
 
+def init_provenance(path: str | Path) -> dict[str, str]:
+    """Where an initial pose came from, for ``meta.json``: ``kind`` ``truth`` (a synthetic truth.parquet),
+    ``calibration`` (an ``rtd calibrate`` JSON) or ``file``, and the path."""
+    path = Path(path)
+    kind = "file"
+    if path.suffix == ".parquet":
+        kind = "truth"
+    elif path.suffix == ".json":
+        try:
+            kind = "calibration" if json.loads(path.read_text()).get("format") == "rtd-calibration" else "file"
+        except (OSError, ValueError, AttributeError):
+            kind = "file"
+    return {"kind": kind, "source": str(path)}
+
+
+def read_edge_bias(path: str | Path) -> tuple[float, int | None] | None:
+    """The edge bias a calibration JSON estimated: ``(px, width)`` (``edge_bias_px``, in pixels of the render
+    width it was measured at, ``edge_bias.resolution``; ``None`` width when not recorded), or None (another
+    kind of file, or none recorded)."""
+    path = Path(path)
+    if path.suffix != ".json":
+        return None
+    try:
+        doc = json.loads(path.read_text())
+        value = doc.get("edge_bias_px")
+        resolution = (doc.get("edge_bias") or {}).get("resolution")
+    except (OSError, ValueError, AttributeError):
+        return None
+    if not (isinstance(value, (int, float)) and np.isfinite(value)):
+        return None
+    width = int(resolution[0]) if isinstance(resolution, list) and resolution and resolution[0] > 0 else None
+    return float(value), width
+
+
 def _segmenter_of(masks: str | Path | Segmenter) -> tuple[Segmenter, bool]:
     """``(segmenter, owned)``: a folder of masks becomes a ``masks:DIR`` segmenter (closed by us)."""
     if isinstance(masks, (str, Path)):
@@ -131,6 +169,8 @@ def track_sequence(
     occluders: tuple[Occluder, ...] = (),
     force: bool = False,
     progress: ProgressFn | None = None,
+    init_source: dict[str, str] | None = None,
+    edge_bias_width: int | None = None,
 ) -> TrackRunResult:
     """Track every frame of ``seq`` and write ``seq/tracks/<name>/``.
 
@@ -140,7 +180,10 @@ def track_sequence(
     thread budget (default: torch's current intra-op thread count); a pipelined run gives torch and OpenCV
     :func:`tracking.pipeline.thread_plan`'s share of it. ``queue_depth``: frames buffered between stages.
     ``occluders``: bodies on robot links that hide the robot but are not segmented as robot (the tag plate,
-    :mod:`tracking.occluders`); the pixels they cover are left out of the loss.
+    :mod:`tracking.occluders`); the pixels they cover are left out of the loss. ``init_source``: where
+    ``T_init`` came from (:func:`init_provenance`), recorded in ``meta.json``. ``edge_bias_width``: the image
+    width at which ``config.edge_bias_px`` was measured (a calibration's render width), when it may differ
+    from the render width: the bias is scaled to the render's pixels.
     """
     t0 = time.perf_counter()
     segmenter, owned = _segmenter_of(masks)
@@ -171,12 +214,15 @@ def track_sequence(
         def convert(pair: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
             return checked_probabilities(segmenter.spec, pair, seg_size, size)
 
+        if edge_bias_width and config.edge_bias_px and edge_bias_width != size[0]:
+            config = replace(config, edge_bias_px=config.edge_bias_px * size[0] / edge_bias_width)
         try:
             tracker = StereoTracker(robot, rig, T_init, config, occluders=occluders)
         except ValueError as err:
             raise TrackError(str(err)) from err
         diagnostics: dict[str, list] = {k: [None] * n for k in DIAGNOSTICS}
         poses = np.empty((n, 4, 4))
+        results: list = [None] * n
         held = 0
         done = 0
 
@@ -187,6 +233,7 @@ def track_sequence(
             nonlocal held, done
             i = frame.frame_index
             poses[i] = r.T_cam_base
+            results[i] = r
             for key in DIAGNOSTICS:
                 if hasattr(r, key):
                     diagnostics[key][i] = getattr(r, key)
@@ -220,6 +267,7 @@ def track_sequence(
             raise TrackError(f"the pipeline delivered {done} of {n} frames")
         diagnostics["loss"] = [None if not np.isfinite(v) else v for v in diagnostics["loss"]]
         table = poses_table(np.arange(n), seq.stamps_ns, poses, diagnostics)
+        quality = summarise_quality(range(n), results)
         seconds = time.perf_counter() - t0
 
         def mean(key: str) -> float:
@@ -252,8 +300,11 @@ def track_sequence(
             "robot": robot.describe(),
             "occluders": [occ.describe() for occ in occluders],
             "T_cam_base_init": np.asarray(T_init).tolist(),
+            "init": init_source,
             "frames": n,
             "held_frames": held,
+            "quality": {**quality_thresholds(config), **quality.to_dict()},
+            "edge_bias_px_final": results[order[-1]].edge_bias_px if n else None,
             "seconds": seconds,
         }
         out = write_track(seq.path / "tracks" / name, table, meta, force=force)
@@ -261,7 +312,8 @@ def track_sequence(
         for reg in diagnostics["regime"]:
             regimes[reg] = regimes.get(reg, 0) + 1
         fps = n / loop_s if loop_s > 0 else float("nan")
-        return TrackRunResult(out, n, seconds, regimes, held, mode, fps, meta["pipeline"])
+        bias = meta["edge_bias_px_final"]
+        return TrackRunResult(out, n, seconds, regimes, held, mode, fps, meta["pipeline"], quality, bias or 0.0)
     finally:
         if owned:
             segmenter.close()

@@ -1,4 +1,5 @@
-"""``rtd calibrate``: static camera-to-robot registration (depth ICP + stereo differentiable rendering)."""
+"""``rtd calibrate``: static camera-to-robot registration (depth ICP, then a stereo refinement against the masks
+that estimates their edge bias)."""
 
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ from robotrack_data.cli.common import (
     tag_plate_options,
 )
 
-_STEPS = {"depth": "depth", "global": "global start", "icp": "ICP", "refine": "refine"}
+_STEPS = {"depth": "depth", "global": "global start", "icp": "ICP", "refine": "refine (torch)", "contour": "contour"}
 
 
 @click.command()
@@ -59,10 +60,30 @@ _STEPS = {"depth": "depth", "global": "global start", "icp": "ICP", "refine": "r
     "--refine/--no-refine",
     default=True,
     show_default=True,
-    help="Refine the ICP pose by stereo differentiable rendering against the masks.",
+    help="Refine the ICP pose against the masks of both views (--no-refine: ICP only).",
 )
-@click.option("--iters", default=200, show_default=True, help="Refinement steps, wide-basin stage (at most).")
-@click.option("--polish-iters", default=100, show_default=True, help="Refinement steps, Tversky stage (at most).")
+@click.option(
+    "--refiner",
+    type=click.Choice(["contour", "torch", "torch+contour"]),
+    default="contour",
+    show_default=True,
+    help="contour: joint pose + edge-bias Levenberg-Marquardt on contour distances (compiled, seconds); torch: "
+    "the differentiable-rendering refinement (soft Dice + distance loss, then Tversky; minutes with large "
+    "meshes, no edge-bias estimate); torch+contour: the one, then the other.",
+)
+@click.option(
+    "--edge-bias",
+    default="auto",
+    show_default=True,
+    help="The masks' edge bias in px at the render resolution (> 0: dilated): auto estimates it with the pose "
+    "(contour refiner), off fits the masks as they are, a value takes it out of the masks. Recorded as "
+    "edge_bias_px, which rtd track --init starts from.",
+)
+@click.option(
+    "--contour-iters", default=40, show_default=True, help="Contour refinement: LM steps per solve (at most)."
+)
+@click.option("--iters", default=200, show_default=True, help="Torch refinement steps, wide-basin stage (at most).")
+@click.option("--polish-iters", default=100, show_default=True, help="Torch refinement steps, Tversky stage (at most).")
 @click.option(
     "--alpha",
     default=0.5,
@@ -97,15 +118,32 @@ _STEPS = {"depth": "depth", "global": "global start", "icp": "ICP", "refine": "r
     default=True,
     show_default=True,
     help="Refuse frames whose robot masks show that the camera or the base moved between them (frames with "
-    "equal joints must show the same silhouette: mask IoU >= --still-iou); --no-still-check only reports it. A "
-    "shifted background (> --still-shift-px: did the camera move?) is reported either way.",
+    "equal joints: the coherent shift of the mask outline beyond --still-mask-shift-px, or its scale change "
+    "beyond --still-mask-scale); --no-still-check only reports it. A shifted background (> --still-shift-px: "
+    "did the camera move?) is reported either way.",
+)
+@click.option(
+    "--still-mask-shift-px",
+    type=click.FloatRange(min=0.0, min_open=True),
+    default=1.5,
+    show_default=True,
+    help="Largest coherent shift (px at the image resolution, mean of the views) of the robot masks' outline "
+    "between frames with equal joints, for masks with 1.5 px of frame-to-frame edge noise or more; steadier "
+    "masks get a proportionally smaller one (down to a fifth).",
+)
+@click.option(
+    "--still-mask-scale",
+    type=click.FloatRange(min=0.0, min_open=True),
+    default=0.012,
+    show_default=True,
+    help="Largest relative scale change of the robot masks' outline between frames with equal joints (0.012 = 1.2 %).",
 )
 @click.option(
     "--still-iou",
     type=click.FloatRange(0.0, 1.0),
-    default=0.95,
-    show_default=True,
-    help="Least robot-mask IoU between frames with equal joints (the masks' frame-to-frame noise sets it).",
+    default=None,
+    help="Also refuse a robot-mask IoU below this between frames with equal joints (default: reported only; "
+    "noisy masks of still frames overlap by 0.83-0.95).",
 )
 @click.option(
     "--still-shift-px",
@@ -129,6 +167,9 @@ def calibrate(
     package_paths: tuple[str, ...],
     ee_link: str | None,
     refine: bool,
+    refiner: str,
+    edge_bias: str,
+    contour_iters: int,
     iters: int,
     polish_iters: int,
     alpha: float,
@@ -140,7 +181,9 @@ def calibrate(
     plate_thickness: float,
     out: Path | None,
     still_check: bool,
-    still_iou: float,
+    still_mask_shift_px: float,
+    still_mask_scale: float,
+    still_iou: float | None,
     still_shift_px: float,
     force: bool,
 ) -> None:
@@ -149,23 +192,29 @@ def calibrate(
     No prior pose is needed. The segmented robot pixels (mask >= 0.5, eroded) are back-projected with depth
     into the left camera frame; a global start (centroid alignment over 60 rotations, a short ICP each) and
     Huber point-to-plane ICP on SE(3) against the robot meshes posed at each frame's joints (jointly over
-    all frames, Hydra-style) give the pose, which stereo differentiable rendering refines against the masks
-    of both views (soft Dice + distance-transform loss with a plateau schedule, then Tversky polishing).
+    all frames, Hydra-style) give the pose. The contour refiner then fits the pose and the masks' edge bias
+    (a segmenter's dilation or erosion) together to the robot's outline in both views of all frames
+    (Levenberg-Marquardt on robust contour distances; the bias taken out of the masks and the fit redone
+    until it settles); --refiner torch keeps the older differentiable-rendering refinement.
 
-    The frames must show a still camera and robot base: frames with equal joints must show the same robot
-    silhouette (else the run stops, unless --no-still-check), and the left background must not shift.
+    The frames must show a still camera and robot base: among frames with equal joints the robot masks'
+    outline must not shift or change size coherently (else the run stops, unless --no-still-check), and the
+    left background must not shift.
 
-    Writes JSON {"T_cam_base": 4x4, …}: the ICP pose and residuals, per-view IoU, the frames, the method,
-    the stillness checks, every parameter and timings. Use it as `rtd track --init FILE` or
-    `rtd score --static-ref FILE`.
+    Writes JSON {"T_cam_base": 4x4, "edge_bias_px": …}: the ICP pose and residuals, per-view IoU with the
+    bias taken out, the frames, the method, the stillness checks, every parameter and timings. Use it as
+    `rtd track --init FILE` (which also starts from its edge bias) or `rtd score --static-ref FILE`.
     """
     from robotrack_data.errors import OutputExistsError
     from robotrack_data.robot import load_robot, parse_package_paths
     from robotrack_data.sequence import Sequence
     from tracking.calibrate import (
         CalibrationConfig,
+        ContourOptions,
         RefineOptions,
+        StillOptions,
         calibrate_sequence,
+        parse_edge_bias,
         resolve_frames,
         write_calibration,
     )
@@ -177,18 +226,22 @@ def calibrate(
     if out.exists() and not force:
         raise OutputExistsError(f"{out} exists; pass --force to overwrite it")
     model = load_robot(robot_spec(robot, urdf), ee_link=ee_link, package_paths=parse_package_paths(package_paths))
-    options = (
-        RefineOptions(iterations=iters, polish_iterations=polish_iters, alpha=alpha, beta=beta) if refine else None
-    )
+    torch_options = RefineOptions(iterations=iters, polish_iterations=polish_iters, alpha=alpha, beta=beta)
     config = CalibrationConfig(
         depth=depth,  # type: ignore[arg-type]
         depth_topic=depth_topic,
-        refine=options,
+        refine=torch_options if refine and "torch" in refiner else None,
+        contour=ContourOptions(iterations=contour_iters) if refine and "contour" in refiner else None,
+        edge_bias=parse_edge_bias(edge_bias) if refine else "off",
         render=render,  # type: ignore[arg-type]
         depth_term=depth_term,  # type: ignore[arg-type]
         check_still=still_check,
-        min_mask_iou=still_iou,
-        max_background_shift_px=still_shift_px,
+        still=StillOptions(
+            max_shift_px=still_mask_shift_px,
+            max_scale=still_mask_scale,
+            min_iou=still_iou,
+            max_background_shift_px=still_shift_px,
+        ),
     )
     with contextlib.ExitStack() as stack:
         bars: dict[str, object] = {}
@@ -210,11 +263,16 @@ def calibrate(
         f"  ICP: rmse {result.icp.rmse_m * 1000:.2f} mm, inliers {result.icp.inlier_fraction:.0%}, "
         f"{sum(result.points_per_frame)} points"
     )
-    if result.refined is not None:
-        iou = result.refined.iou.mean(axis=0)
+    r = result.refinement
+    if r is not None and r.iou is not None:
+        iou = r.iou.mean(axis=0)
         moved = result.T_cam_base[:3, 3] - result.icp.T_cam_base[:3, 3]
         shift_cm = float((moved**2).sum() ** 0.5) * 100
         click.echo(f"  refined: IoU left {iou[0]:.3f}, right {iou[1]:.3f}; moved {shift_cm:.2f} cm from the ICP pose")
+    if r is not None and r.edge_bias_px is not None:
+        how = "estimated" if r.contour is not None and r.contour.edge_bias_mode == "auto" else "given"
+        w, h = r.render_size
+        click.echo(f"  edge bias {r.edge_bias_px:+.3f} px at {w}x{h} ({how}; > 0: the masks are dilated)")
     if result.stillness is not None:
         for line in result.stillness.errors + result.stillness.warnings:
             click.echo(f"  warning: {line}", err=True)

@@ -9,6 +9,7 @@ import click
 
 from robotrack_data import __version__
 from robotrack_data.cli.calibrate import calibrate
+from robotrack_data.cli.fuse import fuse
 from robotrack_data.cli.ingest import ingest
 from robotrack_data.cli.reference import ee_tag, reference
 from robotrack_data.cli.release import release, verify
@@ -29,7 +30,8 @@ def cli() -> None:
     data of the demo and the tests); `rtd ingest` turns ROS bags into sequence folders (H.264 stereo
     video + parquet tables); `rtd reference` solves AprilTag stereo-PnP reference poses, `rtd ee-tag`
     the tag mount; `rtd segment` segments the robot; `rtd calibrate` registers the robot to the camera
-    from static frames; `rtd track` runs the stereo differentiable-rendering tracker; `rtd score`
+    from static frames; `rtd track` runs the stereo differentiable-rendering tracker (`rtd fuse` merges a forward and a
+    reverse run); `rtd score`
     compares tracks with the reference (the paper's tables); `rtd overlay` and `rtd report` show them;
     `rtd import-poses` / `export-poses` exchange tracks with other tools. `rtd run` / `rtd status`
     chain the stages through a pipeline file, `rtd release` / `rtd verify` publish a dataset.
@@ -44,6 +46,7 @@ cli.add_command(reference)
 cli.add_command(ee_tag)
 cli.add_command(segment)
 cli.add_command(track)
+cli.add_command(fuse)
 cli.add_command(calibrate)
 cli.add_command(import_poses)
 cli.add_command(export_poses)

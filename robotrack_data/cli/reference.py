@@ -115,6 +115,20 @@ def reference(
         click.echo(f"  corner error against {labels.name}: {stats.to_dict()}")
 
 
+def _calibrated_frames(path: Path) -> str | None:
+    """The frames an ``rtd calibrate`` JSON was calibrated from (its ``frames``), as ``--frames`` text."""
+    import json
+
+    try:
+        doc = json.loads(path.read_text())
+        frames = doc.get("frames") if doc.get("format") == "rtd-calibration" else None
+    except (OSError, ValueError, AttributeError):
+        return None
+    if isinstance(frames, list) and frames and all(isinstance(i, int) and i >= 0 for i in frames):
+        return ",".join(str(i) for i in frames)
+    return None
+
+
 @click.command(name="ee-tag")
 @click.argument("seqdir", type=click.Path(path_type=Path, file_okay=False, exists=True))
 @click.option(
@@ -128,8 +142,8 @@ def reference(
     "--frames",
     "frames_text",
     default=None,
-    help="Frames to use: indices and ranges (0-19,40) or 'all' (default: all for truth.parquet; "
-    "required with a static JSON).",
+    help="Frames to use: indices and ranges (0-19,40) or 'all' (default: all for truth.parquet; the frames it "
+    "was calibrated from for an rtd calibrate JSON; required with another static JSON).",
 )
 @robot_options
 @click.option("--ee-link", default=None, help="End-effector link the tag is mounted on (default: chain end).")
@@ -161,9 +175,9 @@ def ee_tag(
 
     seq = Sequence.open(seqdir)
     if frames_text is None:
-        if poses.suffix != ".parquet":
+        frames_text = "all" if poses.suffix == ".parquet" else _calibrated_frames(poses)
+        if frames_text is None:
             raise click.UsageError("a static calibration JSON holds for some frames only: name them with --frames")
-        frames_text = "all"
     frames = parse_frames(frames_text, len(seq))
     model = load_robot(robot_spec(robot, urdf), ee_link=ee_link, package_paths=parse_package_paths(package_paths))
     est = estimate_sequence_T_ee_tag(seq, model, poses, frames, size_m=tag_size)

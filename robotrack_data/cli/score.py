@@ -96,6 +96,11 @@ def export_poses(seqdir: Path, run: str, fmt: str, out: Path, force: bool) -> No
     default=None,
     help='Static calibration JSON {"T_cam_base": 4x4} for the final frame (overrides --truth for it).',
 )
+@click.option(
+    "--fused",
+    is_flag=True,
+    help="Dataset mode: also each method's fused run RUN-fused (rtd fuse), as a method of its own.",
+)
 @robot_options
 @click.option("--ee-link", default=None, help="End-effector link the tag is mounted on (default: chain end).")
 @click.option("--plots", is_flag=True, help="Also write PNG plots (positions, error CDF; dataset: violin, CDF).")
@@ -108,6 +113,7 @@ def score(
     ee_tag: Path | None,
     truth: Path | None,
     static_ref: Path | None,
+    fused: bool,
     robot: str,
     urdf: str | None,
     package_paths: tuple[str, ...],
@@ -133,8 +139,12 @@ def score(
         if truth is not None or static_ref is not None:
             raise click.UsageError("--truth and --static-ref apply to one sequence (--track)")
         methods = [r.strip() for r in runs.split(",") if r.strip()]
+        if fused:
+            methods += [f"{m}-fused" for m in methods]
         _score_dataset(path, methods, ee_tag, robot, urdf, package_paths, ee_link, force=force, plots=plots)
         return
+    if fused:
+        raise click.UsageError("--fused goes with --tracks (a dataset)")
     if ee_tag is None:
         raise click.UsageError("--track needs --ee-tag FILE")
     seq = Sequence.open(path)

@@ -17,7 +17,141 @@ from robotrack_data.cli.common import (
     topic_options,
 )
 from robotrack_data.cli.segment import SEGMENTER_HELP, build_segmenter, segmenter_options
-from tracking.config import TRACKER_DEFAULTS
+from tracking.config import PAPER, TRACKER_DEFAULTS
+
+
+def _iters(_ctx: click.Context, _param: click.Parameter, value: str | None) -> int | str | None:
+    if value is None or value == "auto":
+        return value
+    try:
+        n = int(value)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise click.BadParameter(f"{value!r}: give a number of iterations (>= 1) or 'auto'")
+    return n
+
+
+def tracker_options(f: Any) -> Any:
+    """The tracker's parameters (README, "Tracking"); every default is the robust tracker's, ``--preset paper``
+    the paper's."""
+    d = TRACKER_DEFAULTS
+    options = [
+        click.option(
+            "--preset",
+            type=click.Choice(["robust", "paper"]),
+            default="robust",
+            show_default=True,
+            help="robust: contour alignment, edge-bias estimate, thin false positives suppressed, fit-based "
+            "regime, constant-velocity start (the defaults below); paper: 5 AdamW steps from the previous pose "
+            "with the mask-based regime and nothing else. The options below override single settings.",
+        ),
+        click.option(
+            "--iters",
+            callback=_iters,
+            default=None,
+            help=f"AdamW steps per frame after the contour alignment, or 'auto' (until the loss stops "
+            f"improving, at most --max-iters) [robust: {d.iters}, paper: {PAPER.iters}].",
+        ),
+        click.option(
+            "--max-iters", type=click.IntRange(min=1), default=None, help=f"Cap of --iters auto [{d.max_iters}]."
+        ),
+        click.option(
+            "--budget-ms",
+            type=click.FloatRange(min=0.0, min_open=True),
+            default=None,
+            help="Optimisation time per frame after which its iterations stop (a real-time budget).",
+        ),
+        click.option(
+            "--contour-iters",
+            type=click.IntRange(min=0),
+            default=None,
+            help=f"Gauss-Newton steps of the contour alignment before the AdamW steps (0: off) [{d.contour_iters}].",
+        ),
+        click.option(
+            "--search-px",
+            type=click.IntRange(min=1),
+            default=None,
+            help=f"How far the contour alignment looks for the segmentation's edge (pixels) [{d.search_px}].",
+        ),
+        click.option(
+            "--edge-bias",
+            type=click.FloatRange(-3.0, 3.0),
+            default=None,
+            help="The segmentation's edge bias in px at the render resolution (> 0: dilated masks) to take out "
+            "from the first frame (default: the --init calibration's estimate, else 0).",
+        ),
+        click.option(
+            "--adapt-edge-bias/--no-adapt-edge-bias",
+            default=None,
+            help="Estimate the edge bias from the fit as the sequence goes [robust: on].",
+        ),
+        click.option(
+            "--thin-radius",
+            type=click.IntRange(min=0),
+            default=None,
+            help=f"Thin false positives narrower than 2r+1 px away from the render are removed (0: off) "
+            f"[{d.thin_radius_px}].",
+        ),
+        click.option(
+            "--regime-cue",
+            type=click.Choice(["fit", "masks"]),
+            default=None,
+            help="Judge the adaptive regime on the fit of the start pose, or on consecutive masks (the paper).",
+        ),
+    ]
+    for option in reversed(options):
+        f = option(f)
+    return f
+
+
+def run_label(preset: str, config: Any) -> str:
+    """The default run name's stem: ``<mode>-<iters>it`` for the paper's tracker (as rtd always named it),
+    ``robust`` (plus the mode and iterations where they differ from the defaults) for the robust one."""
+    if preset == "paper":
+        return f"{config.mode}-{config.iters}it"
+    label = "robust"
+    if config.mode != TRACKER_DEFAULTS.mode:
+        label += f"-{config.mode}"
+    if config.iters != TRACKER_DEFAULTS.iters:
+        label += f"-{config.iters}it"
+    return label
+
+
+def tracker_config(
+    preset: str,
+    mode: str,
+    alpha: float,
+    beta: float,
+    predict: str | None,
+    edge_bias_from_init: float | None = None,
+    **overrides: Any,
+) -> Any:
+    """The :class:`~tracking.config.TrackerConfig` of the CLI options (``None``: the preset's)."""
+    from dataclasses import replace
+
+    names = {
+        "iters": "iters",
+        "max_iters": "max_iters",
+        "budget_ms": "budget_ms",
+        "contour_iters": "contour_iters",
+        "search_px": "search_px",
+        "edge_bias": "edge_bias_px",
+        "adapt_edge_bias": "adapt_edge_bias",
+        "thin_radius": "thin_radius_px",
+        "regime_cue": "regime_cue",
+    }
+    base = PAPER if preset == "paper" else TRACKER_DEFAULTS
+    fields: dict[str, Any] = {"mode": mode, "alpha": alpha, "beta": beta}
+    if predict is not None:
+        fields["predict"] = predict
+    if overrides.get("edge_bias") is None and edge_bias_from_init is not None:
+        overrides["edge_bias"] = edge_bias_from_init
+    fields.update({names[k]: v for k, v in overrides.items() if v is not None})
+    try:
+        return replace(base, **fields)
+    except ValueError as err:
+        raise click.UsageError(str(err)) from err
 
 
 @click.command()
@@ -80,7 +214,7 @@ from tracking.config import TRACKER_DEFAULTS
 )
 @robot_options
 @click.option("--ee-link", default=None, help="End link of the kinematic chain (default: the chain's end).")
-@click.option("--iters", default=5, show_default=True, help="AdamW iterations per frame.")
+@tracker_options
 @click.option(
     "--mode",
     type=click.Choice(["adaptive", "fixed", "fixed-aggressive"]),
@@ -113,10 +247,9 @@ from tracking.config import TRACKER_DEFAULTS
 @click.option(
     "--predict",
     type=click.Choice(["none", "constant-velocity"]),
-    default=TRACKER_DEFAULTS.predict,
-    show_default=True,
+    default=None,
     help="Start each frame from the previous pose (the paper), or also try the constant-velocity "
-    "prediction from the last two poses and keep the start with the lower loss.",
+    "prediction from the last two poses and keep the start with the lower loss [robust: constant-velocity].",
 )
 @tag_plate_options
 @click.option(
@@ -164,13 +297,22 @@ def track(
     urdf: str | None,
     package_paths: tuple[str, ...],
     ee_link: str | None,
-    iters: int,
+    preset: str,
+    iters: int | str | None,
+    max_iters: int | None,
+    budget_ms: float | None,
+    contour_iters: int | None,
+    search_px: int | None,
+    edge_bias: float | None,
+    adapt_edge_bias: bool | None,
+    thin_radius: int | None,
+    regime_cue: str | None,
     mode: str,
     resolution: str,
     reverse: bool,
     alpha: float,
     beta: float,
-    predict: str,
+    predict: str | None,
     tag_plate: Path | None,
     plate_size: float,
     plate_thickness: float,
@@ -182,12 +324,16 @@ def track(
 ) -> None:
     """Track T_cam_base (left camera <- robot base) frame by frame into SEQDIR/tracks/<name>/.
 
-    Each frame starts from the previous frame's pose and takes --iters AdamW steps on a stereo Tversky
-    loss between the rendered robot silhouettes and the segmentation; the best iterate is kept and
-    non-finite results hold the previous pose. The segmentation is read from --masks (default
-    SEQDIR/masks) or computed inline by --segmenter, pipelined with the optimisation unless
-    --no-pipeline. Writes poses.parquet (pose, loss, IoU per view, regime, lr, iterations, per-stage ms)
-    and meta.json (every parameter, the segmenter, the pipeline's timings).
+    Each frame starts from the previous frame's pose (or its constant-velocity extrapolation, whichever
+    fits better), aligns the rendered robot silhouettes with the segmentation by Gauss-Newton steps on
+    their contours, then takes --iters AdamW steps on the stereo Tversky loss; the best iterate is kept
+    and non-finite results hold the previous pose. The segmentation's edge bias is estimated and taken
+    out, thin false positives next to the robot are removed (--preset paper: none of this, 5 AdamW
+    steps). Every frame gets a quality flag (converged, lagging, lost); empty segmentations and lost
+    frames are warned about. The segmentation is read from --masks (default SEQDIR/masks) or computed
+    inline by --segmenter, pipelined with the optimisation unless --no-pipeline. Writes poses.parquet
+    (pose, loss, IoU per view, quality, regime, lr, iterations, edge bias, per-stage ms) and meta.json
+    (every parameter, the quality thresholds and counts, the segmenter, the pipeline's timings).
 
     With --follow BAG (no SEQDIR) it tracks a recording while it is being written (each stereo pair as it
     comes, pipelined unless --no-pipeline) and writes OUT/tracks/<name>/ when the recording ends (or at
@@ -196,9 +342,8 @@ def track(
     from robotrack_data.errors import RtdError
     from robotrack_data.robot import load_robot, parse_package_paths
     from robotrack_data.sequence import Sequence
-    from tracking.run import read_init, track_sequence
+    from tracking.run import init_provenance, read_edge_bias, read_init, track_sequence
     from tracking.segment.precomputed import PrecomputedSegmenter
-    from tracking.tracker import TrackerConfig
 
     if masks is not None and spec is not None:
         raise RtdError("give either --masks DIR or --segmenter SPEC, not both")
@@ -224,10 +369,28 @@ def track(
             raise RtdError(f"no segmentation: give --masks DIR or --segmenter SPEC (or run rtd segment {seqdir} first)")
         masks = seqdir / "masks"
     model = load_robot(robot_spec(robot, urdf), ee_link=ee_link, package_paths=parse_package_paths(package_paths))
-    config = TrackerConfig(iters=iters, mode=mode, alpha=alpha, beta=beta, predict=predict)  # type: ignore[arg-type]
+    calibrated_bias = read_edge_bias(init)
+    config = tracker_config(
+        preset,
+        mode,
+        alpha,
+        beta,
+        predict,
+        calibrated_bias[0] if calibrated_bias and edge_bias is None else None,
+        iters=iters,
+        max_iters=max_iters,
+        budget_ms=budget_ms,
+        contour_iters=contour_iters,
+        search_px=search_px,
+        edge_bias=edge_bias,
+        adapt_edge_bias=adapt_edge_bias,
+        thin_radius=thin_radius,
+        regime_cue=regime_cue,
+    )
+    label = run_label(preset, config)
     occluders = tag_plate_occluders(model, tag_plate, plate_size, plate_thickness)
     if follow is not None:
-        run = name or f"live-{mode}-{iters}it-{resolution}"
+        run = name or f"live-{label}-{resolution}"
         segmenter = build_segmenter(spec, seg_options) if spec is not None else PrecomputedSegmenter(masks)
         try:
             topics = {"left": left, "right": right, "left_info": camera_info_left, "right_info": camera_info_right}
@@ -256,7 +419,7 @@ def track(
         return
     assert seqdir is not None
     seq = Sequence.open(seqdir)
-    run = name or f"{mode}-{iters}it-{resolution}" + ("-rev" if reverse else "")
+    run = name or f"{label}-{resolution}" + ("-rev" if reverse else "")
     T_init = read_init(init, reverse=reverse)
     source = build_segmenter(spec, seg_options) if spec is not None else masks
     try:
@@ -276,15 +439,21 @@ def track(
                 occluders=occluders,
                 force=force,
                 progress=progress,
+                init_source=init_provenance(init),
+                edge_bias_width=calibrated_bias[1] if calibrated_bias and edge_bias is None else None,
             )
     finally:
         if spec is not None:
             source.close()  # type: ignore[union-attr]
     click.echo(
-        f"wrote {result.out_dir}: {result.n_frames} frames in {result.seconds:.1f} s "
-        f"({result.fps:.1f} frames/s, {result.fps * iters:.0f} stereo iterations/s)"
+        f"wrote {result.out_dir}: {result.n_frames} frames in {result.seconds:.1f} s ({result.fps:.1f} frames/s)"
     )
-    click.echo(f"  regimes {result.regimes}; held (non-finite) {result.held}")
+    q = result.quality
+    if q is not None:
+        counts = ", ".join(f"{k} {v}" for k, v in q.counts.items())
+        click.echo(f"  quality: {counts}; edge bias {result.edge_bias_px:+.2f} px; regimes {result.regimes}")
+        for line in q.warnings():
+            click.echo(f"warning: {line}", err=True)
     p = result.stages
     click.echo(
         f"  {result.pipeline}: {result.loop_fps:.1f} frames/s; per frame decode {p['decode_ms_mean']:.1f} ms, "

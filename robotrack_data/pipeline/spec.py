@@ -41,7 +41,7 @@ _TEMPLATE_RE = re.compile(r"\$\{([^{}]*)\}")
 _NAME_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_-]*$")
 _ID_RE = re.compile(r"^[A-Za-z0-9_.+-]+$")
 _TOP_KEYS = {"rtd_pipeline", "extends", "name", "description", "sources", "axes", "stages"}
-_STAGE_KEYS = {"description", "foreach", "cmd", "params", "inputs", "outputs", "resources", "env"}
+_STAGE_KEYS = {"description", "foreach", "cmd", "params", "inputs", "outputs", "resources", "env", "optional"}
 _SOURCE_KEYS = {"dir", "list", "require"}
 _RESOURCE_KEYS = {"cpus", "gpus"}
 
@@ -91,6 +91,7 @@ class StageSpec:
     resources: Resources
     env: Mapping[str, str]
     description: str = ""
+    optional: tuple[tuple[str, str], ...] = ()  # (path, args): when path exists, args join the command, path the inputs
 
     @property
     def per_sequence(self) -> bool:
@@ -363,6 +364,10 @@ def _stage(name: str, doc: Any, where: _Where, axes: Mapping[str, Axis]) -> Stag
     _check_refs([str(v) for v in env.values()], where, name, "env", params=params, gather=False, **common)
     _check_refs(list(inputs), where, name, "inputs", params=params, gather=True, **common)
     _check_refs(list(outputs), where, name, "outputs", params=params, gather=False, **common)
+    optional = _optional(doc.get("optional"), where, name)
+    for k, (path, args) in enumerate(optional):
+        _check_refs([path], where, name, f"optional[{k}].path", params=params, gather=False, **common)
+        _check_refs([args], where, name, f"optional[{k}].args", params=params, gather=False, **common)
     description = doc.get("description", "")
     return StageSpec(
         name=name,
@@ -374,7 +379,21 @@ def _stage(name: str, doc: Any, where: _Where, axes: Mapping[str, Axis]) -> Stag
         resources=Resources(cpus=float(resources.get("cpus", 1)), gpus=float(resources.get("gpus", 0))),
         env={k: format_value(v) for k, v in env.items()},
         description=str(description),
+        optional=optional,
     )
+
+
+def _optional(doc: Any, where: _Where, stage: str) -> tuple[tuple[str, str], ...]:
+    """``optional``: a list of ``{path, args}``, inputs that a stage uses when they exist."""
+    if doc is None:
+        return ()
+    entries = doc if isinstance(doc, list) else None
+    if entries is None or not all(
+        isinstance(e, Mapping) and set(e) == {"path", "args"} and all(isinstance(e[k], str) and e[k] for k in e)
+        for e in entries
+    ):
+        raise where.error("a list of {path: PATH, args: 'ARGS'} (used when PATH exists)", stage=stage, key="optional")
+    return tuple((e["path"], e["args"]) for e in entries)
 
 
 def parse_pipeline(doc: Any, path: str | Path) -> Pipeline:

@@ -53,6 +53,11 @@ DIAGNOSTICS = (
     "decode_ms",
     "segment_ms",
     "latency_ms",
+    "quality",
+    "start",
+    "edge_bias_px",
+    "contour_steps",
+    "fused_from",
 )
 _INDEX_RE = re.compile(r"^\d+$")
 

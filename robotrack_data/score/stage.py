@@ -30,7 +30,7 @@ from robotrack_data.score.poses import (
     tum_text,
     write_track,
 )
-from robotrack_data.score.summary import endpoint_error, position_stats, summary_markdown
+from robotrack_data.score.summary import endpoint_error, position_stats, quality_stats, summary_markdown
 from robotrack_data.sequence import Sequence
 from robotrack_data.tables import column_matrices, read_table, write_table
 from robotrack_data.transform_json import TransformFileError, read_transform_json
@@ -168,6 +168,10 @@ def score_track(
             "rot_mean_deg": float(errors.rot_err_deg.mean()),
             "rot_max_deg": float(errors.rot_err_deg.max()),
         }
+    by_quality = None
+    if "quality" in track.table.column_names:
+        flags = np.asarray(track.table.column("quality").to_pylist(), dtype=object)[order]
+        by_quality = quality_stats(errors.err, valid, flags)
     summary = {
         "sequence": seq.name,
         "track": run,
@@ -180,6 +184,7 @@ def score_track(
         "dynamic": position_stats(errors.err[valid]),
         "static": static,
         "pose_vs_truth": pose_vs_truth,
+        "by_quality": by_quality,
         "rtd_version": __version__,
     }
     return ScoreResult(errors, summary)

@@ -122,6 +122,28 @@ def static_stats(endpoints: Sequence[Mapping[str, float]]) -> dict[str, Any]:
     return out
 
 
+QUALITY_FLAGS = ("converged", "lagging", "lost")
+
+
+def quality_stats(err_m: np.ndarray, valid: np.ndarray, flags: np.ndarray) -> dict[str, Any]:
+    """The 3D error (cm) of the valid frames by the tracker's per-frame quality flag (``poses.parquet`` column
+    ``quality``): for each flag the frame count and, where it has frames, mean, median, max, % < 1 cm and
+    % > 5 cm; frames without a flag count as ``unflagged``."""
+    out: dict[str, Any] = {}
+    labels = np.array([f if f is not None else "unflagged" for f in flags], dtype=object)
+    for flag in (*QUALITY_FLAGS, "unflagged"):
+        pick = valid & (labels == flag)
+        if flag == "unflagged" and not pick.any():
+            continue
+        stats = position_stats(np.asarray(err_m)[pick])["err_3d"]
+        out[flag] = {"n": int(pick.sum()), "n_all": int(np.count_nonzero(labels == flag))}
+        if stats is not None:
+            out[flag].update(
+                {k: stats[k] for k in ("mean_cm", "median_cm", "max_cm", "pct_below_1cm", "pct_above_5cm")}
+            )
+    return out
+
+
 def _cell(x: Any, fmt: str = "{:.2f}") -> str:
     return "–" if x is None else fmt.format(x)
 
@@ -172,6 +194,21 @@ def summary_markdown(summary: Mapping[str, Any]) -> str:
             f"Frame {st['frame_index']} against {st['against']}: translation {st['trans_cm']:.2f} cm, "
             f"rotation {st['rot_deg']:.2f}°."
         )
+    bq = summary.get("by_quality")
+    if bq:
+        lines += [
+            "",
+            "## 3D error by the tracker's quality flag, cm",
+            "",
+            "| flag | valid frames (of all) | mean | median | max | % < 1 cm | % > 5 cm |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for flag, q in bq.items():
+            lines.append(
+                f"| {flag} | {q['n']} ({q['n_all']}) | {_cell(q.get('mean_cm'))} | {_cell(q.get('median_cm'))} | "
+                f"{_cell(q.get('max_cm'))} | {_cell(q.get('pct_below_1cm'), '{:.1f}')} | "
+                f"{_cell(q.get('pct_above_5cm'), '{:.1f}')} |"
+            )
     pe = summary.get("pose_vs_truth")
     if pe is not None:
         lines += [

@@ -37,6 +37,7 @@ class RunScore:
     reverse: bool
     err: np.ndarray  # (n_valid, 3) m
     static: dict[str, Any] | None
+    init_kind: str | None = None  # where the track's start came from: truth, calibration, file (meta.json init)
 
 
 @dataclass
@@ -50,6 +51,8 @@ class DatasetTables:
     err_3d_cm: dict[str, np.ndarray] = field(default_factory=dict)  # method -> 3D errors, both directions pooled
     # "<sequence>\n<method>" -> 3D errors of that sequence, both directions pooled (the per-sequence violins)
     err_3d_by_sequence_cm: dict[str, np.ndarray] = field(default_factory=dict)
+    # method -> where its runs started (truth, calibration, file) and what their static endpoints were scored against
+    provenance: dict[str, dict[str, Any]] = field(default_factory=dict)
 
 
 def read_run_score(score_dir: Path) -> RunScore:
@@ -66,7 +69,18 @@ def read_run_score(score_dir: Path) -> RunScore:
         reverse=bool(summary.get("reverse", False)),
         err=column_vectors(table, "err")[valid],
         static=summary.get("static"),
+        init_kind=_init_kind(summary.get("track_meta") or {}),
     )
+
+
+def _init_kind(meta: dict[str, Any]) -> str | None:
+    """A track's start: ``meta.json``'s ``init.kind``; a fused track's from its two sources."""
+    init = meta.get("init")
+    if isinstance(init, dict) and isinstance(init.get("kind"), str):
+        return init["kind"]
+    kinds = {_init_kind(m) for m in (meta.get("sources") or {}).values() if isinstance(m, dict)}
+    kinds.discard(None)
+    return ",".join(sorted(kinds)) if kinds else None  # type: ignore[arg-type]
 
 
 def dataset_sequences(dataset: Path) -> list[Path]:
@@ -82,6 +96,7 @@ def dataset_tables(dataset: str | Path, methods: list[str]) -> DatasetTables:
         raise ScoreError("name at least one track")
     seqs = dataset_sequences(Path(dataset))
     dynamic, static, per_sequence, missing, err_3d, by_sequence = {}, {}, {}, [], {}, {}
+    provenance: dict[str, dict[str, Any]] = {}
     for method in methods:
         runs: dict[str, list[RunScore]] = {"forward": [], "reverse": []}
         per_sequence[method] = {}
@@ -107,6 +122,11 @@ def dataset_tables(dataset: str | Path, methods: list[str]) -> DatasetTables:
         if not runs["forward"] and not runs["reverse"]:
             raise ScoreError(f"no sequence of {dataset} has scores of track {method!r}: run `rtd score` first")
         dynamic[method] = direction_stats([r.err for r in runs["forward"]], [r.err for r in runs["reverse"]])
+        every = runs["forward"] + runs["reverse"]
+        provenance[method] = {
+            "starts": sorted({r.init_kind or "unknown" for r in every}),
+            "static_against": sorted({Path(r.static["against"]).name for r in every if r.static}),
+        }
         pooled = [r.err for d in ("forward", "reverse") for r in runs[d]]
         err_3d[method] = 100 * np.linalg.norm(np.concatenate(pooled), axis=1)
         ends = {d: [r.static for r in runs[d] if r.static is not None] for d in ("forward", "reverse")}
@@ -115,7 +135,9 @@ def dataset_tables(dataset: str | Path, methods: list[str]) -> DatasetTables:
             "reverse": static_stats(ends["reverse"]),
             "combined": static_stats(ends["forward"] + ends["reverse"]),
         }
-    return DatasetTables(methods, [s.name for s in seqs], dynamic, static, per_sequence, missing, err_3d, by_sequence)
+    return DatasetTables(
+        methods, [s.name for s in seqs], dynamic, static, per_sequence, missing, err_3d, by_sequence, provenance
+    )
 
 
 def _v(x: Any, fmt: str = "{:.2f}") -> str:
@@ -192,6 +214,15 @@ def tables_markdown(t: DatasetTables) -> str:
     lines = ["# Dataset scores", "", f"Sequences: {len(t.sequences)}; methods: {', '.join(t.methods)}.", ""]
     if t.missing:
         lines += [f"Missing forward scores: {', '.join(t.missing)}.", ""]
+    if t.provenance:
+        lines += ["Errors are against the AprilTag stereo-PnP reference (rtd reference). Where the runs started:", ""]
+        for method in t.methods:
+            p = t.provenance.get(method) or {}
+            starts = ", ".join(p.get("starts") or ["unknown"])
+            truth_free = "no ground truth used" if "truth" not in (p.get("starts") or []) else "started from the truth"
+            against = ", ".join(p.get("static_against") or []) or "none"
+            lines.append(f"- {method}: from {starts} ({truth_free}); static endpoints against {against}")
+        lines.append("")
     lines += [
         "## Static endpoint error (final frame of each run)",
         "",
@@ -233,6 +264,7 @@ def tables_json(t: DatasetTables) -> dict[str, Any]:
         "sequences": t.sequences,
         "missing": t.missing,
         "dynamic": t.dynamic,
+        "provenance": t.provenance,
         "static": t.static,
         "per_sequence": t.per_sequence,
     }

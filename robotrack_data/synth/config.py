@@ -7,7 +7,7 @@ from typing import Any, Literal
 
 from robotrack_data.errors import SynthError
 from robotrack_data.synth.bag import Storage, Topics
-from robotrack_data.synth.motion import MotionKind
+from robotrack_data.synth.motion import MotionKind, MotionProfile
 from robotrack_data.synth.noise import MaskNoise, SensorNoise
 from robotrack_data.synth.tag import TagSpec
 
@@ -36,11 +36,13 @@ class SynthConfig:
     start_ns: int = 1_700_000_000_000_000_000
     image_latency_ns: int = 25_000_000
     motion_scale: float = 1.0
+    motion: MotionProfile = field(default_factory=MotionProfile)
     tag: TagSpec = field(default_factory=TagSpec)
     tag_yaw_deg: float = 0.0
     sensor: SensorNoise = field(default_factory=SensorNoise)
     mask: MaskNoise = field(default_factory=MaskNoise)
     topics: Topics = field(default_factory=Topics)
+    images: bool = True  # False: truth, masks and silhouettes only (no bag, no camera images)
 
     def __post_init__(self) -> None:
         if self.frames < 8:

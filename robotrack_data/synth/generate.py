@@ -3,7 +3,7 @@
 Output folder (written to a temporary sibling and renamed when complete)::
 
     OUT/
-      <name>/                       the ROS 2 bag (metadata.yaml + .mcap or .db3)
+      <name>/                       the ROS 2 bag (metadata.yaml + .mcap or .db3); not with images=False
       truth.parquet                 per-frame ground truth (schemas/truth.json)
       synth.json                    every parameter, T_ee_tag, the joints, the seed
       masks/{left,right}/NNNNNN.png noisy segmentation probabilities (8-bit, 255 = robot)
@@ -15,6 +15,7 @@ same config gives the same bytes.
 
 from __future__ import annotations
 
+import contextlib
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -26,7 +27,7 @@ import numpy as np
 
 from robotrack_data import __version__
 from robotrack_data.atomic import atomic_dir, write_json_atomic
-from robotrack_data.camera import PinholeCamera, zed2i_like
+from robotrack_data.camera import PinholeCamera, StereoRig, zed2i_like
 from robotrack_data.errors import SynthError
 from robotrack_data.geometry import invert
 from robotrack_data.robot import load_robot
@@ -35,6 +36,7 @@ from robotrack_data.synth.config import SynthConfig
 from robotrack_data.synth.noise import MaskEpochs, segmentation_probabilities, sensor_image
 from robotrack_data.synth.scene import CellScene
 from robotrack_data.synth.setup import choose_setup
+from robotrack_data.synth.structures import attached_structures
 from robotrack_data.tables import write_table
 
 ProgressFn = Callable[[int, int], None]
@@ -42,7 +44,7 @@ VIEWS = ("left", "right")
 _PNG = [cv2.IMWRITE_PNG_COMPRESSION, 1]
 
 # random streams
-_SCENE, _MOTION, _IMAGE, _MASK, _TIMING, _MASK_PERSISTENT = range(6)
+_SCENE, _MOTION, _IMAGE, _MASK, _TIMING, _MASK_PERSISTENT, _STRUCTURES, _MASK_BIAS = range(8)
 _JOINT_LATENCY_NS = 1_000_000
 
 
@@ -51,7 +53,7 @@ class SynthResult:
     """What ``synthesize`` wrote."""
 
     out_dir: Path
-    bag_path: Path
+    bag_path: Path | None  # None: images=False wrote no bag
     truth_path: Path
     n_frames: int
     message_counts: dict[str, int]
@@ -82,6 +84,37 @@ def _body_pose(i: int, phase: tuple[str, ...], robot_xy: np.ndarray, camera_xy: 
     return T
 
 
+def _write_frame_messages(
+    bag: SynthBagWriter,
+    config: SynthConfig,
+    stamp: int,
+    recv: int,
+    images: dict[str, np.ndarray],
+    depth_left: np.ndarray | None,
+    rig: StereoRig,
+    projections: tuple[np.ndarray, np.ndarray],
+    joint_names: list[str],
+    q: np.ndarray,
+) -> None:
+    """One frame's messages, in receive-time order: the joints received before the images, the images,
+    camera infos and depth (received at ``recv``), then the joints received after."""
+    topics = config.topics.to_dict()
+    period_ns = round(1e9 / config.fps)
+    joint_period_ns = round(1e9 / config.joint_rate_hz)
+    joint_stamps = [stamp + k * joint_period_ns for k in range(period_ns // joint_period_ns)]
+    names = list(joint_names)
+    zeros = np.zeros(len(q))
+    for js in (t for t in joint_stamps if t + _JOINT_LATENCY_NS < recv):
+        bag.write_joint_state(js, js + _JOINT_LATENCY_NS, names, q, zeros, zeros)
+    for view, P, cam in (("left", projections[0], rig.left), ("right", projections[1], rig.right)):
+        bag.write_image(topics[f"{view}_image"], stamp, recv, cam.frame_id, images[view], "bgra8")
+        bag.write_camera_info(topics[f"{view}_info"], stamp, recv, cam, P)
+    if depth_left is not None:
+        bag.write_image(topics["depth"], stamp, recv, rig.left.frame_id, depth_left, "32FC1")
+    for js in (t for t in joint_stamps if t + _JOINT_LATENCY_NS >= recv):
+        bag.write_joint_state(js, js + _JOINT_LATENCY_NS, names, q, zeros, zeros)
+
+
 def _write_png(path: Path, image: np.ndarray) -> None:
     if not cv2.imwrite(str(path), image, _PNG):
         raise SynthError(f"could not write {path}")
@@ -109,8 +142,19 @@ def synthesize(
         config.kind,
         np.random.default_rng([config.seed, _MOTION]),
         motion_scale=config.motion_scale,
+        profile=config.motion,
+        fps=config.fps,
     )
     plan = setup.plan
+    structures = (
+        attached_structures(
+            robot, setup.q, config.mask.fp_structures, np.random.default_rng([config.seed, _STRUCTURES])
+        )
+        if config.mask.fp_structures > 0
+        else []
+    )
+    lo, hi = config.mask.edge_bias_px
+    edge_bias = float(lo if lo == hi else np.random.default_rng([config.seed, _MASK_BIAS]).uniform(lo, hi))
     robot_xy = plan.base_params[0, :2]
     camera_xy = plan.eye[0, :2]
     scene = CellScene(
@@ -123,12 +167,11 @@ def synthesize(
         robot_xy=robot_xy,
         camera_xy=camera_xy,
         operator=config.occlusion,
+        structures=structures,
     )
     P_left, P_right = rig.projection_matrices()
     cams: dict[str, PinholeCamera] = {"left": rig.left, "right": rig.right}
     period_ns = round(1e9 / config.fps)
-    topics = config.topics.to_dict()
-    joint_period_ns = round(1e9 / config.joint_rate_hz)
     timing_rng = np.random.default_rng([config.seed, _TIMING])
     truth: dict[str, list[Any]] = {
         k: []
@@ -155,10 +198,16 @@ def synthesize(
         for view in VIEWS:
             (tmp / "masks" / view).mkdir(parents=True)
             (tmp / "silhouettes" / view).mkdir(parents=True)
-        with SynthBagWriter(tmp / name, config.storage, config.topics, depth=config.depth) as bag:
+        writer = (
+            SynthBagWriter(tmp / name, config.storage, config.topics, depth=config.depth)
+            if config.images
+            else contextlib.nullcontext(None)
+        )
+        with writer as bag:
             t0 = config.start_ns
-            bag.write_tf_static(t0, t0, rig.left.frame_id, rig.right.frame_id, T_left_right)
-            zeros = np.zeros(len(robot.joint_names))
+            if bag is not None:
+                bag.write_tf_static(t0, t0, rig.left.frame_id, rig.right.frame_id, T_left_right)
+            joint_names = list(robot.joint_names)
             epochs = {view: MaskEpochs(config.mask) for view in VIEWS}
             for i in range(config.frames):
                 stamp = t0 + i * period_ns
@@ -172,16 +221,18 @@ def synthesize(
                 depth_left: np.ndarray | None = None
                 for v, view in enumerate(VIEWS):
                     cam = cams[view]
-                    render = scene.render(cam, T_world_cam[view], T_world_base, body)
-                    images[view] = sensor_image(
-                        render.rgb, np.random.default_rng([config.seed, _IMAGE, i, v]), config.sensor
-                    )
+                    render = scene.render(cam, T_world_cam[view], T_world_base, body, shade=config.images)
+                    if render.rgb is not None:
+                        images[view] = sensor_image(
+                            render.rgb, np.random.default_rng([config.seed, _IMAGE, i, v]), config.sensor
+                        )
                     silhouette = render.labels >= 0
                     prob = segmentation_probabilities(
-                        silhouette,
+                        silhouette | render.structure,  # what the segmenter takes for robot
                         np.random.default_rng([config.seed, _MASK, i, v]),
                         config.mask,
                         np.random.default_rng([config.seed, _MASK_PERSISTENT, v, epochs[view].update(silhouette)]),
+                        edge_bias_px=edge_bias,
                     )
                     _write_png(tmp / "masks" / view / f"{i:06d}.png", prob)
                     _write_png(tmp / "silhouettes" / view / f"{i:06d}.png", (render.labels + 1).astype(np.uint8))
@@ -196,21 +247,14 @@ def synthesize(
                     row[f"tag_visible_{view}"] = visible
                     row[f"robot_pixels_{view}"] = pixels
                     row[f"occluded_fraction_{view}"] = max(0.0, occluded)
-                    if view == "left" and config.depth:
+                    if view == "left" and config.depth and bag is not None:
                         depth_left = np.where(np.isfinite(render.depth), render.depth, np.nan).astype(np.float32)
 
-                recv = stamp + config.image_latency_ns + int(timing_rng.integers(0, 5_000_000))
-                joint_stamps = [stamp + k * joint_period_ns for k in range(period_ns // joint_period_ns)]
-                # messages go into the bag in receive-time order: joints before the images, then after
-                for js in (t for t in joint_stamps if t + _JOINT_LATENCY_NS < recv):
-                    bag.write_joint_state(js, js + _JOINT_LATENCY_NS, list(robot.joint_names), setup.q, zeros, zeros)
-                for view, P in (("left", P_left), ("right", P_right)):
-                    bag.write_image(topics[f"{view}_image"], stamp, recv, cams[view].frame_id, images[view], "bgra8")
-                    bag.write_camera_info(topics[f"{view}_info"], stamp, recv, cams[view], P)
-                if depth_left is not None:
-                    bag.write_image(topics["depth"], stamp, recv, rig.left.frame_id, depth_left, "32FC1")
-                for js in (t for t in joint_stamps if t + _JOINT_LATENCY_NS >= recv):
-                    bag.write_joint_state(js, js + _JOINT_LATENCY_NS, list(robot.joint_names), setup.q, zeros, zeros)
+                if bag is not None:
+                    recv = stamp + config.image_latency_ns + int(timing_rng.integers(0, 5_000_000))
+                    _write_frame_messages(
+                        bag, config, stamp, recv, images, depth_left, rig, (P_left, P_right), joint_names, setup.q
+                    )
 
                 truth["frame_index"].append(i)
                 truth["stamp_ns"].append(stamp)
@@ -223,7 +267,7 @@ def synthesize(
                     truth[key].append(value)
                 if progress is not None:
                     progress(i + 1, config.frames)
-            counts = dict(bag.counts)
+            counts = dict(bag.counts) if bag is not None else {}
 
         write_table(
             tmp / "truth.parquet",
@@ -235,7 +279,15 @@ def synthesize(
             "generator": "rtd synth",
             "config": config.to_dict(),
             "name": name,
-            "bag": name,
+            "bag": name if config.images else None,
+            "images": config.images,
+            "mask_edge_bias_px": edge_bias,
+            "mask_resolution": list(config.mask.resolution or (config.width, config.height)),
+            "structures": [
+                {"kind": st.kind, "radius_m": st.radius_m, "centre_line_base": st.centre_line.tolist()}
+                for st in structures
+            ],
+            "motion_peaks": plan.peaks(config.fps),
             "robot": robot.describe(),
             "joint_names": list(robot.joint_names),
             "joint_positions_rad": setup.q.tolist(),
@@ -265,7 +317,7 @@ def synthesize(
     visible = np.mean(np.asarray(truth["tag_visible_left"]) & np.asarray(truth["tag_visible_right"]))
     return SynthResult(
         out_dir=out_dir,
-        bag_path=out_dir / name,
+        bag_path=out_dir / name if config.images else None,
         truth_path=out_dir / "truth.parquet",
         n_frames=config.frames,
         message_counts=counts,

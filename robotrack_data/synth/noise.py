@@ -7,9 +7,15 @@ Camera images: the shaded render (linear RGB in [0, 1]) is blurred with a Gaussi
 demosaicing; the defaults match the fairly clean output of a ZED-class ISP) and quantised to 8 bits.
 
 Segmentation probabilities (what a segmentation network would output for the robot), made from the
-clean visible-robot silhouette in five documented steps, each with its parameter in
-:class:`MaskNoise`:
+clean visible-robot silhouette in documented steps, each with its parameter in :class:`MaskNoise`:
 
+0. the network's view (off by default): the silhouette, with the thin structures attached to the robot
+   (``fp_structures``: cables and instruments, real geometry of the scene that a segmenter takes for robot,
+   :mod:`robotrack_data.synth.structures`), is area-averaged to the network's output ``resolution``
+   (``(W, H)``; the steps below then work in that resolution's pixels) and its boundary is moved outward by
+   the systematic ``edge_bias_px`` (dilation > 0, erosion < 0; one value per sequence, drawn uniformly from the
+   range ``(lo, hi)``, recorded in ``synth.json``): the mask is ``clip(0.5 + φ + b, 0, 1)`` with ``φ`` the
+   signed distance to the silhouette's boundary (from the area coverage where the boundary is soft);
 1. edge jitter: the silhouette is warped by a smooth random displacement field of amplitude
    ``edge_jitter_px`` (boundaries wander by about a pixel, differently along the outline);
 2. soft edges: Gaussian blur of ``edge_softness_px`` turns the hard edge into a probability ramp;
@@ -18,8 +24,14 @@ clean visible-robot silhouette in five documented steps, each with its parameter
 4. holes: Poisson(``holes``) ellipses centred on robot pixels whose probability is multiplied by
    (1 − depth), depth drawn from ``hole_depth``;
 5. probability noise: Gaussian of ``prob_noise`` · 4p(1 − p) on the probabilities p (a network is noisy
-   where it is unsure, not where it is saturated), then clipping to [0, 1] and 8-bit quantisation
-   (255 = certainly robot).
+   where it is unsure, not where it is saturated), then clipping to [0, 1];
+6. with a ``resolution``: bilinear upsampling to the image size (pixel centres kept, as ``cv2.resize``
+   does), as a user upsamples a network's output; then 8-bit quantisation (255 = certainly robot).
+
+Presets (``rtd synth --noise``, :data:`MASK_PRESETS`): ``clean`` (the exact silhouette, hard 0/1),
+``default`` (the fields' defaults: mild, unbiased, coherent noise at the image resolution) and ``hard``
+(what real segmenters also do: an edge bias drawn in −1…+1 px at half the image resolution, thin false
+positives, noise that flickers from frame to frame, more blobs and holes).
 
 Temporal coherence: a network's errors follow the image, so on a still scene consecutive masks are almost
 identical, and they change when the robot moves. A fraction ``temporal_coherence`` = c of the noise persists
@@ -33,11 +45,12 @@ independent from frame to frame.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from functools import lru_cache
 
 import cv2
 import numpy as np
+from scipy.special import erfinv
 
 
 @dataclass(frozen=True)
@@ -71,10 +84,21 @@ class MaskNoise:
     temporal_coherence: float = 0.998
     refresh_shift: float = 0.01
     refresh_area: float = 0.03
+    edge_bias_px: tuple[float, float] = (0.0, 0.0)
+    resolution: tuple[int, int] | None = None
+    fp_structures: float = 0.0
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.temporal_coherence <= 1.0:
             raise ValueError(f"temporal_coherence must be in [0, 1], got {self.temporal_coherence}")
+        lo, hi = self.edge_bias_px
+        if not (-3.0 <= lo <= hi <= 3.0):
+            raise ValueError(f"edge_bias_px must be a range lo <= hi within [-3, 3] px, got {self.edge_bias_px}")
+        if self.resolution is not None and (len(self.resolution) != 2 or min(self.resolution) < 16):
+            raise ValueError(f"resolution must be (W, H) of at least 16 px, got {self.resolution}")
+        for name in ("edge_jitter_px", "edge_softness_px", "fp_blobs", "holes", "prob_noise", "fp_structures"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must not be negative, got {getattr(self, name)}")
 
     def to_dict(self) -> dict[str, object]:
         return asdict(self)
@@ -195,20 +219,85 @@ def _event_counts(
     return out + [rng] * int(rng.poisson((1 - c) * rate))
 
 
+_SDF_SIGMA_PX = 0.7
+
+
+@lru_cache(maxsize=1)
+def _area_edge_response() -> tuple[np.ndarray, np.ndarray]:
+    """``(value, d)``: what ``cv2.GaussianBlur`` of σ = ``_SDF_SIGMA_PX`` (its own discrete kernel) gives at a
+    pixel centre at signed distance d from a straight, area-sampled edge (pixel coverage clip(0.5 + d, 0, 1)),
+    increasing in d, to invert by interpolation."""
+    kernel = cv2.getGaussianKernel(round(_SDF_SIGMA_PX * 8 + 1) | 1, _SDF_SIGMA_PX).ravel()
+    r = len(kernel) // 2
+    d = np.linspace(-r - 0.5, r + 0.5, 400 * r + 201)
+    value = np.clip(0.5 + d[:, None] + np.arange(-r, r + 1), 0.0, 1.0) @ kernel
+    return value, d
+
+
+def signed_distance(coverage: np.ndarray) -> np.ndarray:
+    """Signed distance ``(H, W)`` float32 (pixels, > 0 inside) of each pixel centre to the boundary of a
+    coverage map ``(H, W)`` in [0, 1] (1 = covered; hard or area-averaged).
+
+    Near the boundary it is read off the map blurred by a Gaussian of σ = 0.7 px. A hard (0/1, point-sampled)
+    map's straight edge at distance d gives about Φ(d / σ), so d = σ Φ⁻¹(value), sub-pixel and the same along
+    a staircase as along the straight edge it samples; an area-averaged map's edge is wider by the pixel's
+    box, and d is read off that edge's exact response (:func:`_area_edge_response`): within a few hundredths of
+    a pixel, where σ Φ⁻¹ would put it 8 % too close. Farther out (beyond about 1.5 px), the distance
+    transform between pixel centres (shifted by half a pixel, so that a hard map's boundary lies between the
+    centres; off by up to about 0.2 px on slanted edges)."""
+    cov = np.asarray(coverage, dtype=np.float32)
+    inside = cov >= 0.5
+    d_in = cv2.distanceTransform(inside.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    d_out = cv2.distanceTransform((~inside).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    phi = np.where(inside, d_in - 0.5, 0.5 - d_out).astype(np.float32)
+    blurred = cv2.GaussianBlur(cov, (0, 0), _SDF_SIGMA_PX)
+    near = (blurred > 0.01) & (blurred < 0.99)
+    values = blurred[near].astype(np.float64)
+    if np.any((cov > 0.0) & (cov < 1.0)):  # area-averaged
+        phi[near] = np.interp(values, *_area_edge_response()).astype(np.float32)
+    else:
+        phi[near] = (_SDF_SIGMA_PX * np.sqrt(2.0) * erfinv(2.0 * values - 1.0)).astype(np.float32)
+    return phi
+
+
+def network_view(silhouette: np.ndarray, resolution: tuple[int, int] | None, edge_bias_px: float) -> np.ndarray:
+    """Step 0 of the noise model: the silhouette ``(H, W)`` (bool or coverage in [0, 1]) at the network's
+    ``resolution`` ``(W, H)`` (area-averaged; ``None``: the image's), its boundary moved outward by
+    ``edge_bias_px`` pixels of that resolution (< 0 erodes). Returns float32 probabilities."""
+    prob = np.asarray(silhouette, dtype=np.float32)
+    h, w = prob.shape
+    if resolution is not None and tuple(resolution) != (w, h):
+        prob = cv2.resize(prob, tuple(int(x) for x in resolution), interpolation=cv2.INTER_AREA)
+    if edge_bias_px != 0.0:
+        prob = np.clip(0.5 + signed_distance(prob) + np.float32(edge_bias_px), 0.0, 1.0).astype(np.float32)
+    return prob
+
+
 def segmentation_probabilities(
     silhouette: np.ndarray,
     rng: np.random.Generator,
     params: MaskNoise,
     persistent: np.random.Generator | None = None,
+    *,
+    edge_bias_px: float = 0.0,
 ) -> np.ndarray:
     """Noisy robot probabilities ``(H, W)`` uint8 from a clean boolean silhouette ``(H, W)``.
 
     ``rng`` draws this frame's noise; ``persistent`` (a generator seeded per sequence and view, created
     afresh with the same seed for every frame) the part that persists (``params.temporal_coherence``).
+    ``edge_bias_px``: this sequence's systematic edge bias (drawn from ``params.edge_bias_px``), in pixels of
+    ``params.resolution``. ``silhouette`` holds what the segmenter takes for robot (the thin structures
+    attached to the robot included); the output has its size.
     """
-    h, w = silhouette.shape
+    full_h, full_w = silhouette.shape
+    if params.resolution is None and edge_bias_px == 0.0:
+        prob = silhouette.astype(np.float32)
+        robot = np.asarray(silhouette, dtype=bool)
+    else:
+        prob = network_view(silhouette, params.resolution, edge_bias_px)
+        robot = prob >= 0.5
+    h, w = prob.shape
     diag = float(np.hypot(h, w))
-    prob = silhouette.astype(np.float32)
     if params.edge_jitter_px > 0:
         dx = _jitter_field((h, w), params, rng, persistent)
         dy = _jitter_field((h, w), params, rng, persistent)
@@ -219,7 +308,7 @@ def segmentation_probabilities(
     if params.edge_softness_px > 0:
         prob = cv2.GaussianBlur(prob, (0, 0), params.edge_softness_px)
 
-    ys, xs = np.nonzero(silhouette)
+    ys, xs = np.nonzero(robot)
     if len(xs):
         x0, x1, y0, y1 = xs.min(), xs.max(), ys.min(), ys.max()
         cx, cy, half_w, half_h = (x0 + x1) / 2, (y0 + y1) / 2, (x1 - x0) * 0.75 + 5, (y1 - y0) * 0.75 + 5
@@ -241,4 +330,35 @@ def segmentation_probabilities(
             prob *= 1.0 - holes
     if params.prob_noise > 0:  # where the network is unsure: none where it is saturated at 0 or 1
         prob += params.prob_noise * 4.0 * prob * (1.0 - prob) * rng.standard_normal(prob.shape, dtype=np.float32)
+    if (w, h) != (full_w, full_h):  # the network's output, upsampled to the image as a user would
+        prob = cv2.resize(np.clip(prob, 0.0, 1.0), (full_w, full_h), interpolation=cv2.INTER_LINEAR)
     return np.clip(np.rint(prob * 255.0), 0, 255).astype(np.uint8)
+
+
+MASK_PRESETS: dict[str, MaskNoise] = {
+    "clean": MaskNoise(
+        edge_jitter_px=0.0, edge_softness_px=0.0, fp_blobs=0.0, holes=0.0, prob_noise=0.0, temporal_coherence=1.0
+    ),
+    "default": MaskNoise(),
+    "hard": MaskNoise(
+        edge_bias_px=(-1.0, 1.0),
+        resolution=None,  # rtd synth sets half the image size
+        fp_structures=1.5,
+        temporal_coherence=0.5,
+        fp_blobs=2.5,
+        holes=1.5,
+        prob_noise=0.04,
+    ),
+}
+"""``rtd synth --noise`` presets (``hard``'s network resolution is half the image size, set by the caller)."""
+
+
+def mask_preset(name: str, image_size: tuple[int, int], **overrides: object) -> MaskNoise:
+    """The preset ``name`` for images of ``image_size`` ``(W, H)``, with fields replaced by ``overrides``
+    (``None`` values are ignored)."""
+    if name not in MASK_PRESETS:
+        raise ValueError(f"unknown noise preset {name!r}; use {', '.join(MASK_PRESETS)}")
+    base = MASK_PRESETS[name]
+    if name == "hard":
+        base = replace(base, resolution=(max(16, image_size[0] // 2), max(16, image_size[1] // 2)))
+    return replace(base, **{k: v for k, v in overrides.items() if v is not None})

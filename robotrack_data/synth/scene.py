@@ -24,9 +24,10 @@ from robotrack_data.geometry import invert
 from robotrack_data.render import face_normals, rasterize
 from robotrack_data.robot import RobotModel
 from robotrack_data.synth.shading import TEXTURE_BLOTCH, TEXTURE_FLOOR, TEXTURE_NONE, shade_pixels
+from robotrack_data.synth.structures import Structure, capsule
 from robotrack_data.synth.tag import TagSpec, tag_object_points
 
-MAT_ROBOT, MAT_PLATE, MAT_TAG, MAT_CART, MAT_OPERATOR, MAT_WORLD, MAT_FLOOR = range(7)
+MAT_ROBOT, MAT_PLATE, MAT_TAG, MAT_CART, MAT_OPERATOR, MAT_WORLD, MAT_FLOOR, MAT_STRUCTURE = range(8)
 GROUPS = ("robot", "operator_hand", "operator_body", "world")
 
 ROBOT_ALBEDO = np.array([0.86, 0.87, 0.88])
@@ -73,20 +74,6 @@ def _box(extents: tuple[float, float, float], centre: tuple[float, float, float]
     return trimesh.creation.box(extents=extents, transform=T)
 
 
-def _capsule(a: np.ndarray, b: np.ndarray, radius: float) -> trimesh.Trimesh:
-    a, b = np.asarray(a, float), np.asarray(b, float)
-    length = float(np.linalg.norm(b - a))
-    mesh = trimesh.creation.capsule(height=length, radius=radius, count=[16, 16])
-    z = (b - a) / length
-    x = np.cross(z, [0.0, 0.0, 1.0]) if abs(z[2]) < 0.9 else np.cross(z, [1.0, 0.0, 0.0])
-    x /= np.linalg.norm(x)
-    T = np.eye(4)
-    T[:3, :3] = np.column_stack([x, np.cross(z, x), z])
-    T[:3, 3] = (a + b) / 2
-    mesh.apply_transform(T)
-    return mesh
-
-
 def _background(group: _Group, rng: np.random.Generator, robot_xy: np.ndarray, camera_xy: np.ndarray) -> None:
     """Floor, walls and 8–14 pieces of furniture and equipment, kept out of the camera–robot corridor."""
     floor = trimesh.Trimesh(vertices=[[-8, -8, 0], [8, -8, 0], [8, 8, 0], [-8, 8, 0]], faces=[[0, 1, 2], [0, 2, 3]])
@@ -125,12 +112,14 @@ def _background(group: _Group, rng: np.random.Generator, robot_xy: np.ndarray, c
 
 @dataclass(frozen=True)
 class ViewRender:
-    """One rendered view: linear RGB, exact robot link labels, depth and raster face ids."""
+    """One rendered view: linear RGB (``None`` when not shaded), exact robot link labels, depth, raster face
+    ids and the pixels where a thin attached structure (:mod:`robotrack_data.synth.structures`) is visible."""
 
-    rgb: np.ndarray  # (H, W, 3) float32 in [0, 1]
+    rgb: np.ndarray | None  # (H, W, 3) float32 in [0, 1]
     labels: np.ndarray  # (H, W) int16: robot link index (RobotModel.meshes), -1 elsewhere
     depth: np.ndarray  # (H, W) float32 metres (optical z), +inf where empty
     face_id: np.ndarray  # (H, W) int32
+    structure: np.ndarray  # (H, W) bool
 
 
 class CellScene:
@@ -148,6 +137,7 @@ class CellScene:
         robot_xy: np.ndarray,
         camera_xy: np.ndarray,
         operator: str = "none",
+        structures: tuple[Structure, ...] | list[Structure] = (),
     ) -> None:
         self.tag = tag
         self.fk = robot.fk(q)
@@ -162,6 +152,9 @@ class CellScene:
         pv, pf, front = tag.plate_mesh()
         pv_base = pv @ self.T_base_tag[:3, :3].T + self.T_base_tag[:3, 3]
         groups["robot"].add(pv_base, pf, np.full(3, TAG_WHITE), np.where(front, MAT_TAG, MAT_PLATE))
+        for structure in structures:  # dark cables and instruments, moving with the robot
+            groups["robot"].add(structure.vertices, structure.faces, np.array([0.1, 0.1, 0.11]), MAT_STRUCTURE)
+        self.structures = tuple(structures)
         cart = _box((0.62, 0.62, cart_height_m - 0.02), (0.0, 0.0, -cart_height_m / 2 - 0.01))
         groups["robot"].add_mesh(cart, np.array([0.25, 0.27, 0.3]), MAT_CART)
         for wheel_x in (-0.25, 0.25):
@@ -201,7 +194,11 @@ class CellScene:
         self.face_texture = np.select(
             [self.material == MAT_FLOOR, self.material == MAT_WORLD], [TEXTURE_FLOOR, TEXTURE_BLOTCH], TEXTURE_NONE
         ).astype(np.int8)
-        self.robot_only_faces = np.flatnonzero(np.isin(self.material, (MAT_ROBOT, MAT_PLATE, MAT_TAG, MAT_CART)))
+        # the robot's scene without the operator and the world (the thin structures kept: what they hide is not
+        # the operator's occlusion)
+        self.robot_only_faces = np.flatnonzero(
+            np.isin(self.material, (MAT_ROBOT, MAT_PLATE, MAT_TAG, MAT_CART, MAT_STRUCTURE))
+        )
         self.light_world = np.array([0.35, -0.45, 1.0]) / np.linalg.norm([0.35, -0.45, 1.0])
 
     # -- the operator ------------------------------------------------------------------------------
@@ -223,19 +220,19 @@ class CellScene:
         hand_group.add_mesh(
             trimesh.creation.icosphere(subdivisions=2, radius=0.045).apply_translation(hand), skin, MAT_OPERATOR
         )
-        hand_group.add_mesh(_capsule(wrist, elbow, 0.04), sleeve, MAT_OPERATOR)
-        hand_group.add_mesh(_capsule(hand, wrist, 0.032), skin, MAT_OPERATOR)
-        hand_group.add_mesh(_capsule(elbow, shoulder, 0.05), sleeve, MAT_OPERATOR)
+        hand_group.add_mesh(capsule(wrist, elbow, 0.04), sleeve, MAT_OPERATOR)
+        hand_group.add_mesh(capsule(hand, wrist, 0.032), skin, MAT_OPERATOR)
+        hand_group.add_mesh(capsule(elbow, shoulder, 0.05), sleeve, MAT_OPERATOR)
         if self.operator == "severe":
             body = groups["operator_body"]
-            body.add_mesh(_capsule([0, 0, 0.55], [0, 0, 1.35], 0.19), sleeve * 0.9, MAT_OPERATOR)
+            body.add_mesh(capsule([0, 0, 0.55], [0, 0, 1.35], 0.19), sleeve * 0.9, MAT_OPERATOR)
             body.add_mesh(
                 trimesh.creation.icosphere(subdivisions=2, radius=0.11).apply_translation([0, 0, 1.62]),
                 skin,
                 MAT_OPERATOR,
             )
-            body.add_mesh(_capsule([0.0, -0.1, 0.0], [0.0, -0.1, 0.55], 0.08), sleeve * 0.7, MAT_OPERATOR)
-            body.add_mesh(_capsule([0.0, 0.1, 0.0], [0.0, 0.1, 0.55], 0.08), sleeve * 0.7, MAT_OPERATOR)
+            body.add_mesh(capsule([0.0, -0.1, 0.0], [0.0, -0.1, 0.55], 0.08), sleeve * 0.7, MAT_OPERATOR)
+            body.add_mesh(capsule([0.0, 0.1, 0.0], [0.0, 0.1, 0.55], 0.08), sleeve * 0.7, MAT_OPERATOR)
 
     # -- rendering ---------------------------------------------------------------------------------
     def posed_vertices(
@@ -263,16 +260,24 @@ class CellScene:
         T_world_cam: np.ndarray,
         T_world_base: np.ndarray,
         T_world_body: np.ndarray | None = None,
+        *,
+        shade: bool = True,
     ) -> ViewRender:
-        """Render one view; ``T_world_body`` places the severe-occlusion torso (None: out of the scene)."""
+        """Render one view; ``T_world_body`` places the severe-occlusion torso (None: out of the scene).
+        ``shade=False`` leaves the colour out (``rgb`` None): labels, depth and face ids only."""
         T_cam_world = invert(T_world_cam)
         verts = self.posed_vertices(T_cam_world, T_world_base, T_world_body)
         raster = rasterize(verts, self.faces, camera.K, camera.width, camera.height)
         face_id = raster.face_id
         depth = raster.depth
+        visible = np.maximum(face_id, 0)
+        structure = (face_id >= 0) & (self.material[visible] == MAT_STRUCTURE)
+        if not shade:
+            labels = np.where(face_id >= 0, self.robot_label[visible], -1).astype(np.int16)
+            return ViewRender(rgb=None, labels=labels, depth=depth, face_id=face_id, structure=structure)
         rgb, labels = self._shade(camera, T_world_cam, face_id, depth, verts)
         self._print_tag(rgb, camera, T_cam_world @ T_world_base @ self.T_base_tag, face_id)
-        return ViewRender(rgb=rgb, labels=labels, depth=depth, face_id=face_id)
+        return ViewRender(rgb=rgb, labels=labels, depth=depth, face_id=face_id, structure=structure)
 
     def robot_pixels_unoccluded(self, camera: PinholeCamera, T_world_cam: np.ndarray, T_world_base: np.ndarray) -> int:
         """Robot pixels in a render without the operator (to measure how much the operator hides)."""

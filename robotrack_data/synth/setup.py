@@ -16,7 +16,7 @@ from robotrack_data.camera import StereoRig
 from robotrack_data.errors import SynthError
 from robotrack_data.geometry import invert
 from robotrack_data.robot import RobotModel
-from robotrack_data.synth.motion import MotionPlan, base_pose, look_at, plan_motion
+from robotrack_data.synth.motion import MotionPlan, MotionProfile, base_pose, look_at, plan_motion
 from robotrack_data.synth.tag import tag_object_points
 
 MAX_TAG_ANGLE_DEG = 30.0
@@ -85,6 +85,8 @@ def choose_setup(
     rng: np.random.Generator,
     *,
     motion_scale: float = 1.0,
+    profile: MotionProfile | None = None,
+    fps: float = 10.0,
 ) -> CellSetup:
     """Draw camera placement, joints and motion until the constraints in the module docstring hold."""
     margin = 0.02 * rig.left.width
@@ -121,6 +123,8 @@ def choose_setup(
                 target_start=target,
                 cart_height_m=cart_h,
                 scale=motion_scale,
+                profile=profile,
+                fps=fps,
             )
             ok = all(
                 _view_ok(rig, invert(plan.T_world_cam(i)) @ plan.T_world_base(i), points, 0.0)

@@ -3,38 +3,123 @@
 A calibration fits one ``T_cam_base`` to all its frames; if the camera or the base moved in between, it fits
 none of them. Two checks, on the frames' segmentations and left images, before any fitting:
 
-* **Robot masks** — frames whose joints equal the reference frame's (the first one) must show the same
-  silhouette: the IoU of their robot masks (``seg > 0.5``) against the reference, per view, must be at least
-  ``min_mask_iou``. A camera or a base that moved changes the silhouette (on rtd's synthetic data: IoU 0.99
-  between still frames with noisy masks, 0.6–0.95 once the camera or the base moves). This is the check
-  that fails a calibration. Frames with other joints (several configurations, Hydra-style) are not compared.
+* **Robot masks** — frames whose joints equal the reference frame's (the first one) must show the robot's
+  silhouette where the reference shows it. A real segmenter's masks are noisy from frame to frame (edges that
+  wander by a pixel, false positives and holes that come and go), so the overlap of two masks of a truly still
+  robot says little (IoU 0.75–0.97 on ``rtd synth --noise hard`` masks at 960x540 and 1080p, the same as a base
+  moved by a centimetre). What a motion does and noise does not is move the *whole* outline coherently. So
+  :func:`mask_motion` fits a 2-D similarity (translation, scale about the outline's centroid, rotation) that
+  maps one mask's outline onto the other's: the outline is the 0.5 crossing of the probabilities (sub-pixel,
+  along rows and columns), after the small components (false-positive blobs) are dropped and the holes filled;
+  each point's residual is its distance along the other outline's normal to the nearest point of it; Gauss–
+  Newton with Tukey weights (scale 1.4826 · MAD, at least ``MIN_SCALE_PX``) leaves out what appears in one mask
+  only. The fit is made both ways and averaged (symmetric), in each view, and the two views are averaged
+  (a still robot is still in both; noise is independent between them). The frames are refused when the shift
+  exceeds ``max_shift_px`` or the scale changes by more than ``max_scale`` (both shrink with the fit's residual
+  scale, the masks' frame-to-frame edge noise, below ``noise_ref_px``: cleaner masks catch smaller motions;
+  :func:`thresholds`); frames with other joints (several configurations, Hydra-style) are not compared. The
+  mask IoU is reported, and refuses only with ``min_iou``. The limit is the masks' noise: its coherent part
+  between two frames (0.5 px of shift, 0.4 % of scale typically with the hard preset at 960x540) hides a 1 cm
+  move of the base along the line of sight (0.55 % of scale), not one sideways (3 px).
 * **Background** — the shift of the left image's background against the reference (phase correlation with a
   Hann window, the robot's pixels of every frame, dilated, replaced by the background's mean). A camera that
   moved shifts it (0.4–0.75 px on rtd's synthetic camera motion, 0.01 px between still frames); a base that
   moved does not. Scenes change for other reasons (people, light), so this one only warns, beyond
   ``max_background_shift_px``.
+
+Pixels are those of the images (the masks are read at the image size); the defaults of :class:`StillOptions`
+were set on rtd's synthetic masks (the README, "Static calibration", has the figures).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 
 import cv2
 import numpy as np
+from scipy.spatial import cKDTree
+
+from tracking.calibrate.errors import CalibrationError
+
+__all__ = [
+    "MaskMotion",
+    "StillOptions",
+    "Stillness",
+    "background_shifts",
+    "check_stillness",
+    "mask_iou",
+    "mask_motion",
+    "thresholds",
+]
 
 DILATE_PX = 7  # margin around the robot's pixels left out of the background
+MIN_SCALE_PX = 0.25  # floor of the robust residual scale of the outline fit
+MIN_COMPONENT = 0.02  # components smaller than this share of the largest one are dropped
+MIN_POINTS = 20  # an outline with fewer points cannot say how it moved
+TUKEY_C = 4.685  # Tukey's constant, in units of the robust scale
+VIEWS = ("left", "right")
+
+
+@dataclass(frozen=True)
+class StillOptions:
+    """Thresholds of the stillness checks (pixels at the image resolution).
+
+    ``max_shift_px``: the robot masks' coherent shift (mean of the views) beyond which the camera or the base
+    moved; ``max_scale``: the same for the scale change (a fraction: 0.012 = 1.2 %). Both hold for masks whose
+    outlines differ by ``noise_ref_px`` or more between still frames (the fit's robust residual scale, the
+    "edge noise"); for cleaner masks they shrink in proportion, to ``min_factor`` of themselves at most, so
+    that a good segmenter's masks catch smaller motions. ``min_iou``: optionally also refuse a mask IoU
+    below it (``None``: reported only); ``max_background_shift_px``: the background shift beyond which a
+    camera motion is reported; ``joint_tolerance_rad``: joints that differ by more are another
+    configuration (not compared)."""
+
+    max_shift_px: float = 1.5
+    max_scale: float = 0.012
+    noise_ref_px: float = 1.5
+    min_factor: float = 0.2
+    min_iou: float | None = None
+    max_background_shift_px: float = 0.25
+    joint_tolerance_rad: float = 1e-3
+
+    def __post_init__(self) -> None:
+        if not (self.max_shift_px > 0 and self.max_scale > 0 and self.max_background_shift_px >= 0):
+            raise CalibrationError(f"bad stillness thresholds {self}")
+        if not (self.noise_ref_px > 0 and 0 < self.min_factor <= 1):
+            raise CalibrationError(f"bad stillness thresholds {self}")
+        if self.min_iou is not None and not 0.0 <= self.min_iou <= 1.0:
+            raise CalibrationError(f"the least mask IoU must be in [0, 1], got {self.min_iou}")
+
+
+@dataclass(frozen=True)
+class MaskMotion:
+    """The coherent motion of one mask's robot outline against another's (image pixels, x right, y down).
+
+    ``shift_px`` ``(dx, dy)`` of the outline's centroid, ``scale``: relative size change (0.01 = 1 % larger),
+    ``rotation_deg`` (positive from x towards y); ``scale_px``: the robust residual scale (the masks' edge noise),
+    ``points``: outline points of the two masks, ``inliers``: the share of them the fit kept."""
+
+    shift_px: tuple[float, float]
+    scale: float
+    rotation_deg: float
+    scale_px: float
+    points: int
+    inliers: float
+
+    @property
+    def shift(self) -> float:
+        return float(np.hypot(*self.shift_px))
 
 
 @dataclass(frozen=True)
 class Stillness:
-    """The two checks' numbers for each frame against ``reference_frame``, and what they found."""
+    """The checks' numbers for each frame against ``reference_frame``, and what they found."""
 
     reference_frame: int
     mask_iou: dict[int, dict[str, float]]  # frames with the reference's joints: robot-mask IoU per view
+    mask_motion: dict[int, dict[str, MaskMotion | None]]  # the same frames: outline motion per view
     background_shift_px: dict[int, float]  # every frame: the left background's shift
-    min_mask_iou: float
-    max_background_shift_px: float
+    options: StillOptions
     errors: list[str] = field(default_factory=list)  # a moved camera or base, from the masks
     warnings: list[str] = field(default_factory=list)  # a moved background
 
@@ -43,12 +128,38 @@ class Stillness:
         return not self.errors
 
     def to_dict(self) -> dict:
+        def motion(m: MaskMotion | None) -> dict | None:
+            if m is None:
+                return None
+            return {
+                "shift_px": [round(m.shift_px[0], 4), round(m.shift_px[1], 4)],
+                "scale": round(m.scale, 6),
+                "rotation_deg": round(m.rotation_deg, 4),
+                "edge_noise_px": round(m.scale_px, 3),
+                "points": m.points,
+                "inliers": round(m.inliers, 4),
+            }
+
+        rows = []
+        for i, views in self.mask_motion.items():
+            shift, scale = _combined(views)
+            max_shift, max_scale = thresholds(views, self.options)
+            rows.append(
+                {
+                    "frame_index": i,
+                    "shift_px": None if shift is None else round(shift, 4),
+                    "scale": None if scale is None else round(scale, 6),
+                    "max_shift_px": round(max_shift, 4),
+                    "max_scale": round(max_scale, 6),
+                    **{v: motion(views.get(v)) for v in VIEWS},
+                }
+            )
         return {
             "reference_frame": self.reference_frame,
+            "mask_motion": rows,
             "mask_iou": [{"frame_index": i, **v} for i, v in self.mask_iou.items()],
             "background_shift_px": [{"frame_index": i, "shift_px": s} for i, s in self.background_shift_px.items()],
-            "min_mask_iou": self.min_mask_iou,
-            "max_background_shift_px": self.max_background_shift_px,
+            "thresholds": asdict(self.options),
             "still": self.still,
             "errors": list(self.errors),
             "warnings": list(self.warnings),
@@ -60,6 +171,124 @@ def mask_iou(a: np.ndarray, b: np.ndarray, threshold: float = 0.5) -> float:
     ma, mb = a > threshold, b > threshold
     union = np.count_nonzero(ma | mb)
     return 1.0 if union == 0 else float(np.count_nonzero(ma & mb) / union)
+
+
+def _cleaned(seg: np.ndarray) -> np.ndarray:
+    """``seg`` (float) with the components smaller than :data:`MIN_COMPONENT` of the largest dropped and the
+    holes (background not connected to the image border) filled: what flickers is left out of the outline."""
+    above = (seg > 0.5).astype(np.uint8)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(above, connectivity=8)
+    out = np.array(seg, dtype=np.float32)
+    if n <= 1:
+        return out
+    areas = stats[1:, cv2.CC_STAT_AREA]
+    small = np.nonzero(areas < MIN_COMPONENT * areas.max())[0] + 1
+    if len(small):
+        out[np.isin(labels, small)] = 0.0
+    kept = (out > 0.5).astype(np.uint8)
+    padded = np.pad(1 - kept, 1, constant_values=1)
+    cv2.floodFill(padded, None, (0, 0), 2)  # the background reached from the border
+    holes = padded[1:-1, 1:-1] == 1
+    out[holes] = 1.0
+    return out
+
+
+def _outline(seg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The 0.5 crossings of ``seg`` between horizontal and vertical neighbours ``(N, 2)`` (x, y; sub-pixel,
+    linear) and the unit normals there ``(N, 2)`` (gradient of the lightly blurred map)."""
+    s = np.asarray(seg, dtype=np.float64) - 0.5
+    points = []
+    for axis in (1, 0):
+        a = s[:, :-1] if axis == 1 else s[:-1, :]
+        b = s[:, 1:] if axis == 1 else s[1:, :]
+        v, u = np.nonzero((a >= 0) != (b >= 0))
+        f = a[v, u] / (a[v, u] - b[v, u])
+        points.append(np.column_stack([u + f, v]) if axis == 1 else np.column_stack([u, v + f]))
+    p = np.concatenate(points)
+    g = cv2.GaussianBlur(np.asarray(seg, dtype=np.float32), (0, 0), 1.0)
+    gx = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3)
+    h, w = s.shape
+    ui = np.clip(np.rint(p[:, 0]).astype(np.int64), 0, w - 1)
+    vi = np.clip(np.rint(p[:, 1]).astype(np.int64), 0, h - 1)
+    n = np.column_stack([gx[vi, ui], gy[vi, ui]]).astype(np.float64)
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    return p, n
+
+
+def _fit(
+    src: np.ndarray, dst: np.ndarray, dst_normals: np.ndarray, *, iterations: int = 20, gate_px: float = 20.0
+) -> tuple[np.ndarray, float, float]:
+    """Similarity ``x = (tx, ty, log s, θ)`` mapping ``src`` ``(N, 2)`` onto the outline ``dst`` (point-to-line,
+    Tukey); ``src`` is scaled and rotated about its centroid. Returns ``(x, robust scale px, inlier share)``."""
+    tree = cKDTree(dst)
+    centre = src.mean(axis=0)
+    d = src - centre
+    x = np.zeros(4)
+    scale, share = float("nan"), 0.0
+    for _ in range(iterations):
+        c, s = np.cos(x[3]), np.sin(x[3])
+        q = centre + np.exp(x[2]) * d @ np.array([[c, s], [-s, c]]) + x[:2]
+        dist, idx = tree.query(q, distance_upper_bound=gate_px)
+        ok = np.isfinite(dist)
+        if np.count_nonzero(ok) < MIN_POINTS:
+            return x, float("nan"), 0.0
+        n, r = dst_normals[idx[ok]], np.einsum("ij,ij->i", dst_normals[idx[ok]], q[ok] - dst[idx[ok]])
+        qd = q[ok] - centre - x[:2]
+        J = np.column_stack([n, np.einsum("ij,ij->i", n, qd), n[:, 1] * qd[:, 0] - n[:, 0] * qd[:, 1]])
+        scale = max(1.4826 * float(np.median(np.abs(r))), MIN_SCALE_PX)
+        z = r / (TUKEY_C * scale)
+        wt = np.where(np.abs(z) < 1.0, (1.0 - z * z) ** 2, 0.0)
+        share = float(np.count_nonzero(wt) / len(src))
+        H = (J * wt[:, None]).T @ J
+        try:
+            dx = -np.linalg.solve(H + 1e-9 * np.trace(H) * np.eye(4), (J * wt[:, None]).T @ r)
+        except np.linalg.LinAlgError:
+            return x, float("nan"), 0.0
+        x = x + dx
+        if np.abs(dx[:2]).max() < 1e-4 and abs(dx[2]) < 1e-6 and abs(dx[3]) < 1e-6:
+            break
+    return x, scale, share
+
+
+def mask_motion(reference: np.ndarray, seg: np.ndarray) -> MaskMotion | None:
+    """How ``seg``'s robot outline moved against ``reference``'s (both ``(H, W)`` probabilities in [0, 1], the
+    same size); None when either has too little outline to say (see the module docstring)."""
+    pa, na = _outline(_cleaned(reference))
+    pb, nb = _outline(_cleaned(seg))
+    if len(pa) < MIN_POINTS or len(pb) < MIN_POINTS:
+        return None
+    fwd, scale_f, share_f = _fit(pb, pa, na)  # seg -> reference: minus the motion
+    bwd, scale_b, share_b = _fit(pa, pb, nb)  # reference -> seg: the motion
+    if not (np.isfinite(scale_f) and np.isfinite(scale_b)):
+        return None
+    x = (bwd - fwd) / 2.0
+    return MaskMotion(
+        shift_px=(float(x[0]), float(x[1])),
+        scale=float(np.expm1(x[2])),
+        rotation_deg=float(np.degrees(x[3])),
+        scale_px=(scale_f + scale_b) / 2.0,
+        points=len(pa) + len(pb),
+        inliers=(share_f * len(pb) + share_b * len(pa)) / (len(pa) + len(pb)),
+    )
+
+
+def _combined(views: dict[str, MaskMotion | None]) -> tuple[float | None, float | None]:
+    """``(|mean shift| px, mean scale change)`` over the views that could say; None where none could."""
+    known = [m for m in views.values() if m is not None]
+    if not known:
+        return None, None
+    shift = np.mean([m.shift_px for m in known], axis=0)
+    return float(np.hypot(*shift)), float(np.mean([m.scale for m in known]))
+
+
+def thresholds(views: dict[str, MaskMotion | None], options: StillOptions) -> tuple[float, float]:
+    """The ``(shift px, scale)`` thresholds for one frame pair: ``options``' scaled by the pair's edge noise
+    (mean of the views' robust residual scales) over ``noise_ref_px``, within ``[min_factor, 1]``."""
+    known = [m.scale_px for m in views.values() if m is not None]
+    noise = float(np.mean(known)) if known else options.noise_ref_px
+    factor = float(np.clip(noise / options.noise_ref_px, options.min_factor, 1.0))
+    return options.max_shift_px * factor, options.max_scale * factor
 
 
 def background_shifts(grays: Sequence[np.ndarray], robot: np.ndarray) -> list[float]:
@@ -84,34 +313,52 @@ def background_shifts(grays: Sequence[np.ndarray], robot: np.ndarray) -> list[fl
     return out
 
 
+def _mask_errors(
+    i: int, ref: int, views: dict[str, MaskMotion | None], ious: dict[str, float], o: StillOptions
+) -> list[str]:
+    """Why frame ``i``'s masks say that the camera or the base moved since frame ``ref`` (empty: they do not)."""
+    moved = "the camera or the robot base moved"
+    if all(m is None for m in views.values()):
+        return [f"frame {i} has the joints of frame {ref} but no robot outline to compare in either view: {moved}?"]
+    shift, scale = _combined(views)
+    assert shift is not None and scale is not None
+    max_shift, max_scale = thresholds(views, o)
+    found = []
+    if shift > max_shift:
+        found.append(f"moved by {shift:.2f} px (> {max_shift:.2f})")
+    if abs(scale) > max_scale:
+        found.append(f"changed size by {100 * scale:+.2f} % (beyond ±{100 * max_scale:.2f} %)")
+    if o.min_iou is not None:
+        low = {v: x for v, x in ious.items() if x < o.min_iou}
+        if low:
+            found.append(f"mask IoU {min(low.values()):.3f} < {o.min_iou:g} ({', '.join(sorted(low))})")
+    if not found:
+        return []
+    return [f"frame {i} has the joints of frame {ref} but its robot silhouette {' and '.join(found)}: {moved}"]
+
+
 def check_stillness(
     frames: Sequence[int],
     segs: Sequence[dict[str, np.ndarray]],
     left_images: Sequence[np.ndarray],
     joints: np.ndarray,
-    *,
-    min_mask_iou: float = 0.95,
-    max_background_shift_px: float = 0.25,
-    joint_tolerance_rad: float = 1e-3,
+    options: StillOptions | None = None,
 ) -> Stillness:
     """Check that ``frames`` (their segmentations ``segs[k][view]`` as float probabilities at the image size,
     their left BGR images, ``joints`` (len(frames), n_joints)) show a still camera and robot base."""
+    o = options or StillOptions()
     if not (len(frames) == len(segs) == len(left_images) == len(joints)):
         raise ValueError("frames, segs, left_images and joints must have one entry per frame")
     ref = frames[0]
     ious: dict[int, dict[str, float]] = {}
+    motions: dict[int, dict[str, MaskMotion | None]] = {}
     errors: list[str] = []
     for k, i in enumerate(frames[1:], start=1):
-        if np.abs(np.asarray(joints[k]) - np.asarray(joints[0])).max() > joint_tolerance_rad:
+        if np.abs(np.asarray(joints[k]) - np.asarray(joints[0])).max() > o.joint_tolerance_rad:
             continue  # another configuration: its silhouette differs anyway
-        ious[i] = {v: mask_iou(segs[0][v], segs[k][v]) for v in ("left", "right")}
-        low = {v: x for v, x in ious[i].items() if x < min_mask_iou}
-        if low:
-            worst = min(low.values())
-            errors.append(
-                f"frame {i} has the joints of frame {ref} but another robot silhouette (mask IoU {worst:.3f} "
-                f"< {min_mask_iou:g}, {', '.join(sorted(low))}): the camera or the robot base moved"
-            )
+        ious[i] = {v: mask_iou(segs[0][v], segs[k][v]) for v in VIEWS}
+        motions[i] = {v: mask_motion(segs[0][v], segs[k][v]) for v in VIEWS}
+        errors.extend(_mask_errors(i, ref, motions[i], ious[i], o))
     robot = np.zeros(segs[0]["left"].shape, bool)
     for s in segs:
         robot |= s["left"] > 0.1
@@ -119,9 +366,9 @@ def check_stillness(
     grays = [cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) for img in left_images]
     shifts = dict(zip(frames, background_shifts(grays, robot), strict=True))
     warnings = [
-        f"the background of frame {i} is shifted by {s:.2f} px against frame {ref} (> {max_background_shift_px:g}): "
+        f"the background of frame {i} is shifted by {s:.2f} px against frame {ref} (> {o.max_background_shift_px:g}): "
         "did the camera move?"
         for i, s in shifts.items()
-        if np.isfinite(s) and s > max_background_shift_px
+        if np.isfinite(s) and s > o.max_background_shift_px
     ]
-    return Stillness(ref, ious, shifts, min_mask_iou, max_background_shift_px, errors, warnings)
+    return Stillness(ref, ious, motions, shifts, o, errors, warnings)
