@@ -21,6 +21,7 @@ import json
 import os
 import time
 from collections.abc import Callable, Iterable
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -112,6 +113,12 @@ def _config(cond: Condition, seed: int, frames: int, urdf: Path) -> SynthConfig:
     )
 
 
+def _synthesize(path: Path, config: SynthConfig) -> float:
+    t0 = time.perf_counter()
+    synthesize(path, config, force=True)
+    return time.perf_counter() - t0
+
+
 def build_suite(
     cache: Path,
     *,
@@ -119,12 +126,13 @@ def build_suite(
     frames: int = 60,
     conditions: Iterable[Condition] = CONDITIONS,
     log: Callable[[str], None] = print,
+    jobs: int = 2,
 ) -> list[SuiteSequence]:
-    """Synthesise (or reuse from ``cache``) ``seeds`` sequences of each condition."""
+    """Synthesise (``jobs`` at a time) or reuse from ``cache`` ``seeds`` sequences of each condition."""
     urdf = MED7_DIR / "lbr_med7.urdf"
     if not urdf.is_file():
         raise SystemExit(f"the stress suite needs the real LBR Med 7 description: {urdf} is missing (set RTD_MED7_DIR)")
-    out = []
+    out, todo = [], []
     names = [c.name for c in CONDITIONS]
     for cond in conditions:
         c = names.index(cond.name) if cond.name in names else len(names)
@@ -136,10 +144,13 @@ def build_suite(
             if (path / "synth.json").is_file() and json.loads((path / "synth.json").read_text())["config"] == want:
                 log(f"  reuse {path.name}")
             else:
-                t0 = time.perf_counter()
-                synthesize(path, config, force=True)
-                log(f"  synth {path.name} ({time.perf_counter() - t0:.1f} s)")
+                todo.append((path, config))
             out.append(SuiteSequence(cond.name, seed, path))
+    if todo:
+        paths, configs = [p for p, _ in todo], [c for _, c in todo]
+        with ProcessPoolExecutor(max_workers=max(1, jobs)) as pool:
+            for path, seconds in zip(paths, pool.map(_synthesize, paths, configs), strict=True):
+                log(f"  synth {path.name} ({seconds:.1f} s)")
     return out
 
 

@@ -94,6 +94,12 @@ def tracker_options(f: Any) -> Any:
             f"[{d.thin_radius_px}].",
         ),
         click.option(
+            "--image-shift/--no-image-shift",
+            default=None,
+            help="When the fit shows motion, also try the start that lays the silhouette onto the masks by their "
+            "image shift (fast pans) [robust: on].",
+        ),
+        click.option(
             "--regime-cue",
             type=click.Choice(["fit", "masks"]),
             default=None,
@@ -139,6 +145,7 @@ def tracker_config(
         "edge_bias": "edge_bias_px",
         "adapt_edge_bias": "adapt_edge_bias",
         "thin_radius": "thin_radius_px",
+        "image_shift": "image_shift",
         "regime_cue": "regime_cue",
     }
     base = PAPER if preset == "paper" else TRACKER_DEFAULTS
@@ -210,7 +217,9 @@ def tracker_config(
     "init",
     type=click.Path(path_type=Path, dir_okay=False, exists=True),
     required=True,
-    help='Initial pose: JSON {"T_cam_base": 4x4} or a roboreg-style 4x4 .npy/.csv (T_cam_base).',
+    help='Initial pose: JSON {"T_cam_base": 4x4} (an rtd calibrate JSON also gives its edge_bias_px), a '
+    "roboreg-style 4x4 .npy/.csv (T_cam_base), or a synthetic truth.parquet (its first frame; the last with "
+    "--reverse).",
 )
 @robot_options
 @click.option("--ee-link", default=None, help="End link of the kinematic chain (default: the chain's end).")
@@ -306,6 +315,7 @@ def track(
     edge_bias: float | None,
     adapt_edge_bias: bool | None,
     thin_radius: int | None,
+    image_shift: bool | None,
     regime_cue: str | None,
     mode: str,
     resolution: str,
@@ -385,6 +395,7 @@ def track(
         edge_bias=edge_bias,
         adapt_edge_bias=adapt_edge_bias,
         thin_radius=thin_radius,
+        image_shift=image_shift,
         regime_cue=regime_cue,
     )
     label = run_label(preset, config)
