@@ -71,7 +71,8 @@ def test_synth_ingest_reference_ee_tag_track_score(tmp_path):
     assert np.nanmean(trans) < 0.03, "tracking from the true start stays within a few cm on noisy masks"
     summary = json.loads((seq / "scores" / "robust-full" / "summary.json").read_text())
     assert sum(q["n_all"] for q in summary["by_quality"].values()) == 12, "the error by quality flag covers every frame"
-    out = run("fuse", str(seq), "--forward", "robust-full", "--reverse", "robust-full-rev", "--name", "robust-full-fused")
+    fuse = ["--forward", "robust-full", "--reverse", "robust-full-rev", "--name", "robust-full-fused"]
+    out = run("fuse", str(seq), *fuse)
     assert "12 frames" in out
     run("score", str(seq), "--track", "robust-full-fused", "--ee-tag", str(tmp_path / "ee_tag.json"))
     out = run("score", str(tmp_path / "data"), "--tracks", "robust-full", "--fused")
