@@ -375,27 +375,42 @@ def stress(args: argparse.Namespace) -> dict[str, Any]:
     return out
 
 
+ABLATION_SETTINGS = {"default": TRACKER_DEFAULTS, **ABLATIONS, "paper": PAPER}
+
+
+def _ablation_row(name: str, summary: dict[str, Any]) -> str:
+    p = summary["pooled"]
+    worst = max((c for c in summary if c != "pooled"), key=lambda c: summary[c]["mean_cm"])
+    return (
+        f"| {name} | {p['mean_cm']:.2f} ± {p['std_cm']:.2f} | {p['pct_below_1cm']:.1f} % | "
+        f"{p['pct_above_5cm']:.2f} % | {p['max_cm']:.2f} | {summary[worst]['mean_cm']:.2f} ({worst}) | "
+        f"{p['endpoint_tag_cm']:.2f} | {p['frames_per_s']:.1f} |"
+    )
+
+
 def ablation(args: argparse.Namespace) -> dict[str, Any]:
-    """The stress suite with each part of the robust tracker off alone; pooled and worst condition."""
-    suite, robot = _stress_runs(args)
+    """The stress suite with each part of the robust tracker off alone; pooled and worst condition. With
+    ``--settings``: only those, merged into the ``ablation`` of an existing ``--out`` (the table keeps them all)."""
+    names = args.settings.split(",") if args.settings else list(ABLATION_SETTINGS)
+    unknown = [n for n in names if n not in ABLATION_SETTINGS]
+    if unknown:
+        raise SystemExit(f"unknown --settings {unknown} (known: {', '.join(ABLATION_SETTINGS)})")
     out: dict[str, Any] = {}
+    if args.settings and args.out.is_file():
+        out = json.loads(args.out.read_text()).get("ablation", {})
+    suite, robot = _stress_runs(args)
+    for name in names:
+        cfg = ABLATION_SETTINGS[name]
+        print(f"ablation: {name}", flush=True)
+        summary = stress_suite.summarise(stress_suite.track_suite(suite, robot, cfg))
+        out[name] = {"config": stress_suite.config_dict(cfg), "summary": summary}
+        print(_ablation_row(name, summary), flush=True)
     lines = [
         "| setting | mean ± σ (cm) | < 1 cm | > 5 cm | max (cm) | worst condition mean (cm) | endpoint tag (cm) "
         "| frames/s |",
         "|---|---|---|---|---|---|---|---|",
     ]
-    for name, cfg in {"default": TRACKER_DEFAULTS, **ABLATIONS, "paper": PAPER}.items():
-        print(f"ablation: {name}", flush=True)
-        summary = stress_suite.summarise(stress_suite.track_suite(suite, robot, cfg))
-        out[name] = {"config": stress_suite.config_dict(cfg), "summary": summary}
-        p = summary["pooled"]
-        worst = max((c for c in summary if c != "pooled"), key=lambda c: summary[c]["mean_cm"])
-        lines.append(
-            f"| {name} | {p['mean_cm']:.2f} ± {p['std_cm']:.2f} | {p['pct_below_1cm']:.1f} % | "
-            f"{p['pct_above_5cm']:.2f} % | {p['max_cm']:.2f} | {summary[worst]['mean_cm']:.2f} ({worst}) | "
-            f"{p['endpoint_tag_cm']:.2f} | {p['frames_per_s']:.1f} |"
-        )
-        print(lines[-1], flush=True)
+    lines += [_ablation_row(n, out[n]["summary"]) for n in ABLATION_SETTINGS if n in out]
     (args.out.parent / "ablation.md").write_text("\n".join(lines) + "\n")
     return out
 
@@ -405,6 +420,7 @@ def main() -> None:
     parser.add_argument("--part", choices=["accuracy", "bias", "speed", "stress", "ablation", "all"], default="all")
     parser.add_argument("--stress-frames", type=int, default=60, help="frames per stress sequence")
     parser.add_argument("--stress-seeds", type=int, default=2, help="sequences per stress condition")
+    parser.add_argument("--settings", default=None, help="--part ablation: only these (comma-separated), merged")
     parser.add_argument("--alphas", default="0.3,0.5,0.6,0.7", help="Tversky alphas of --part bias")
     parser.add_argument("--resolution", default="960x540")
     parser.add_argument("--frames", type=int, default=40)

@@ -28,3 +28,8 @@ class SynthError(RtdError):
 
 class OutputExistsError(RtdError):
     """An output exists and the caller did not ask to overwrite it."""
+
+
+class OutputError(RtdError):
+    """An output cannot be created, written or committed (a read-only or full disk, no permission, a name
+    too long for the file system)."""

@@ -12,8 +12,8 @@ from typing import Any
 
 import numpy as np
 
-from robotrack_data.atomic import write_json_atomic
-from robotrack_data.errors import OutputExistsError, RtdError
+from robotrack_data.atomic import check_output, write_json_atomic
+from robotrack_data.errors import RtdError
 from robotrack_data.geometry import TransformError, check_transform
 
 
@@ -46,8 +46,6 @@ def write_transform_json(
     path: str | os.PathLike[str], key: str, T: np.ndarray, *, extra: dict[str, Any] | None = None, force: bool = False
 ) -> Path:
     """Write ``{key: T, **extra}`` atomically (refused if ``path`` exists, unless ``force``)."""
-    path = Path(path)
-    if path.exists() and not force:
-        raise OutputExistsError(f"{path} exists; pass --force to overwrite it")
-    write_json_atomic(path, {key: np.asarray(T, dtype=np.float64).tolist(), **(extra or {})})
+    path = check_output(path, force=force)
+    write_json_atomic(path, {key: np.asarray(T, dtype=np.float64).tolist(), **(extra or {})}, replace=force)
     return path

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import io
+import struct
+import zlib
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
 TS = get_typestore(Stores.ROS2_HUMBLE)
@@ -89,11 +92,16 @@ def write_bag(
     joint_value: Callable[[int], np.ndarray] | None = None,
     right_offset_ns: Callable[[int], int] | None = None,
     storage: StoragePlugin = StoragePlugin.MCAP,
+    zstd: bool = False,
 ) -> Path:
-    """A bag with ``frames`` stereo pairs at 10 Hz and joint states at 50 Hz; knobs break one thing each."""
+    """A bag with ``frames`` stereo pairs at 10 Hz and joint states at 50 Hz; knobs break one thing each.
+    ``zstd``: MCAP chunks compressed with zstd (rosbags' storage compression)."""
     w, h = size
     rw, rh = right_size or size
-    with Writer(path, version=9, storage_plugin=storage) as writer:
+    bag_writer = Writer(path, version=9, storage_plugin=storage)
+    if zstd:
+        bag_writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+    with bag_writer as writer:
         conns = {}
         specs = []
         if left:
@@ -188,3 +196,62 @@ def write_ros1_bag(path: Path, *, frames: int = 4, size: tuple[int, int] = (64, 
                 conns[RIGHT_INFO], stamp + 3000, ts1.serialize_ros1(info(stamp, -30.0, "r"), specs[RIGHT_INFO])
             )
     return path
+
+
+# --- MCAP layout, read with the mcap library (not rtd's parser): where the chunks are, what they hold ---
+
+
+def mcap_file(bag: Path) -> Path:
+    return bag if bag.suffix == ".mcap" else next(bag.glob("*.mcap"))
+
+
+def mcap_chunks(mcap: Path) -> list[dict]:
+    """Every chunk of an intact MCAP file in file order: its span and its messages as (topic, log_time)."""
+    from mcap.records import Channel, Chunk, Message
+    from mcap.stream_reader import StreamReader, breakup_chunk
+
+    buf = io.BytesIO(mcap.read_bytes())
+    topics: dict[int, str] = {}
+    chunks = []
+    start = 8
+    for record in StreamReader(buf, emit_chunks=True).records:
+        end = buf.tell()
+        if isinstance(record, Chunk):
+            messages = []
+            for inner in breakup_chunk(record):
+                if isinstance(inner, Channel):
+                    topics[inner.id] = inner.topic
+                elif isinstance(inner, Message):
+                    messages.append((topics[inner.channel_id], inner.log_time))
+            chunks.append({"offset": start, "end": end, "compression": record.compression, "messages": messages})
+        start = end
+    return chunks
+
+
+def whole_frames(chunks: list[dict], kept: Callable[[dict], bool]) -> list[int]:
+    """The frame indices whose left and right images both lie in chunks that ``kept`` accepts."""
+    seen: dict[str, set[int]] = {LEFT: set(), RIGHT: set()}
+    for chunk in chunks:
+        if kept(chunk):
+            for topic, log_time in chunk["messages"]:
+                if topic in seen:
+                    seen[topic].add((log_time - T0) // PERIOD)
+    return sorted(seen[LEFT] & seen[RIGHT])
+
+
+def add_chunk_crcs(mcap: Path) -> None:
+    """Store each chunk's CRC-32 of its uncompressed records, as rosbag2's MCAP recorder does (rosbags'
+    writer leaves it 0, "not computed"): the 4 bytes after a chunk's start, end and uncompressed size."""
+    data = bytearray(mcap.read_bytes())
+    for chunk in mcap_chunks(mcap):
+        body = chunk["offset"] + 9
+        (compression_length,) = struct.unpack_from("<I", data, body + 28)
+        at = body + 32 + compression_length
+        (size,) = struct.unpack_from("<Q", data, at)
+        raw = bytes(data[at + 8 : at + 8 + size])
+        if chunk["compression"] == "zstd":
+            import zstandard
+
+            raw = zstandard.ZstdDecompressor().decompress(raw, max_output_size=1 << 30)
+        struct.pack_into("<I", data, body + 24, zlib.crc32(raw))
+    mcap.write_bytes(bytes(data))

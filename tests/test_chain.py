@@ -81,7 +81,7 @@ def test_synth_ingest_reference_ee_tag_track_score(tmp_path):
     res = runner.invoke(cli, ["reference", str(seq)])
     assert res.exit_code == 1 and "--force" in res.output
     res = runner.invoke(cli, ["ee-tag", str(seq), "--poses", str(tmp_path / "ee_tag.json"), "--out", "x.json"])
-    assert res.exit_code == 2 and "--frames" in res.output
+    assert res.exit_code == 1 and "--frames" in res.output
 
 
 def test_track_refuses_missing_masks(tmp_path):

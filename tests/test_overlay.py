@@ -180,4 +180,4 @@ def test_overlay_every_and_views(report_dataset, tmp_path):
     res = runner.invoke(cli, ["overlay", str(seq), "--track", "nope"])
     assert res.exit_code == 1 and "no such track" in res.output
     res = runner.invoke(cli, ["overlay", str(seq), "--track", TRACKER_RUN, "--views", "top"])
-    assert res.exit_code == 2
+    assert res.exit_code == 1 and res.output.startswith("error: ")

@@ -48,7 +48,7 @@ out = Path(a.out); out.parent.mkdir(parents=True, exist_ok=True)
 with open("calls.log", "a") as log:
     log.write(a.out + "\\n")
 if a.sleep_once and not Path(a.sleep_once).exists():
-    Path(a.sleep_once).write_text("started")
+    Path(a.sleep_once).write_text(str(os.getpid()))
     time.sleep(60)
 tmp = out.with_name("." + out.name + f".{os.getpid()}.x.partial")
 tmp.write_text(f"{total}\\n")
@@ -200,21 +200,45 @@ def test_stage_killed_mid_write_then_rerun_completes(tmp_path):
     assert value(tmp_path, "total.txt") == expected_total()
 
 
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return Path(f"/proc/{pid}/stat").read_text().split(") ")[-1][0] != "Z" if Path("/proc").is_dir() else True
+
+
 def test_runner_killed_mid_stage_resumes(tmp_path):
-    """SIGKILL `rtd run` (and its stage) while a stage runs; the next run does only what was left."""
+    """SIGKILL `rtd run` alone while a stage runs: the stage is ended with it, the dataset stays locked until the
+    stage is gone, and the next run does only what was left."""
+    from robotrack_data.pipeline.errors import LockFileError
+    from robotrack_data.pipeline.lock import dataset_mutex
+
     marker = tmp_path / "started"
     pipeline = write_toy(tmp_path, extra_times=f"--sleep-once {marker}")
     cmd = [sys.executable, "-m", "robotrack_data.cli.main", "run", str(pipeline), "--data", str(tmp_path / "data")]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     try:
         deadline = time.monotonic() + 60
-        while not marker.exists():
+        while not (marker.exists() and marker.read_text().isdigit()):
             assert proc.poll() is None, "rtd run ended before the slow stage started"
             assert time.monotonic() < deadline, "the slow stage never started"
             time.sleep(0.05)
     finally:
-        os.killpg(proc.pid, signal.SIGKILL)
+        proc.kill()  # the runner only: its stage is in a group of its own
         proc.wait()
+    stage = int(marker.read_text())
+    deadline = time.monotonic() + 10
+    while True:  # the lock is held exactly as long as the stage lives
+        alive = _alive(stage)
+        try:
+            with dataset_mutex(tmp_path / "data"):
+                assert not alive, "the dataset lock was free while the killed runner's stage still ran"
+                break
+        except LockFileError:
+            assert time.monotonic() < deadline, "the killed runner's stage is still running after 10 s"
+            time.sleep(0.05)
+    assert not _alive(stage)
     lock = json.loads((tmp_path / "data" / "rtd.lock").read_text())  # whole JSON: written atomically
     assert {"gen@a", "gen@b"} <= set(lock["stages"]) and "total" not in lock["stages"]
     done_before = set(lock["stages"])
@@ -224,6 +248,36 @@ def test_runner_killed_mid_stage_resumes(tmp_path):
     assert set(report.skipped) == done_before and "total" in report.ran
     assert value(tmp_path, "total.txt") == expected_total()
     assert run_toy(tmp_path, pipeline).ran == []
+
+
+def test_a_second_runner_on_one_dataset_is_refused(tmp_path):
+    from robotrack_data.pipeline.lock import dataset_mutex
+
+    pipeline = write_toy(tmp_path)
+    (tmp_path / "data").mkdir(exist_ok=True)
+    with dataset_mutex(tmp_path / "data"):
+        res = CliRunner().invoke(cli, ["run", str(pipeline), "--data", str(tmp_path / "data")])
+    assert res.exit_code == 1 and res.output.strip().splitlines() == [
+        f"error: {tmp_path / 'data'}: another rtd run is working on this dataset"
+    ], res.output
+    assert not (tmp_path / "data" / "rtd.lock").exists()
+
+
+def test_interrupted_runner_ends_its_stages(tmp_path):
+    """Ctrl-C reaches only the runner (its stages are in groups of their own): it ends them, then exits 130."""
+    marker = tmp_path / "started"
+    pipeline = write_toy(tmp_path, extra_times=f"--sleep-once {marker}")
+    cmd = [sys.executable, "-m", "robotrack_data.cli.main", "run", str(pipeline), "--data", str(tmp_path / "data")]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
+    deadline = time.monotonic() + 60
+    while not (marker.exists() and marker.read_text().isdigit()):
+        assert proc.poll() is None and time.monotonic() < deadline, "the slow stage never started"
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    out, _ = proc.communicate(timeout=30)
+    assert proc.returncode == 130, out
+    assert not _alive(int(marker.read_text()))
+    assert b"Traceback" not in out
 
 
 def test_cli_run_status_dry_run_and_failure(tmp_path):
@@ -330,15 +384,20 @@ def test_shipped_pipelines_plan_the_demo_chain_and_the_ablation(tmp_path):
 
     ablation = build_plan(load_pipeline(ROOT / "pipelines" / "paper-ablation.yaml"), tmp_path / "data", sources=sources)
     assert len(ablation.instances) == 2 * (2 + 2 + 1 + 24 + 12 + 36) + 2
-    tracks = ablation.by_id["tables"].argv[ablation.by_id["tables"].argv.index("--tracks") + 1].split(",")
+    tables = ablation.by_id["ablation_tables"]
+    tracks = tables.argv[tables.argv.index("--tracks") + 1].split(",")
     assert len(tracks) == 12 and "fixed-aggressive-10it-low" in tracks
+    # its dataset-wide stages are its own (`tables: null` drops the inherited one), writing folders of their own
+    assert "tables" not in ablation.by_id and "report" not in ablation.by_id
+    assert tables.outputs == ("scores-ablation",) or list(tables.outputs) == ["scores-ablation"]
     low = ablation.by_id["track@camera_mild,fixed-10it-low,reverse"]
     assert low.params == {"preset": "paper", "mode": "fixed", "iters": 10, "resolution": "low"}
     assert low.argv[low.argv.index("--preset") + 1] == "paper"
     # the stages are default.yaml's: the instances both pipelines have are the same commands (shared lock entries)
     for inst in plan.instances:
-        if inst.id in ablation.by_id and inst.id not in ("tables", "report"):  # the dataset-wide stages differ
+        if inst.id in ablation.by_id:
             assert ablation.by_id[inst.id].argv == inst.argv
+            assert ablation.by_id[inst.id].outputs == inst.outputs
 
 
 def test_optional_inputs_join_when_present(tmp_path):

@@ -5,6 +5,8 @@ from __future__ import annotations
 import io
 import json
 import shutil
+import subprocess
+import sys
 import tarfile
 from pathlib import Path
 
@@ -75,7 +77,10 @@ def test_release_metadata_and_verify(dataset, tmp_path):
     assert fields["stamp_ns"]["rtd:unit"] == "ns"
     calib = {f["name"]: f for f in by_path["sequences/s1/calibration.parquet"]["schema"]["fields"]}
     assert calib["T_cam_left"]["type"] == "any" and calib["T_cam_left"]["rtd:type"] == "transform"
-    assert all(r["hash"].startswith("sha256:") and "bytes" in r for r in package["resources"])
+    assert all(r["hash"].startswith("sha256:") for r in package["resources"])
+    # frictionless counts no bytes of a parquet file: only the other resources declare them (SHA256SUMS has all)
+    assert all(("bytes" in r) == (not r["path"].endswith(".parquet")) for r in package["resources"])
+    assert package["rtd:checksums"] == "SHA256SUMS"
     assert "sequences/s1/video/left.mp4" not in by_path
 
     crois = json.loads((out / "croissant.json").read_text())
@@ -226,3 +231,96 @@ def test_a_release_carries_the_depth_a_sequence_kept(synth_small, tmp_path):
     assert len(pngs) == 12
     report = verify_release(out)
     assert report.ok, report.failures
+
+
+def _frictionless_validate(release: Path) -> None:
+    """``frictionless validate datapackage.json`` in the release folder, as a user runs it: valid, exit 0."""
+    proc = subprocess.run(
+        [sys.executable, "-m", "frictionless", "validate", "--json", "datapackage.json"],
+        cwd=release,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    try:
+        result = json.loads(proc.stdout)
+    except json.JSONDecodeError:
+        pytest.fail(f"frictionless gave no report (exit {proc.returncode}): {proc.stdout[-2000:]}{proc.stderr[-2000:]}")
+    errors = [
+        f"{task['name']}: {e['type']} {e.get('fieldName') or ''} {e['message']}"
+        for task in result["tasks"]
+        for e in task["errors"]
+    ]
+    assert result["valid"] and not errors and proc.returncode == 0, errors[:10] or proc.stderr[-2000:]
+    assert result["stats"]["tasks"] == len(json.loads((release / "datapackage.json").read_text())["resources"])
+
+
+def test_a_release_passes_the_frictionless_validator(dataset, tmp_path):
+    """The reference validator (frictionless-py with its parquet plugin) finds every resource valid, as it is.
+
+    The dataset has what once failed there: parquet tables (their bytes), an integer column with nulls (an
+    import's ``iterations``), a table of an older schema version (lacking the later columns) and a scores CSV
+    whose method names look like numbers but one.
+    """
+    pytest.importorskip("frictionless", reason='the reference validator: pip install "frictionless[parquet]"')
+    import numpy as np
+    import pyarrow.parquet as pq
+
+    from robotrack_data.score.tables import STATIC_FIELDS, rows_csv
+    from robotrack_data.tables import load_schema
+
+    data = tmp_path / "data"
+    shutil.copytree(dataset, data, ignore=shutil.ignore_patterns(".rtd", "sources"))
+    seq = data / "sequences" / "s1"
+    T = np.eye(4)
+    T[:3, 3] = (0.1, 0.0, 1.0)
+    np.savetxt(tmp_path / "T_cam_base.csv", T, delimiter=",")
+    res = CliRunner().invoke(
+        cli, ["import-poses", "--format", "roboreg", str(tmp_path / "T_cam_base.csv"), str(seq), "--name", "static"]
+    )
+    assert res.exit_code == 0, res.output
+    poses = pq.read_table(seq / "tracks" / "static" / "poses.parquet")
+    assert poses.column("iterations").null_count == poses.num_rows, "an integer column with nulls"
+    first = [c.name for c in load_schema("poses").columns if c.since is None]
+    (seq / "tracks" / "old").mkdir()
+    old = poses.select(first).replace_schema_metadata({"rtd_schema": "poses", "rtd_schema_version": "1.0.0"})
+    pq.write_table(old, seq / "tracks" / "old" / "poses.parquet")
+    shutil.copy(seq / "tracks" / "static" / "meta.json", seq / "tracks" / "old" / "meta.json")
+    rows = [{"method": str(i), "direction": "forward", "n": 1, "trans_cm_mean": 0.5} for i in range(30)]
+    rows.append({"method": "robust-full", "direction": "forward", "n": 0})
+    (data / "scores" / "static.csv").write_text(rows_csv(rows, STATIC_FIELDS))
+
+    for layout in ("archive", "folders"):
+        out = tmp_path / f"rel-{layout}"
+        make_release(data, "1.0.0", out, layout=layout)
+        _frictionless_validate(out)
+        report = verify_release(out)
+        assert report.ok, [str(f) for f in report.failures]
+    package = json.loads((tmp_path / "rel-folders" / "datapackage.json").read_text())
+    by_path = {r["path"]: r for r in package["resources"]}
+    assert "sequences/s1/video/left.mp4" in by_path and by_path["sequences/s1/video/left.mp4"]["bytes"] > 0
+    old_schema = by_path["sequences/s1/tracks/old/poses.parquet"]["schema"]
+    assert [f["name"] for f in old_schema["fields"]] == first and old_schema["rtd:schema_version"] == "1.0.0"
+    fields = {f["name"]: f for f in by_path["sequences/s1/tracks/static/poses.parquet"]["schema"]["fields"]}
+    assert fields["iterations"]["type"] == "number" and fields["iterations"]["rtd:type"] == "int64"
+    assert fields["frame_index"]["type"] == "integer"
+    static = {f["name"]: f["type"] for f in by_path["scores/static.csv"]["schema"]["fields"]}
+    assert static["method"] == "string" and static["n"] == "integer" and static["rot_deg_max"] == "number"
+
+
+def test_verify_needs_the_sha256_and_bytes_of_every_resource(dataset, tmp_path):
+    """A datapackage resource without its sha256, or without bytes where frictionless counts them, fails."""
+    out = tmp_path / "rel"
+    make_release(dataset, "1.0.0", out, layout="folders")
+    path = out / "datapackage.json"
+    package = json.loads(path.read_text())
+    for r in package["resources"]:
+        if r["path"] == "sequences/s1/meta.json":
+            del r["bytes"]
+        if r["path"] == "sequences/s1/frames.parquet":
+            del r["hash"]
+    path.write_text(json.dumps(package, indent=2) + "\n")
+    failures = [str(f) for f in verify_release(out).failures]
+    assert "sequences/s1/meta.json: datapackage.json declares no sha256 or no bytes of it" in failures
+    assert "sequences/s1/frames.parquet: datapackage.json declares no sha256 or no bytes of it" in failures
+    assert any(f.startswith("datapackage.json: sha256 mismatch") for f in failures), failures

@@ -10,6 +10,7 @@ the paths.
 from __future__ import annotations
 
 import base64
+import html
 import json
 import shutil
 import tempfile
@@ -153,6 +154,23 @@ def test_a_stale_overlay_is_made_anew_or_left_out(report, tmp_path):
     assert res.exit_code == 0, res.output
     runs = json.loads((out / "report.json").read_text())["runs"]
     assert [r["overlay"] for r in runs] == ["generated"] and overlay_is_current(track_dir)
+
+
+@pytest.mark.slow
+def test_a_report_made_inside_the_dataset_names_it_by_its_folder(report, tmp_path, monkeypatch):
+    """``rtd report .`` as a pipeline stage runs it (in the dataset folder): the title names the folder."""
+    ds, _, _ = report
+    monkeypatch.chdir(ds.dataset)
+    out = tmp_path / "report"
+    res = CliRunner().invoke(cli, ["report", ".", "--tracks", "truth", "--out", str(out), "--no-overlay"])
+    assert res.exit_code == 0, res.output
+    name = html.escape(DATASET_NAME)  # "data &amp; &lt;i&gt;"
+    index = (out / "index.html").read_text(encoding="utf-8")
+    assert f"<title>rtd report: {name}</title>" in index and f"<h1>rtd report: {name}</h1>" in index
+    assert f"Dataset {name}: 1 sequences" in index and "Dataset ." not in index
+    page = (out / "sequences" / "seq" / "index.html").read_text(encoding="utf-8")
+    assert f"Dataset {name};" in page and "Dataset ." not in page
+    assert json.loads((out / "report.json").read_text())["dataset_name"] == DATASET_NAME
 
 
 # ----------------------------------------------------------------------------------------------------------

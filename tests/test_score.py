@@ -300,7 +300,9 @@ def test_dataset_tables_forward_reverse_combined(chain):
     seq, data = chain["seq"], chain["seq"].parent.parent
     _run("import-poses", "--format", "foundationpose", chain["fp"], seq, "--name", "m")
     _run("import-poses", "--format", "foundationpose", chain["fp"], seq, "--name", "m-rev", "--reverse")
-    _run("import-poses", "--format", "roboreg", chain["root"] / "HT.npy", seq, "--name", "s", "--invert", "--force")
+    static = chain["root"] / "HT_static.npy"  # this test's own file: tests do not depend on each other's order
+    np.save(static, np.linalg.inv(column_matrices(chain["truth"], "T_cam_base")[0]))
+    _run("import-poses", "--format", "roboreg", static, seq, "--name", "s", "--invert", "--force")
     _run("score", seq, "--track", "m", "--ee-tag", chain["ee_tag"], "--truth", chain["raw"] / "truth.parquet")
     out = _run("score", data, "--tracks", "m,s", "--ee-tag", chain["ee_tag"], "--plots")
     assert "scored seq/m-rev" in out and "m combined" in out
@@ -320,7 +322,7 @@ def test_dataset_tables_forward_reverse_combined(chain):
     assert (data / "scores/violin.png").read_bytes()[:4] == b"\x89PNG"
     assert "exists" in _run("score", data, "--tracks", "m", code=1)
     assert "no sequence" in _run("score", data, "--tracks", "nothing", "--force", code=1)
-    assert "--track RUN" in _run("score", data, code=2)
+    assert "--track RUN" in _run("score", data, code=1)
     _run("import-poses", "--format", "foundationpose", chain["fp"], seq, "--name", "f-rev")  # no --reverse
     _run("score", seq, "--track", "f-rev", "--ee-tag", chain["ee_tag"])
     assert "reverse flag" in _run("score", data, "--tracks", "f", "--force", code=1)

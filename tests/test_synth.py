@@ -236,7 +236,7 @@ def test_cli_writes_and_reports(tmp_path):
     res = runner.invoke(cli, ["synth", str(out), "--frames", "8", "--resolution", "160x90"])
     assert res.exit_code == 1 and res.output.strip().startswith("error:") and "--force" in res.output
     res = runner.invoke(cli, ["synth", str(out), "--resolution", "big"])
-    assert res.exit_code == 2 and "WIDTHxHEIGHT" in res.output
+    assert res.exit_code == 1 and "WIDTHxHEIGHT" in res.output
     res = runner.invoke(cli, ["synth", str(tmp_path / "x"), "--frames", "2"])
     assert res.exit_code == 1 and "at least 8" in res.output
 
@@ -475,10 +475,10 @@ def test_cli_noise_knobs_and_masks_only(tmp_path):
         (["--mask-resolution", "8x8"], 1, "at least 16"),
         (["--fp-blobs", "-1"], 1, "fp_blobs"),
         (["--peak-speed", "-1"], 1, "peak_speed_mps"),
-        (["--edge-bias", "1:-1"], 2, "LO:HI"),
-        (["--mask-resolution", "big"], 2, "WIDTHxHEIGHT"),
-        (["--noise", "nope"], 2, "clean"),
-        (["--motion", "nope"], 2, "fast"),
+        (["--edge-bias", "1:-1"], 1, "LO:HI"),
+        (["--mask-resolution", "big"], 1, "WIDTHxHEIGHT"),
+        (["--noise", "nope"], 1, "clean"),
+        (["--motion", "nope"], 1, "fast"),
     ):
         res = runner.invoke(cli, ["synth", str(tmp_path / "bad"), *base, *args])
         assert res.exit_code == code and text in res.output, (args, res.output)

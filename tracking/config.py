@@ -133,6 +133,8 @@ ABLATIONS: dict[str, TrackerConfig] = {
     "mask-regime": replace(TRACKER_DEFAULTS, regime_cue="masks"),
     "no-edge-bias": replace(TRACKER_DEFAULTS, adapt_edge_bias=False),
     "no-contour": replace(TRACKER_DEFAULTS, contour_iters=0),
+    # the contour alignment off, and the AdamW steps it saves spent instead (until the loss stops improving)
+    "no-contour-auto-iters": replace(TRACKER_DEFAULTS, contour_iters=0, iters="auto"),
     "no-thin-suppression": replace(TRACKER_DEFAULTS, thin_radius_px=0),
     "no-image-shift": replace(TRACKER_DEFAULTS, image_shift=False),
 }

@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from robotrack_data import __version__
+from robotrack_data.atomic import check_output
 from robotrack_data.bags.follow import LiveMessage, McapFollower
 from robotrack_data.bags.images import decode_image
 from robotrack_data.bags.reader import BagError, TopicInfo
@@ -320,6 +321,7 @@ def track_live(
         raise TrackError(f"unknown resolution {resolution!r}; use full or low")
     if queue_depth < 1:
         raise TrackError(f"queue_depth must be at least 1, got {queue_depth}")
+    check_output(Path(out_dir) / "tracks" / name, force=force)  # a run that cannot be written is not started
     try:
         plan = thread_plan(threads, pipelined=pipeline, light_segmenter=not segmenter.needs_images)
     except ValueError as err:

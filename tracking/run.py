@@ -32,6 +32,7 @@ from typing import Literal
 import numpy as np
 
 from robotrack_data import __version__
+from robotrack_data.atomic import check_output
 from robotrack_data.errors import RtdError
 from robotrack_data.geometry import TransformError, check_transform
 from robotrack_data.robot import RobotModel
@@ -185,6 +186,7 @@ def track_sequence(
     width at which ``config.edge_bias_px`` was measured (a calibration's render width), when it may differ
     from the render width: the bias is scaled to the render's pixels.
     """
+    check_output(seq.path / "tracks" / name, force=force)  # before a frame is tracked
     t0 = time.perf_counter()
     segmenter, owned = _segmenter_of(masks)
     try:

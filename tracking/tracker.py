@@ -336,8 +336,11 @@ class StereoTracker:
         stale_left = evaluated[0][4]["left"]
         finite = [e for e in evaluated if math.isfinite(e[0])]
         value, kind, T_start, extra, views = min(finite, key=lambda e: e[0]) if finite else evaluated[0]
-        iou_start = min(self._hard_iou(views[v], segs[v], stats[v][1]) for v in present)
-        if use_contour and cfg.image_shift and self._moved(iou_start) and "left" in present:
+        # the start's fit: what the fit-based regime, the image-shift start and their noise statistic look at
+        needs_fit = cfg.regime_cue == "fit" or (use_contour and cfg.image_shift)
+        iou_start = min(self._hard_iou(views[v], segs[v], stats[v][1]) for v in present) if needs_fit else None
+        shift = iou_start is not None and use_contour and cfg.image_shift and "left" in present
+        if shift and self._moved(iou_start):  # type: ignore[arg-type]
             shifted = self._shift_start(T_start, views["left"], segs, sums, stats, present)
             if shifted is not None and shifted[0] < value:
                 value, kind, T_start, extra, views, iou_start = shifted
@@ -550,7 +553,7 @@ class StereoTracker:
             if quality == "converged" and self.edge_bias.is_new_view(T_best):
                 self.edge_bias.update_joint(beta, _bias_information(system))
                 self.edge_bias.seen(T_best)
-        elif quality == "converged" and self.regime == "stable" and cfg.mode == "adaptive":
+        elif quality == "converged" and self.regime == "stable" and cfg.mode == "adaptive" and self.edge_bias.adapt:
             self.edge_bias.update_residual([self._residual(views[v], segs[v]) for v in present])
         return FrameResult(
             T_cam_base=T_best.copy(),
@@ -608,7 +611,7 @@ class StereoTracker:
         lr_used, self.optimizer.lr = self.optimizer.lr, lr0
         return best, k, lr_used, auto and k >= cap and stall == 0
 
-    def _assess(self, iou: float, iou_start: float, unfinished: bool) -> str:
+    def _assess(self, iou: float, iou_start: float | None, unfinished: bool) -> str:
         """The frame's quality, and the sequence's running IoU statistics (see the module docstring).
 
         ``lagging``: the iterations ran out while the loss still fell, or the IoU is below the sequence's typical
@@ -626,7 +629,7 @@ class StereoTracker:
         if quality != "lost":
             if self._iou_prev is not None:
                 self._iou_spread += 0.1 * (abs(iou - self._iou_prev) - self._iou_spread)
-                if self.regime in ("stable", "fixed", "fixed-aggressive"):
+                if iou_start is not None and self.regime in ("stable", "fixed", "fixed-aggressive"):
                     self._iou_noise += 0.1 * (abs(self._iou_prev - iou_start) - self._iou_noise)
             self._iou_typical = iou if typical is None else typical + 0.1 * (iou - typical)
         self._iou_prev = iou

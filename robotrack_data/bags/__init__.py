@@ -3,6 +3,7 @@
 from robotrack_data.bags.images import decode_image, image_size
 from robotrack_data.bags.reader import (
     BagError,
+    BagReadError,
     TopicInfo,
     bag_bytes,
     bag_fingerprint,
@@ -12,12 +13,15 @@ from robotrack_data.bags.reader import (
     is_bag,
     list_topics,
     open_bag,
+    read_messages,
+    storage_files,
     topic_infos,
 )
 from robotrack_data.bags.topics import TopicSelection, discover_topics
 
 __all__ = [
     "BagError",
+    "BagReadError",
     "TopicInfo",
     "TopicSelection",
     "bag_bytes",
@@ -31,5 +35,7 @@ __all__ = [
     "is_bag",
     "list_topics",
     "open_bag",
+    "read_messages",
+    "storage_files",
     "topic_infos",
 ]

@@ -2,13 +2,13 @@
 
 A recorder (rosbag2's MCAP storage, or rosbags' writer) appends records to the file as it goes: the header,
 then schemas, channels and chunks of messages, and only at the end the summary and the footer. The usual
-readers need that summary; :class:`McapFollower` instead parses the records in file order with
-``mcap``'s :class:`~mcap.stream_reader.StreamReader` over a file object that waits for bytes that are not
-written yet. It ends at the footer (a bag closed normally) or when the file has not grown for
-``idle_timeout_s`` (a recorder that stopped, or died, without closing the bag; :attr:`McapFollower.closed`
-says which, and :attr:`McapFollower.truncated` whether the file ends inside a record). Messages are yielded
-as soon as the chunk holding them is on disk, each with the monotonic time at which its record was read
-(``arrival_ns``), for latency figures.
+readers need that summary; :class:`McapFollower` instead parses the records in file order
+(:mod:`robotrack_data.bags.mcap_records`, the parser that also recovers damaged bags) over a file object
+that waits for bytes that are not written yet. It ends at the footer (a bag closed normally) or when the file
+has not grown for ``idle_timeout_s`` (a recorder that stopped, or died, without closing the bag;
+:attr:`McapFollower.closed` says which, and :attr:`McapFollower.truncated` whether the file ends inside a
+record). Messages are yielded as soon as the chunk holding them is on disk, each with the monotonic time at
+which its record was read (``arrival_ns``), for latency figures.
 
 sqlite3 bags are not followed: rosbag2's sqlite3 storage commits in transactions and rosbags' writer only at
 the end, so a reader cannot see a recording in progress reliably.
@@ -22,8 +22,15 @@ import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
+from robotrack_data.bags.mcap_records import (
+    DamagedRecordError,
+    McapChannels,
+    TruncatedRecordError,
+    chunk_records,
+    read_magic,
+    top_records,
+)
 from robotrack_data.bags.reader import BagError
 
 __all__ = ["LiveMessage", "McapFollower"]
@@ -43,8 +50,8 @@ class LiveMessage:
 class _GrowingFile:
     """``read(n)`` that waits until ``n`` bytes are in the file (a recording in progress).
 
-    Returns fewer (``b""`` at a record boundary) only once the file has not grown for ``idle_timeout_s`` or
-    ``stop`` is set; a record cut in the middle raises :class:`BagError`.
+    Returns fewer (``b""`` at a record boundary, the bytes there are inside a record) only once the file has
+    not grown for ``idle_timeout_s`` or ``stop`` is set (:attr:`idle` then says so).
     """
 
     def __init__(self, path: Path, idle_timeout_s: float, poll_s: float, stop: threading.Event | None) -> None:
@@ -68,12 +75,7 @@ class _GrowingFile:
                 continue
             if (self.stop is not None and self.stop.is_set()) or time.monotonic() - last_growth > self.idle_timeout_s:
                 self.idle = True
-                if out:
-                    raise BagError(
-                        f"{self.path}: the recording stopped in the middle of a record "
-                        f"(no growth for {self.idle_timeout_s:g} s)"
-                    )
-                return b""
+                return bytes(out)
             time.sleep(self.poll_s)
         return bytes(out)
 
@@ -135,40 +137,36 @@ class McapFollower:
         self.file: Path | None = None
 
     def messages(self) -> Iterator[LiveMessage]:
-        from mcap.exceptions import EndOfFile
-        from mcap.records import Channel, Footer, Message, Schema
-        from mcap.stream_reader import StreamReader
+        from mcap.records import Channel, Chunk, Footer, Message
 
         self.file = _mcap_file(self.path, self.idle_timeout_s, self.poll_s, self.stop)
         stream = _GrowingFile(self.file, self.idle_timeout_s, self.poll_s, self.stop)
-        schemas: dict[int, str] = {}
-        channels: dict[int, tuple[str, str]] = {}
+        channels = McapChannels()
         try:
-            records = StreamReader(stream, record_size_limit=1 << 31).records  # type: ignore[arg-type]
-            while True:
-                try:
-                    record: Any = next(records)
-                except (StopIteration, EndOfFile):
-                    return
-                except BagError:
-                    if stream.idle:  # cut in the middle of a record: what came before stands
-                        self.truncated = True
-                        return
-                    raise
-                except Exception as err:  # a damaged record: say where
-                    raise BagError(f"{self.file}: cannot parse the recording: {err}") from err
-                if isinstance(record, Message):
-                    topic, msgtype = channels.get(record.channel_id, ("", ""))
-                    if topic:
-                        yield LiveMessage(topic, msgtype, int(record.log_time), record.data, time.monotonic_ns())
-                elif isinstance(record, Schema):
-                    schemas[record.id] = record.name
-                elif isinstance(record, Channel):
-                    msgtype = schemas.get(record.schema_id, "")
-                    if record.message_encoding == "cdr" and msgtype:
-                        channels[record.id] = (record.topic, msgtype)
-                        self.topics[record.topic] = msgtype
-                elif isinstance(record, Footer):
+            if not read_magic(stream):
+                return
+            for top in top_records(stream, record_size_limit=1 << 31):
+                if top.damage is not None:
+                    raise DamagedRecordError(top.offset, top.damage)
+                inner = chunk_records(top.record, top.offset) if isinstance(top.record, Chunk) else [top.record]
+                for record in inner:
+                    if isinstance(record, Message):
+                        known = channels.topic_type(record.channel_id)
+                        if known is not None:
+                            yield LiveMessage(*known, int(record.log_time), record.data, time.monotonic_ns())
+                    elif isinstance(record, Channel) and channels.add(record):
+                        known = channels.topic_type(record.id)
+                        if known is not None:
+                            self.topics[known[0]] = known[1]
+                    else:
+                        channels.add(record)
+                if isinstance(top.record, Footer):
                     self.closed = True
+        except TruncatedRecordError as err:
+            if not stream.idle:
+                raise BagError(f"{self.file}: cannot parse the recording: {err}") from err
+            self.truncated = True  # cut in the middle of a record: what came before stands
+        except (DamagedRecordError, OSError) as err:
+            raise BagError(f"{self.file}: cannot parse the recording: {err}") from err
         finally:
             stream.close()

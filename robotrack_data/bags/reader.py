@@ -22,6 +22,29 @@ class BagError(RtdError):
     """A bag that cannot be read, or that lacks what a stage needs."""
 
 
+class BagReadError(BagError):
+    """The reader failed on the bag's bytes (a truncated or damaged file), on opening it or partway through.
+
+    ``path``: the bag; ``reason``: what the reader said; ``recoverable``: the bag is in a format
+    :func:`robotrack_data.bags.recover.open_recovered` reads (ROS 2 MCAP or sqlite3). ``hint``, if given, ends
+    the message (``rtd ingest``: how to ingest what can still be read).
+    """
+
+    def __init__(self, path: Path, reason: str, *, recoverable: bool, hint: str = "") -> None:
+        super().__init__(f"{path}: {reason}" + (f"; {hint}" if hint and recoverable else ""))
+        self.path = path
+        self.reason = reason
+        self.recoverable = recoverable
+        self.hint = hint
+
+    def __reduce__(self) -> tuple[Any, ...]:  # crosses process pools (rtd ingest --jobs) whole
+        return (_read_error, (self.path, self.reason, self.recoverable, self.hint))
+
+
+def _read_error(path: Path, reason: str, recoverable: bool, hint: str) -> BagReadError:
+    return BagReadError(path, reason, recoverable=recoverable, hint=hint)
+
+
 @dataclass(frozen=True)
 class TopicInfo:
     """One topic of a bag."""
@@ -83,27 +106,86 @@ def bag_bytes(path: Path) -> int:
     return sum(f.stat().st_size for f in _bag_files(Path(path)))
 
 
+def not_a_bag(path: Path) -> BagError:
+    """The error for a path that exists but is no ROS bag."""
+    folder = " (a folder of bags? give it with --out DATASET)" if path.is_dir() else ""
+    return BagError(f"{path}: not a ROS bag (expected a rosbag2 folder with metadata.yaml, .mcap or .bag){folder}")
+
+
+def storage_files(path: Path) -> list[Path]:
+    """The storage files of a ROS 2 bag (``.mcap`` and ``.db3``, in metadata.yaml's order where it lists them),
+    or the file itself for a ``.mcap`` file; empty for a ROS 1 bag."""
+    path = Path(path)
+    if path.is_file():
+        return [path] if path.suffix == ".mcap" else []
+    listed: list[Path] = []
+    with contextlib.suppress(Exception):  # a damaged metadata.yaml: fall back to the folder's files
+        import yaml
+
+        info = yaml.safe_load((path / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+        listed = [path / str(name) for name in info.get("relative_file_paths") or ()]
+    found = [p for p in listed if p.is_file() and p.suffix in (".mcap", ".db3")]
+    return found or sorted(p for p in path.iterdir() if p.is_file() and p.suffix in (".mcap", ".db3"))
+
+
+def _cause(err: BaseException) -> str:
+    """An exception as one line: its text, with its type where the text alone does not say what happened."""
+    text = " ".join(str(err).split())
+    name = type(err).__name__
+    return text if text and name in ("AnyReaderError", "ReaderError", "BagError") else f"{name}: {text}".rstrip(": ")
+
+
 @contextlib.contextmanager
-def open_bag(path: str | os.PathLike[str]) -> Iterator[object]:
-    """Open a bag with ``AnyReader``; errors become one-line :class:`BagError` messages."""
-    from rosbags.highlevel import AnyReader, AnyReaderError
+def open_bag(path: str | os.PathLike[str], *, hint: str = "") -> Iterator[object]:
+    """Open a bag with ``AnyReader``; errors become one-line :class:`BagError` messages (a reader's failure on
+    the bag's bytes a :class:`BagReadError`, with ``hint`` at its end where the bag can be recovered)."""
+    from rosbags.highlevel import AnyReader
     from rosbags.typesys import Stores, get_typestore
 
     path = Path(path)
     if not path.exists():
         raise BagError(f"{path}: no such file or directory")
     if not is_bag(path):
-        hint = " (a folder of bags? give it with --out DATASET)" if path.is_dir() else ""
-        raise BagError(f"{path}: not a ROS bag (expected a rosbag2 folder with metadata.yaml, .mcap or .bag){hint}")
+        raise not_a_bag(path)
     try:
         reader = AnyReader([path], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
         reader.open()
-    except (AnyReaderError, OSError, ValueError, KeyError) as err:
-        raise BagError(f"{path}: cannot read bag ({err})") from err
+    except Exception as err:  # every failure of the reader on this bag's files (rosbags, apsw, struct, OS)
+        recoverable = bool(storage_files(path))
+        raise BagReadError(path, f"cannot read bag ({_cause(err)})", recoverable=recoverable, hint=hint) from err
     try:
         yield reader
     finally:
         reader.close()
+
+
+def read_messages(
+    reader: Any, path: Path, connections: Iterable[Any] = (), *, hint: str = ""
+) -> Iterator[tuple[Any, int, bytes]]:
+    """``reader.messages(connections=…)``, where an error the reader raises partway (a chunk whose CRC fails,
+    a damaged record, a malformed sqlite3 page) becomes a one-line :class:`BagReadError` that says how far it
+    got; ``hint`` ends the message where the bag can be recovered."""
+    messages = iter(reader.messages(connections=list(connections)))
+    count, last_ns = 0, None
+    try:
+        while True:
+            try:
+                item = next(messages)
+            except StopIteration:
+                return
+            except BagError:
+                raise
+            except Exception as err:  # raised inside the reader: its failure on the bag's bytes
+                where = f"after {count} messages" + (f" (the last at {last_ns} ns)" if last_ns is not None else "")
+                reason = f"reading failed {where}: {_cause(err)}"
+                raise BagReadError(Path(path), reason, recoverable=bool(storage_files(path)), hint=hint) from err
+            count += 1
+            last_ns = item[1]
+            yield item
+    finally:
+        close = getattr(messages, "close", None)
+        if close is not None:
+            close()
 
 
 def list_topics(path: str | os.PathLike[str]) -> list[TopicInfo]:

@@ -205,7 +205,7 @@ def calibrate(
     bias taken out, the frames, the method, the stillness checks, every parameter and timings. Use it as
     `rtd track --init FILE` (which also starts from its edge bias) or `rtd score --static-ref FILE`.
     """
-    from robotrack_data.errors import OutputExistsError
+    from robotrack_data.atomic import check_output
     from robotrack_data.robot import load_robot, parse_package_paths
     from robotrack_data.sequence import Sequence
     from tracking.calibrate import (
@@ -222,9 +222,7 @@ def calibrate(
     seq = Sequence.open(seqdir)
     frames = resolve_frames(frames_spec, len(seq), static_count)
     label = frames_spec if frames_spec in ("start", "end") else "frames_" + "_".join(str(i) for i in frames[:8])
-    out = out or seq.path / f"calib_{label}.json"
-    if out.exists() and not force:
-        raise OutputExistsError(f"{out} exists; pass --force to overwrite it")
+    out = check_output(out or seq.path / f"calib_{label}.json", force=force)
     model = load_robot(robot_spec(robot, urdf), ee_link=ee_link, package_paths=parse_package_paths(package_paths))
     torch_options = RefineOptions(iterations=iters, polish_iterations=polish_iters, alpha=alpha, beta=beta)
     config = CalibrationConfig(

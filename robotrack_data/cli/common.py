@@ -71,10 +71,16 @@ def progress_bar(description: str, total: int) -> Iterator[Callable[[int, int], 
         rate = f"{done / elapsed:.1f}/s" if elapsed > 0 else ""
         bar.update(task, completed=done, total=total_, rate=rate)
 
+    failed = False
     try:
         yield update
+    except BaseException:
+        failed = True
+        raise
     finally:
         if started:
+            if failed:  # the error line alone: the bar is cleared (the message says how far the work got)
+                bar.live.transient = True
             bar.stop()
 
 

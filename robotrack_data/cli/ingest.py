@@ -62,6 +62,14 @@ def _print_topics(bag: Path) -> None:
     "--sync-tolerance) as depth/NNNNNN.png (16-bit, millimetres, 0 = invalid) and depth.parquet, so that "
     "rtd calibrate needs no bag. 16UC1 is kept exactly, 32FC1 metres to the millimetre.",
 )
+@click.option(
+    "--recover",
+    is_flag=True,
+    help="Ingest what can still be read of a truncated or damaged bag: an MCAP up to its last whole record "
+    "(a recorder killed before the footer), past chunks that fail their CRC or checks; a sqlite3 bag's "
+    "readable rows. What was dropped is recorded in meta.json (recovery) and reported. For a recording with "
+    "no metadata.yaml, give its .mcap file.",
+)
 @click.option("--jobs", default=1, show_default=True, type=int, help="Bags ingested in parallel (folder input).")
 @click.option("--force", is_flag=True, help="Replace existing sequence folders.")
 @reports_errors
@@ -81,6 +89,7 @@ def ingest(
     crf: int | None,
     preset: str | None,
     keep_depth: bool,
+    recover: bool,
     jobs: int,
     force: bool,
 ) -> None:
@@ -90,7 +99,8 @@ def ingest(
     (stereo pairs matched by header stamp), joints.parquet, frame_joints.parquet, calibration.parquet
     (camera_info + T_right_left), tf.parquet and meta.json (with --keep-depth also depth/ and
     depth.parquet). Images without a partner within --sync-tolerance are counted and skipped, never
-    shifted. Output appears only when complete.
+    shifted. Output appears only when complete. A truncated or damaged bag is refused with one line; --recover
+    ingests what is still whole and records what was dropped.
     """
     from dataclasses import replace
 
@@ -120,6 +130,7 @@ def ingest(
         fps=fps,
         encoder=encoder,
         keep_depth=keep_depth,
+        recover=recover,
     )
     if source.is_dir() and not is_bag(source):
         if out is None:
@@ -132,7 +143,8 @@ def ingest(
         for r in folder.results:
             _summary(r)
         for bag, message in folder.failures:
-            click.echo(f"error: {bag}: {message}", err=True)
+            where = "" if message.startswith(str(bag)) else f"{bag}: "  # most messages name their bag already
+            click.echo(f"error: {where}{message}", err=True)
         click.echo(f"{len(folder.results)} of {len(bags)} bags ingested into {out / 'sequences'}")
         if folder.failures:
             raise SystemExit(1)

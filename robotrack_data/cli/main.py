@@ -5,6 +5,8 @@ Subcommands are imported lazily so that ``rtd --help`` stays instant.
 
 from __future__ import annotations
 
+import sys
+
 import click
 
 from robotrack_data import __version__
@@ -21,7 +23,31 @@ from robotrack_data.cli.synth import synth
 from robotrack_data.cli.track import track
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
+class RtdGroup(click.Group):
+    """The ``rtd`` group: click's usage errors (a bad option, a path that does not exist) in rtd's one-line
+    ``error:`` form with exit code 1, like every other error rtd reports."""
+
+    def main(self, *args, **kwargs):  # type: ignore[override]
+        kwargs["standalone_mode"] = False
+        try:
+            code = super().main(*args, **kwargs)
+        except click.UsageError as err:
+            if type(err).__name__ == "NoArgsIsHelpError" and err.ctx is not None:  # bare `rtd`: its help
+                click.echo(err.ctx.get_help())
+                sys.exit(0)
+            command = err.ctx.command_path if err.ctx is not None else "rtd"
+            click.echo(f"error: {command}: {err.format_message()} (see '{command} --help')", err=True)
+            sys.exit(1)
+        except click.ClickException as err:
+            click.echo(f"error: {err.format_message()}", err=True)
+            sys.exit(1)
+        except click.Abort:
+            click.echo("interrupted", err=True)
+            sys.exit(130)
+        sys.exit(code if isinstance(code, int) else 0)
+
+
+@click.group(cls=RtdGroup, context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
 @click.version_option(__version__, prog_name="rtd")
 def cli() -> None:
     """rtd — robot-tracking datasets: ROS 2 bags to sequences, references, tracks and scores.

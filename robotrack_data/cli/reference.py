@@ -73,15 +73,12 @@ def reference(
     method (stereo / left / right / none) and outlier flags. Both IPPE solutions of each view are candidates;
     the best over both views is refined jointly with least squares (trf) using T_right_left and distortion.
     """
-    from robotrack_data.atomic import write_json_atomic
-    from robotrack_data.errors import OutputExistsError
+    from robotrack_data.atomic import check_output, write_json_atomic
     from robotrack_data.reference import TagParams, compute_reference, validate_labels, write_reference
     from robotrack_data.sequence import Sequence
 
     seq = Sequence.open(seqdir)
-    out = seq.path / "reference.parquet"
-    if out.exists() and not force:
-        raise OutputExistsError(f"{out} exists; pass --force to overwrite it")
+    out = check_output(seq.path / "reference.parquet", force=force)
     options = {} if quad_decimate is None else {"quad_decimate": quad_decimate}
     if options and detector != "pupil":
         raise click.UsageError("--quad-decimate applies to --detector pupil only")

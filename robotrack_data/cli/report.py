@@ -147,7 +147,7 @@ def report(
         for m in methods
         for r in (m, m + REVERSE_SUFFIX)
     )
-    with progress_bar(f"report {dataset.name}", n_runs + 1) as progress:
+    with progress_bar(f"report {dataset.resolve().name}", n_runs + 1) as progress:
         result = build_report(
             dataset, methods, out, force=force, overlays=not no_overlay, robot=model, views=chosen, progress=progress
         )

@@ -104,7 +104,13 @@ def export_poses(seqdir: Path, run: str, fmt: str, out: Path, force: bool) -> No
 @robot_options
 @click.option("--ee-link", default=None, help="End-effector link the tag is mounted on (default: chain end).")
 @click.option("--plots", is_flag=True, help="Also write PNG plots (positions, error CDF; dataset: violin, CDF).")
-@click.option("--force", is_flag=True, help="Replace an existing PATH/scores/RUN (dataset mode: PATH/scores).")
+@click.option(
+    "--out",
+    type=click.Path(path_type=Path, file_okay=False),
+    default=None,
+    help="Dataset mode: the tables' folder (default PATH/scores; another pipeline's tables go elsewhere).",
+)
+@click.option("--force", is_flag=True, help="Replace an existing PATH/scores/RUN (dataset mode: the tables' folder).")
 @reports_errors
 def score(
     path: Path,
@@ -119,6 +125,7 @@ def score(
     package_paths: tuple[str, ...],
     ee_link: str | None,
     plots: bool,
+    out: Path | None,
     force: bool,
 ) -> None:
     """Score tracks against the AprilTag reference: one sequence (--track) or a dataset (--tracks).
@@ -128,7 +135,7 @@ def score(
     degrees). Dataset mode writes PATH/scores/tables.md and static.csv, dynamic.csv, per_sequence.csv,
     tables.json: forward, reverse (RUN-rev) and combined, methods side by side.
     """
-    from robotrack_data.errors import OutputExistsError
+    from robotrack_data.atomic import check_output
     from robotrack_data.robot import load_robot, parse_package_paths
     from robotrack_data.score import score_track, write_score
     from robotrack_data.sequence import Sequence
@@ -141,16 +148,16 @@ def score(
         methods = [r.strip() for r in runs.split(",") if r.strip()]
         if fused:
             methods += [f"{m}-fused" for m in methods]
-        _score_dataset(path, methods, ee_tag, robot, urdf, package_paths, ee_link, force=force, plots=plots)
+        _score_dataset(path, methods, ee_tag, robot, urdf, package_paths, ee_link, out=out, force=force, plots=plots)
         return
+    if out is not None:
+        raise click.UsageError("--out goes with --tracks (a dataset); one sequence's score is PATH/scores/RUN")
     if fused:
         raise click.UsageError("--fused goes with --tracks (a dataset)")
     if ee_tag is None:
         raise click.UsageError("--track needs --ee-tag FILE")
     seq = Sequence.open(path)
-    out = seq.path / "scores" / run
-    if out.exists() and not force:
-        raise OutputExistsError(f"{out} exists; pass --force to overwrite it")
+    out = check_output(seq.path / "scores" / run, force=force)
     model = load_robot(robot_spec(robot, urdf), ee_link=ee_link, package_paths=parse_package_paths(package_paths))
     result = score_track(seq, run, ee_tag, model, truth=truth, static_ref=static_ref)
     write_score(out, result, force=force, plots=plots)
@@ -175,17 +182,16 @@ def _score_dataset(
     package_paths: tuple[str, ...],
     ee_link: str | None,
     *,
+    out: Path | None,
     force: bool,
     plots: bool,
 ) -> None:
-    from robotrack_data.errors import OutputExistsError
+    from robotrack_data.atomic import check_output
     from robotrack_data.score import score_track, write_score
     from robotrack_data.score.tables import REVERSE_SUFFIX, dataset_sequences, dataset_tables, write_dataset_tables
     from robotrack_data.sequence import Sequence
 
-    out = dataset / "scores"
-    if out.exists() and not force:
-        raise OutputExistsError(f"{out} exists; pass --force to overwrite it")
+    out = check_output(out or dataset / "scores", force=force)
     if ee_tag is not None:
         from robotrack_data.robot import load_robot, parse_package_paths
 
@@ -197,7 +203,7 @@ def _score_dataset(
                     write_score(seq.path / "scores" / run, score_track(seq, run, ee_tag, model))
                     click.echo(f"scored {seq_dir.name}/{run}")
     tables = dataset_tables(dataset, methods)
-    write_dataset_tables(dataset, tables, force=force, plots=plots)
+    write_dataset_tables(dataset, tables, out=out, force=force, plots=plots)
     click.echo(f"wrote {out}: tables.md, static.csv, dynamic.csv, per_sequence.csv, tables.json")
     for method in methods:
         d = tables.dynamic[method]["combined"]["err_3d"]

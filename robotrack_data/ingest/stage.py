@@ -5,6 +5,11 @@ One streaming pass over the bag in receive-time order: images are paired by head
 streams are held in memory), camera_info, joint states and tf are collected; then the tables are
 written and validated. Everything goes into a temporary sibling folder that is renamed into place only
 when complete, so a killed ingest leaves nothing that looks finished.
+
+A reader's failure on a truncated or damaged bag is a one-line :class:`~robotrack_data.bags.BagReadError`
+that points to ``--recover``; with it (:attr:`IngestOptions.recover`) the bag is read by
+:func:`robotrack_data.bags.recover.open_recovered`, which keeps every whole message, and ``meta.json`` records
+in ``recovery`` what was kept and what was dropped.
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ from robotrack_data import __version__
 from robotrack_data.atomic import atomic_dir, write_json_atomic
 from robotrack_data.bags import (
     BagError,
+    BagReadError,
     TopicInfo,
     bag_bytes,
     bag_fingerprint,
@@ -30,8 +36,11 @@ from robotrack_data.bags import (
     discover_topics,
     header_stamp_ns,
     open_bag,
+    read_messages,
+    storage_files,
     topic_infos,
 )
+from robotrack_data.bags.recover import open_recovered
 from robotrack_data.bags.topics import TopicSelection
 from robotrack_data.ingest.calibration import (
     CameraCalibration,
@@ -47,7 +56,10 @@ from robotrack_data.video import BackgroundWriter, EncoderSettings, VideoWriter
 
 ProgressFn = Callable[[int, int], None]
 SEQUENCE_FORMAT = "rtd-sequence"
-SEQUENCE_FORMAT_VERSION = "1.0.0"
+# 1.1.0 added ``recovery`` (null unless the bag was read with --recover)
+SEQUENCE_FORMAT_VERSION = "1.1.0"
+#: how a user gets past a damaged bag, at the end of a reader's error (rtd ingest)
+RECOVER_HINT = "pass --recover to ingest what can still be read"
 
 
 @dataclass(frozen=True)
@@ -64,6 +76,7 @@ class IngestOptions:
     fps: float | None = None
     encoder: EncoderSettings = field(default_factory=EncoderSettings)
     keep_depth: bool = False  # also keep the depth topic: depth/NNNNNN.png + depth.parquet
+    recover: bool = False  # read a truncated or damaged bag up to what is whole (meta.json: recovery)
 
     def __post_init__(self) -> None:
         if self.sync_tolerance_ns < 0:
@@ -89,6 +102,7 @@ class IngestResult:
     seconds: float
     warnings: tuple[str, ...]
     topics: dict[str, str | None]
+    recovery: dict[str, Any] | None = None  # meta.json's recovery (with --recover)
 
 
 def _nominal_fps(info: TopicInfo, duration_ns: int, options: IngestOptions) -> float:
@@ -293,7 +307,9 @@ def ingest_bag(
     options = options or IngestOptions()
     bag = Path(bag)
     out_dir = Path(out_dir)
-    with open_bag(bag) as reader, atomic_dir(out_dir, force=force) as tmp, contextlib.ExitStack() as stack:
+    opened = open_recovered(bag) if options.recover else open_bag(bag, hint=RECOVER_HINT)
+    # the output first: recovery's first pass reads the whole bag
+    with atomic_dir(out_dir, force=force) as tmp, opened as reader, contextlib.ExitStack() as stack:
         connections = list(reader.connections)  # type: ignore[attr-defined]
         infos = topic_infos(connections)
         topics = discover_topics(
@@ -316,17 +332,24 @@ def ingest_bag(
         state = BagPass(topics, options, sink, depth)
         done_left = 0
         selected = [c for c in connections if c.topic in state.wanted]
-        for conn, receive_ns, raw in reader.messages(connections=selected):  # type: ignore[attr-defined]
+        recovery = reader.report if options.recover else None  # type: ignore[attr-defined]
+        for conn, receive_ns, raw in read_messages(reader, bag, selected, hint=RECOVER_HINT):
             try:
                 msg = reader.deserialize(raw, conn.msgtype)  # type: ignore[attr-defined]
             except Exception as err:  # rosbags raises plain exceptions on corrupt CDR
-                raise BagError(f"{bag}: corrupt message on {conn.topic} at {receive_ns} ns ({err})") from err
+                if recovery is not None:  # a damaged message in a chunk without a CRC: dropped, counted
+                    recovery.messages_undecodable += 1
+                    continue
+                reason = f"corrupt message on {conn.topic} at {receive_ns} ns ({err})"
+                raise BagReadError(bag, reason, recoverable=bool(storage_files(bag)), hint=RECOVER_HINT) from err
             state.handle(conn.topic, msg, receive_ns)
             if conn.topic == topics.left:
                 done_left += 1
                 if progress is not None:
                     progress(done_left, left_topic.count)
         calibration, warnings = state.finish(bag, options)
+        if recovery is not None and not recovery.complete:
+            warnings.insert(0, recovery.summary())
         recorder = state.joints or JointRecorder("")
 
         stamps = np.asarray(sink.rows["stamp_ns"], dtype=np.int64)
@@ -393,6 +416,7 @@ def ingest_bag(
             "calibration": calibration.to_meta(),
             "joints": {"topic": topics.joints, "names": list(recorder.names or ()), "samples": len(recorder)},
             "depth": depth_meta,
+            "recovery": recovery.to_meta() if recovery is not None else None,
             "warnings": warnings,
         }
         write_json_atomic(tmp / "meta.json", meta)
@@ -408,6 +432,7 @@ def ingest_bag(
         seconds=time.perf_counter() - t_start,
         warnings=tuple(warnings),
         topics=topics.to_dict(),
+        recovery=meta["recovery"],
     )
 
 

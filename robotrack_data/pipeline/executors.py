@@ -7,13 +7,20 @@ Subprocesses rather than in-process calls: a stage that crashes, leaks memory or
 (and the lock) down with it; torch, numba and video threads live and die with the stage; the command that ran is
 exactly the one a user can copy, the one the lock records and the one a DVC export or a Ray worker runs.
 
+Each stage runs in its own process group under a small supervisor (:mod:`robotrack_data.parent_watch`): a stage
+whose runner dies (``kill -9``) is ended with everything it started, and a runner that stops (Ctrl-C, an error)
+ends the running stages' groups (:meth:`LocalExecutor.stop`). The runner's dataset lock is inherited by the
+stages (``keep_fds``), so the lock is free only once every stage is gone.
+
 An executor only runs commands; the runner hashes inputs and outputs and keeps the lock. New executors register
 in :data:`EXECUTORS`.
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -45,22 +52,65 @@ def resolve_argv(argv: Sequence[str], python: str | None = None) -> list[str]:
     return list(argv)
 
 
-def run_command(argv: Sequence[str], env: Mapping[str, str], cwd: str, log: str) -> CommandResult:
-    """Run one stage command to completion; stdout and stderr go to ``log``."""
+#: seconds a stopped stage has to end after SIGINT before it is killed
+STOP_GRACE_S = 10.0
+
+
+def run_command(
+    argv: Sequence[str],
+    env: Mapping[str, str],
+    cwd: str,
+    log: str,
+    *,
+    keep_fds: Sequence[int] = (),
+    live: set[subprocess.Popen] | None = None,
+) -> CommandResult:
+    """Run one stage command to completion in its own process group, supervised (see the module docstring);
+    stdout and stderr go to ``log``.
+    ``keep_fds``: descriptors the stage inherits (the dataset lock); ``live``: a set the running process is in
+    while it runs (for :meth:`LocalExecutor.stop`)."""
     full_env = {**os.environ, "PYTHONUNBUFFERED": "1", **env}
+    keep = [a for fd in keep_fds for a in ("--keep-fd", str(fd))]
+    supervised = [sys.executable, "-m", "robotrack_data.parent_watch", str(os.getpid()), *keep, "--"]
     Path(log).parent.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     with open(log, "wb") as out:
         out.write(f"$ {' '.join(argv)}\n".encode())
         out.flush()
         try:
-            proc = subprocess.run(
-                resolve_argv(argv), cwd=cwd, env=full_env, stdout=out, stderr=subprocess.STDOUT, check=False
+            proc = subprocess.Popen(
+                supervised + resolve_argv(argv),
+                cwd=cwd,
+                env=full_env,
+                stdout=out,
+                stderr=subprocess.STDOUT,
+                process_group=0,
+                pass_fds=tuple(keep_fds),
             )
         except OSError as err:
             out.write(f"cannot start the command: {err}\n".encode())
             return CommandResult(127, time.perf_counter() - t0)
-    return CommandResult(proc.returncode, time.perf_counter() - t0)
+        if live is not None:
+            live.add(proc)
+        try:
+            returncode = proc.wait()
+        finally:
+            if live is not None:
+                live.discard(proc)
+    return CommandResult(returncode, time.perf_counter() - t0)
+
+
+def stop_groups(procs: Sequence[subprocess.Popen], grace_s: float = STOP_GRACE_S) -> None:
+    """End the process groups of ``procs``: SIGINT (a stage removes its temporaries and says "interrupted"),
+    then SIGKILL for those still running after ``grace_s``."""
+    for sig in (signal.SIGINT, signal.SIGKILL):
+        for proc in procs:
+            if proc.poll() is None:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(proc.pid, sig)
+        deadline = time.monotonic() + (grace_s if sig == signal.SIGINT else 5.0)
+        while any(p.poll() is None for p in procs) and time.monotonic() < deadline:
+            time.sleep(0.05)
 
 
 class Executor(Protocol):
@@ -75,6 +125,10 @@ class Executor(Protocol):
 
     def run(self, inst: StageInstance, cwd: Path, log: Path) -> CommandResult: ...
 
+    def stop(self) -> None:
+        """End the commands that are running (the runner stops: Ctrl-C, an error)."""
+        ...
+
     def close(self) -> None: ...
 
 
@@ -87,15 +141,20 @@ class LocalExecutor:
         if jobs < 1:
             raise PipelineError(f"--jobs must be at least 1, got {jobs}")
         self.parallel = jobs
+        self.keep_fds: tuple[int, ...] = ()  # descriptors every stage inherits (the runner's dataset lock)
+        self._live: set[subprocess.Popen] = set()
 
     def validate(self, instances: Sequence[StageInstance]) -> None:
         pass  # resources are requests for Ray; locally a stage that wants a GPU looks for one itself
 
     def run(self, inst: StageInstance, cwd: Path, log: Path) -> CommandResult:
-        return run_command(inst.argv, inst.env, str(cwd), str(log))
+        return run_command(inst.argv, inst.env, str(cwd), str(log), keep_fds=self.keep_fds, live=self._live)
+
+    def stop(self) -> None:
+        stop_groups(list(self._live.copy()))  # copy(): atomic, while run() threads add and discard
 
     def close(self) -> None:
-        pass
+        self.stop()
 
 
 def _ray_run(argv: list[str], env: dict[str, str], cwd: str, log: str) -> CommandResult:
@@ -141,6 +200,9 @@ class RayExecutor:
             num_cpus=inst.resources.cpus, num_gpus=inst.resources.gpus, name=inst.id, max_retries=0
         )
         return self._ray.get(task.remote(list(inst.argv), dict(inst.env), str(cwd), str(log)))
+
+    def stop(self) -> None:
+        pass  # a Ray task's stage ends when its worker does (the stage watches its parent)
 
     def close(self) -> None:
         if self._started:

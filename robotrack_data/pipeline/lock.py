@@ -132,8 +132,10 @@ def stale_reason(
 
 
 @contextlib.contextmanager
-def dataset_mutex(data: Path) -> Iterator[None]:
-    """Hold ``DATASET/.rtd/run.lock`` so that two ``rtd run`` never write one dataset at once."""
+def dataset_mutex(data: Path) -> Iterator[int]:
+    """Hold ``DATASET/.rtd/run.lock`` so that two ``rtd run`` never write one dataset at once. Yields the lock's
+    descriptor: stage subprocesses that inherit it keep the lock held while any of them lives (an flock belongs
+    to the open file, shared by every process that has it open)."""
     state = Path(data) / STATE_DIR
     state.mkdir(parents=True, exist_ok=True)
     fd = os.open(state / "run.lock", os.O_RDWR | os.O_CREAT, 0o644)
@@ -142,6 +144,6 @@ def dataset_mutex(data: Path) -> Iterator[None]:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError as err:
             raise LockFileError(f"{data}: another rtd run is working on this dataset") from err
-        yield
+        yield fd
     finally:
         os.close(fd)

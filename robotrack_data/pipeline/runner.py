@@ -135,7 +135,9 @@ def run_plan(
 
     executor.validate(plan.instances)
     data.mkdir(parents=True, exist_ok=True)
-    with dataset_mutex(data):
+    with dataset_mutex(data) as mutex_fd:
+        if isinstance(executor, LocalExecutor):
+            executor.keep_fds = (mutex_fd,)  # the lock stays held while a stage lives, even if this process dies
         lock = LockFile.read(data)
 
         def process(inst: StageInstance) -> _Outcome:
@@ -220,6 +222,9 @@ def run_plan(
                             emit(RunEvent("failed", inst, outcome.reason, outcome.seconds, log_path(data, inst.id)))
                 if progress is not None:
                     progress(total, total)
+            except BaseException:
+                executor.stop()  # an interrupt or an error here: end the running stages, then wait for them
+                raise
             finally:
                 for fut in running:
                     fut.cancel()

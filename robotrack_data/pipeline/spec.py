@@ -440,6 +440,15 @@ def _merge(base: Any, override: Any) -> Any:
     return override
 
 
+def _yaml_reason(err: Exception) -> str:
+    """A YAML error on one line: ``line L, column C: <problem> (<context>)``."""
+    mark = getattr(err, "problem_mark", None)
+    problem = getattr(err, "problem", None) or str(err).splitlines()[0]
+    context = getattr(err, "context", None)
+    where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
+    return " ".join(f"{where}{problem}{f' ({context})' if context else ''}".split())
+
+
 def _read_doc(path: Path, chain: tuple[Path, ...] = ()) -> Any:
     import yaml
 
@@ -448,7 +457,7 @@ def _read_doc(path: Path, chain: tuple[Path, ...] = ()) -> Any:
     try:
         doc = yaml.safe_load(path.read_text())
     except yaml.YAMLError as err:
-        raise PipelineError(f"{path}: not valid YAML ({err})") from err
+        raise PipelineError(f"{path}: not valid YAML: {_yaml_reason(err)}") from err
     if isinstance(doc, Mapping) and "extends" in doc:
         base_name = doc["extends"]
         if not isinstance(base_name, str):
@@ -460,6 +469,8 @@ def _read_doc(path: Path, chain: tuple[Path, ...] = ()) -> Any:
         doc = _merge(base, {k: v for k, v in doc.items() if k != "extends"})
         if isinstance(doc, dict) and "extends" in doc:
             del doc["extends"]
+        if isinstance(doc, dict) and isinstance(doc.get("stages"), dict):  # `NAME: null` drops an inherited stage
+            doc["stages"] = {k: v for k, v in doc["stages"].items() if v is not None}
     return doc
 
 

@@ -34,8 +34,8 @@ import cv2
 import numpy as np
 import pyarrow as pa
 
+from robotrack_data.atomic import check_output
 from robotrack_data.camera import PinholeCamera, StereoRig
-from robotrack_data.errors import OutputExistsError
 from robotrack_data.frames import StereoFrame
 from robotrack_data.reference.detect import Detection, Detector, make_detector
 from robotrack_data.reference.errors import ReferenceError
@@ -391,10 +391,8 @@ def write_reference(path: str | os.PathLike[str], result: ReferenceResult, *, fo
 
     Refuses an existing file unless ``force``.
     """
-    path = Path(path)
-    if path.exists() and not force:
-        raise OutputExistsError(f"{path} exists; pass --force to overwrite it")
-    return write_table(path, SCHEMA, result.columns)
+    path = check_output(path, force=force)
+    return write_table(path, SCHEMA, result.columns, replace=force)
 
 
 def read_reference(path: str | os.PathLike[str]) -> pa.Table:

@@ -6,7 +6,8 @@
                                   layout "folders": the whole sequence folder as it is
       scores/                     the dataset tables of `rtd score DATASET --tracks ...`, when present
       provenance/rtd.lock         what `rtd run` ran to make the dataset, when present
-      datapackage.json            Frictionless data package: every file with bytes, sha256, table schemas
+      datapackage.json            Frictionless data package (valid to `frictionless validate`): every file with
+                                  sha256 and bytes (parquet tables without bytes), table schemas
       croissant.json              Croissant 1.0: FileObjects with sha256, FileSets, a RecordSet per table
       README.md                   dataset card: YAML front matter, statistics tables
       CITATION.cff
@@ -19,6 +20,7 @@ release appears only when complete (``atomic_dir``).
 
 from __future__ import annotations
 
+import csv
 import json
 import re
 import shutil
@@ -62,19 +64,39 @@ class ReleaseResult:
     bytes: int
 
 
+def _parquet_schema(path: Path) -> tuple[str | None, str | None, tuple[str, ...]]:
+    """The rtd schema name and version a parquet file was written with, and its columns in order."""
+    try:
+        schema = pq.read_schema(path)
+    except Exception:  # unreadable parquet: verify reports it; the release lists it without a schema
+        return None, None, ()
+    meta = schema.metadata or {}
+    name, version = meta.get(b"rtd_schema"), meta.get(b"rtd_schema_version")
+    return (name.decode() if name else None), (version.decode() if version else None), tuple(schema.names)
+
+
 def parquet_schema_name(path: Path) -> str | None:
     """The rtd schema a parquet file was written with (its ``rtd_schema`` metadata), or ``None``."""
+    return _parquet_schema(path)[0]
+
+
+def _csv_header(path: Path) -> tuple[str, ...]:
     try:
-        meta = pq.read_schema(path).metadata or {}
-    except Exception:  # unreadable parquet: verify reports it; the release lists it without a schema
-        return None
-    name = meta.get(b"rtd_schema")
-    return name.decode() if name else None
+        with open(path, newline="", encoding="utf-8") as f:
+            return tuple(next(csv.reader(f), []))
+    except (OSError, UnicodeDecodeError, csv.Error):
+        return ()
 
 
 def _entry(path: Path, release_path: str, members: tuple[FileEntry, ...] = ()) -> FileEntry:
-    schema = parquet_schema_name(path) if path.suffix == ".parquet" else None
-    return FileEntry(release_path, path.stat().st_size, sha256_file(path), schema=schema, members=members)
+    schema = version = None
+    columns: tuple[str, ...] = ()
+    if path.suffix == ".parquet":
+        schema, version, columns = _parquet_schema(path)
+    elif path.suffix == ".csv":
+        columns = _csv_header(path)
+    size, digest = path.stat().st_size, sha256_file(path)
+    return FileEntry(release_path, size, digest, schema, members, columns=columns, schema_version=version)
 
 
 def _sequence_stats(folder: Path) -> SequenceStats:

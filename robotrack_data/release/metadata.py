@@ -3,6 +3,15 @@
 
 Every builder takes a :class:`ReleaseContents` (what the release holds, with sizes and hashes) and returns a
 document; nothing here touches the file system.
+
+``datapackage.json`` passes the reference validator, frictionless-py (``frictionless validate datapackage.json``
+with ``pip install "frictionless[parquet]"``), as it is. Two of its limits shape the document:
+
+* its parquet reader reads through pyarrow, not a byte stream, so it counts no bytes: a parquet resource that
+  declared ``bytes`` would fail ("byte-count ... actual is None"). Parquet resources declare ``hash`` only
+  (which frictionless does not check there either); ``SHA256SUMS`` and ``rtd verify`` check every byte of them.
+* it reads parquet through pandas, where an integer column with nulls comes as floats with NaN: such a
+  column is declared ``number`` (``rtd:type`` keeps the integer type).
 """
 
 from __future__ import annotations
@@ -12,7 +21,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from robotrack_data.tables import TableSchema, load_schema
+from robotrack_data.tables import Column, TableSchema, load_schema
 
 CROISSANT_CONTEXT: dict[str, Any] = {
     "@language": "en",
@@ -63,6 +72,11 @@ MEDIA_TYPES = {
     ".lock": "application/json",
 }
 CROISSANT_FORMATS = {".parquet": "application/x-parquet", ".tar.gz": "application/x-tar"}
+# suffixes whose datapackage resources declare no ``bytes``: frictionless' reader of them counts none
+UNCOUNTED_SUFFIXES = (".parquet",)
+# the text and integer columns of rtd's CSV files (``rtd score DATASET``: static.csv, dynamic.csv, per_sequence.csv)
+CSV_STRING_COLUMNS = frozenset({"sequence", "method", "direction", "axis"})
+CSV_INTEGER_COLUMNS = frozenset({"n"})
 
 
 @dataclass(frozen=True)
@@ -74,6 +88,8 @@ class FileEntry:
     sha256: str
     schema: str | None = None  # rtd table schema of a parquet table
     members: tuple[FileEntry, ...] = ()
+    columns: tuple[str, ...] = ()  # a table's columns as the file has them (parquet: in order; CSV: its header)
+    schema_version: str | None = None  # the rtd schema version a parquet table was written with
 
 
 @dataclass(frozen=True)
@@ -134,31 +150,65 @@ def _frictionless_type(type_name: str) -> str:
     return {"bool": "boolean", "string": "string"}.get(type_name, "any")
 
 
-def table_schema(schema: TableSchema) -> dict[str, Any]:
-    """A Frictionless Table Schema from an rtd schema (rtd's own type, unit and version kept as extra keys)."""
-    fields = []
-    for c in schema.columns:
-        f: dict[str, Any] = {"name": c.name, "type": _frictionless_type(c.type), "description": c.description}
-        f["rtd:type"] = c.type
-        if c.unit:
-            f["rtd:unit"] = c.unit
-        if c.type == "transform":
-            f["description"] += " (4x4 homogeneous matrix, a list of 16 float64, row-major)"
-        elif c.type.endswith("]"):
-            f["description"] += f" (a list: {c.type})"
-        if not c.nullable:
-            f["constraints"] = {"required": True}
-        fields.append(f)
+def _field(c: Column) -> dict[str, Any]:
+    type_name = _frictionless_type(c.type)
+    if type_name == "integer" and c.nullable:
+        type_name = "number"  # pandas gives floats with NaN for an integer column with nulls
+    f: dict[str, Any] = {"name": c.name, "type": type_name, "description": c.description}
+    f["rtd:type"] = c.type
+    if c.unit:
+        f["rtd:unit"] = c.unit
+    if c.type == "transform":
+        f["description"] += " (4x4 homogeneous matrix, a list of 16 float64, row-major)"
+    elif c.type.endswith("]"):
+        f["description"] += f" (a list: {c.type})"
+    elif type_name != _frictionless_type(c.type):
+        f["description"] += f" ({c.type}; null cells read as NaN)"
+    if not c.nullable:
+        f["constraints"] = {"required": True}
+    return f
+
+
+def table_schema(schema: TableSchema, columns: tuple[str, ...] = (), version: str | None = None) -> dict[str, Any]:
+    """A Frictionless Table Schema from an rtd schema (rtd's own type, unit and version kept as extra keys).
+
+    ``columns``, ``version``: the file's own columns (in its order) and schema version, for a file of an older
+    minor version that lacks columns added since; by default the schema's.
+    """
+    by_name = {c.name: c for c in schema.columns}
+    names = columns or tuple(by_name)
+    fields = [_field(by_name[n]) if n in by_name else {"name": n, "type": "any"} for n in names]
     # missingValues []: an empty string is a value (rtd marks missing values as nulls, never as "")
     doc: dict[str, Any] = {
         "fields": fields,
         "missingValues": [],
         "rtd:schema": schema.name,
-        "rtd:schema_version": schema.version,
+        "rtd:schema_version": version or schema.version,
     }
-    if schema.primary_key:
+    if schema.primary_key and set(schema.primary_key) <= set(names):
         doc["primaryKey"] = list(schema.primary_key)
     return doc
+
+
+def csv_schema(columns: tuple[str, ...]) -> dict[str, Any]:
+    """A Frictionless Table Schema for a CSV file with the header ``columns``.
+
+    The columns of rtd's score CSVs are typed, any other is "any": frictionless then never guesses a type from
+    the first rows (a run named "5", sequences named "001" and "lab").
+    """
+    from robotrack_data.score.tables import DYNAMIC_FIELDS, PER_SEQUENCE_FIELDS, STATIC_FIELDS
+
+    numbers = {*DYNAMIC_FIELDS, *PER_SEQUENCE_FIELDS, *STATIC_FIELDS} - CSV_STRING_COLUMNS - CSV_INTEGER_COLUMNS
+    fields = []
+    for name in columns:
+        if name in CSV_STRING_COLUMNS:
+            type_name = "string"
+        elif name in CSV_INTEGER_COLUMNS:
+            type_name = "integer"
+        else:
+            type_name = "number" if name in numbers else "any"
+        fields.append({"name": name, "type": type_name})
+    return {"fields": fields}  # missingValues: the default [""], as rtd's CSVs write a missing value
 
 
 def datapackage(contents: ReleaseContents) -> dict[str, Any]:
@@ -178,13 +228,18 @@ def datapackage(contents: ReleaseContents) -> dict[str, Any]:
             "bytes": f.bytes,
             "hash": f"sha256:{f.sha256}",
         }
+        if suffix(f.path) in UNCOUNTED_SUFFIXES:
+            del res["bytes"]  # SHA256SUMS has every byte (see the module docstring)
         if f.members:
             res["description"] = "the sequence's videos and plots; `tar xzf` it in sequences/ to complete the folder"
             res["rtd:members"] = [{"path": m.path, "bytes": m.bytes, "hash": f"sha256:{m.sha256}"} for m in f.members]
         if f.schema is not None:
             res["type"] = "table"
-            res["schema"] = table_schema(load_schema(f.schema))
+            res["schema"] = table_schema(load_schema(f.schema), f.columns, f.schema_version)
             res["rtd:schema"] = f.schema
+        elif suffix(f.path) == ".csv" and f.columns:
+            res["type"] = "table"
+            res["schema"] = csv_schema(f.columns)
         resources.append(res)
     doc: dict[str, Any] = {
         "$schema": "https://datapackage.org/profiles/2.0/datapackage.json",
@@ -197,6 +252,7 @@ def datapackage(contents: ReleaseContents) -> dict[str, Any]:
         "contributors": [{"title": a, "roles": ["author"]} for a in info.authors],
         "rtd:layout": contents.layout,
         "rtd:version": info.rtd_version,
+        "rtd:checksums": "SHA256SUMS",
         "resources": resources,
     }
     if info.url:

@@ -1,7 +1,9 @@
 """``rtd verify``: check a release folder completely and name every failure.
 
 1. ``SHA256SUMS``: every listed file exists and has its hash; no file is unlisted.
-2. ``datapackage.json``: every resource's bytes and sha256 (files inside archives after extracting them).
+2. ``datapackage.json``: every resource's sha256 and bytes, which each must declare (parquet tables declare no
+   bytes: frictionless cannot count them; ``SHA256SUMS`` covers every byte of them); files inside archives
+   after extracting them.
 3. ``croissant.json``: every FileObject's sha256.
 4. Every table resource is read and validated against its rtd schema (``read_table``).
 5. Each archive is extracted (safely: :func:`~robotrack_data.release.archive.safe_extract`) into a temporary
@@ -23,6 +25,7 @@ from robotrack_data.pipeline.hashing import sha256_file, walk_files
 from robotrack_data.release.archive import safe_extract
 from robotrack_data.release.build import SUMS
 from robotrack_data.release.errors import ReleaseError
+from robotrack_data.release.metadata import UNCOUNTED_SUFFIXES, suffix
 
 ProgressFn = Callable[[int, int], None]
 
@@ -151,12 +154,16 @@ def _check_resources(
     located: dict[str, Path] = {}
     for res in resources:
         path = str(res.get("path", ""))
-        digest = str(res.get("hash", "")).removeprefix("sha256:")
         where = release / path
         if not where.is_file():
             report.failures.append(Failure(path, "listed in datapackage.json but missing"))
             continue
-        if where.stat().st_size != res.get("bytes") or (path in good and sums.get(path) != digest):
+        digest = str(res.get("hash", ""))
+        if not digest.startswith("sha256:") or ("bytes" not in res and suffix(path) not in UNCOUNTED_SUFFIXES):
+            report.failures.append(Failure(path, "datapackage.json declares no sha256 or no bytes of it"))
+        elif ("bytes" in res and where.stat().st_size != res["bytes"]) or (
+            path in good and sums.get(path) != digest.removeprefix("sha256:")
+        ):
             report.failures.append(Failure(path, "bytes or sha256 differ from datapackage.json"))
         located[path] = where  # checked further even when damaged: every failure is named
         schema_name = res.get("rtd:schema")

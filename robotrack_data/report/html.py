@@ -461,6 +461,12 @@ def _overlay_for(
         entry.contact_sheet = name
 
 
+def dataset_name(dataset: str | Path) -> str:
+    """What the report calls ``dataset``: its folder's name, also for ``.`` or ``..`` (the resolved path's name)."""
+    resolved = Path(dataset).resolve()
+    return resolved.name or str(resolved)  # the file system root has no name
+
+
 def build_report(
     dataset: str | Path,
     methods: list[str],
@@ -484,16 +490,16 @@ def build_report(
 
     t0 = time.perf_counter()
     dataset, out = Path(dataset), Path(out)
+    name = dataset_name(dataset)
     views = tuple(dict.fromkeys(views))
     if not views or any(v not in VIEWS for v in views):
         raise ReportError(f"views must be some of {', '.join(VIEWS)}, got {', '.join(views) or 'none'}")
     methods = [m for m in dict.fromkeys(methods) if m]
     if not methods:
         raise ReportError("name at least one track (--tracks RUN_A,RUN_B)")
-    if out.exists() and not force:
-        from robotrack_data.errors import OutputExistsError
+    from robotrack_data.atomic import check_output
 
-        raise OutputExistsError(f"{out} exists; pass --force to overwrite it")
+    check_output(out, force=force)  # before the overlays are drawn
     try:
         if out.resolve().is_relative_to(dataset.resolve() / "sequences"):
             raise ReportError(f"{out}: the report cannot be written inside the dataset's sequences/ folder")
@@ -552,7 +558,7 @@ def build_report(
                 done += 1
                 if progress is not None:
                     progress(done, total)
-            body = [f'<p class="meta">Dataset {_e(dataset)}; sequence folder {_e(seq_dir)}.</p>']
+            body = [f'<p class="meta">Dataset {_e(name)}; sequence folder {_e(seq_dir)}.</p>']
             if entries:
                 violin = {e.run: 100 * read_frame_errors(seq_dir / "scores" / e.run).err_3d for e in entries}
                 plot_violin({k: v[np.isfinite(v)] for k, v in violin.items()}, page_dir / "violin.png")
@@ -574,7 +580,7 @@ def build_report(
         if missing_overlays:
             notes.append(f"Runs without an overlay video: {', '.join(missing_overlays)} (see their pages).")
         body = [
-            f'<p class="meta">Dataset {_e(dataset)}: {len(tables.sequences)} sequences; methods '
+            f'<p class="meta">Dataset {_e(name)}: {len(tables.sequences)} sequences; methods '
             f"{_e(', '.join(methods))} (reverse runs: RUN{_e(REVERSE_SUFFIX)}). Errors are the tracker-implied tag "
             "position minus the AprilTag stereo-PnP reference, in the left camera frame (x horizontal, y vertical, "
             "z depth), in cm.</p>",
@@ -598,11 +604,12 @@ def build_report(
             )
             + "</ul>",
         ]
-        (tmp / "index.html").write_text(_page(f"rtd report: {dataset.name}", "\n".join(body), css="style.css"), "utf-8")
+        (tmp / "index.html").write_text(_page(f"rtd report: {name}", "\n".join(body), css="style.css"), "utf-8")
         manifest = {
             "format": "rtd-report",
             "rtd_version": __version__,
             "dataset": str(dataset),
+            "dataset_name": name,
             "methods": methods,
             "sequences": tables.sequences,
             "missing": tables.missing,

@@ -31,9 +31,9 @@ import cv2
 import numpy as np
 
 from robotrack_data import __version__
-from robotrack_data.atomic import atomic_path, write_json_atomic
+from robotrack_data.atomic import atomic_path, check_output, write_json_atomic
 from robotrack_data.camera import PinholeCamera
-from robotrack_data.errors import OutputExistsError, RtdError
+from robotrack_data.errors import RtdError
 from robotrack_data.report.exceptions import ReportError
 from robotrack_data.robot import PosedMesh, RobotModel
 from robotrack_data.sequence import Sequence
@@ -266,9 +266,8 @@ def write_overlay(
     except RtdError as err:
         raise ReportError(str(err)) from err
     outputs = overlay_outputs(track_dir, views)
-    existing = [p for p in outputs if p.exists()]
-    if existing and not force:
-        raise OutputExistsError(f"{existing[0]} exists; pass --force to overwrite the overlay")
+    for path in outputs:  # refused if one exists (unless force), or cannot be written: before any frame is drawn
+        check_output(path, force=force)
     rig = seq.rig()
     cams = {"left": rig.left, "right": rig.right}
     for v in views:

@@ -15,8 +15,8 @@ from typing import Any
 import numpy as np
 
 from robotrack_data import __version__
-from robotrack_data.atomic import atomic_dir, write_bytes_atomic
-from robotrack_data.errors import OutputExistsError, RtdError
+from robotrack_data.atomic import atomic_dir, check_output, write_bytes_atomic
+from robotrack_data.errors import RtdError
 from robotrack_data.reference import read_reference, read_T_ee_tag
 from robotrack_data.robot import RobotModel
 from robotrack_data.score.errors import FrameErrors, batched_T_base_ee, frame_errors
@@ -54,9 +54,7 @@ def import_track(
     """Import foreign poses as ``seq/tracks/<run>/`` (poses.parquet + meta.json); returns the folder."""
     if not run or "/" in run or run.startswith("."):
         raise ScoreError(f"bad run name {run!r}: a plain folder name is needed")
-    out = seq.path / "tracks" / run
-    if out.exists() and not force:
-        raise OutputExistsError(f"{out} exists; pass --force to overwrite it")
+    out = check_output(seq.path / "tracks" / run, force=force)
     frame_index, stamps = _frame_index(seq), seq.stamps_ns
     T = import_poses(fmt, src, frame_index, stamps, invert=invert, tolerance_ns=tolerance_ns)
     meta = {
@@ -75,11 +73,9 @@ def export_track(seq: Sequence, run: str, fmt: str, out: str | os.PathLike[str],
     """Write a track of ``seq`` as a TUM trajectory (for evo)."""
     if fmt != "tum":
         raise ScoreError(f"unknown export format {fmt!r} (known: tum)")
-    out = Path(out)
-    if out.exists() and not force:
-        raise OutputExistsError(f"{out} exists; pass --force to overwrite it")
+    out = check_output(out, force=force)
     track = read_track(seq.path / "tracks" / run)
-    write_bytes_atomic(out, tum_text(track.stamp_ns, track.T_cam_base).encode())
+    write_bytes_atomic(out, tum_text(track.stamp_ns, track.T_cam_base).encode(), replace=force)
     return out
 
 

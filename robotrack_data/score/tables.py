@@ -287,14 +287,17 @@ PER_SEQUENCE_FIELDS = ["sequence", "method", "n", "mean_cm", "std_cm", "median_c
 PER_SEQUENCE_FIELDS += ["pct_below_1cm", "pct_above_5cm"]
 
 
-def write_dataset_tables(dataset: str | Path, t: DatasetTables, *, force: bool = False, plots: bool = False) -> Path:
-    """``DATASET/scores/``: tables.md, static.csv, dynamic.csv, per_sequence.csv, tables.json (atomically).
+def write_dataset_tables(
+    dataset: str | Path, t: DatasetTables, *, out: str | Path | None = None, force: bool = False, plots: bool = False
+) -> Path:
+    """``out`` (default ``DATASET/scores/``): tables.md, static.csv, dynamic.csv, per_sequence.csv, tables.json
+    (atomically).
 
     With ``plots``: also ``violin.png`` (3D error per method, clipped at 15 cm) and ``cdf.png``.
     """
     from robotrack_data.atomic import atomic_dir
 
-    out = Path(dataset) / "scores"
+    out = Path(out) if out is not None else Path(dataset) / "scores"
     with atomic_dir(out, force=force) as tmp:
         (tmp / "tables.md").write_text(tables_markdown(t))
         (tmp / "static.csv").write_text(rows_csv(static_rows(t), STATIC_FIELDS))

@@ -110,14 +110,17 @@ def build_table(schema_name: str, columns: Mapping[str, Any]) -> pa.Table:
     return validate_table(table, schema, source=f"table {schema_name}")
 
 
-def write_table(path: str | os.PathLike[str], schema_name: str, columns: Mapping[str, Any] | pa.Table) -> Path:
-    """Validate and write a parquet table atomically (zstd). Returns the path written."""
+def write_table(
+    path: str | os.PathLike[str], schema_name: str, columns: Mapping[str, Any] | pa.Table, *, replace: bool = True
+) -> Path:
+    """Validate and write a parquet table atomically (zstd; ``replace``: as :func:`~robotrack_data.atomic.atomic_path`).
+    Returns the path written."""
     if isinstance(columns, pa.Table):
         table = validate_table(columns, load_schema(schema_name), source=f"table {schema_name}")
     else:
         table = build_table(schema_name, columns)
     final = Path(path)
-    with atomic_path(final) as tmp:
+    with atomic_path(final, replace=replace) as tmp:
         pq.write_table(table, tmp, compression="zstd")
     return final
 

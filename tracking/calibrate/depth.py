@@ -46,7 +46,7 @@ def read_depth_frames(
     """Depth images of ``topic`` in ``bag`` whose header stamp matches each of ``stamps_ns`` (nearest within
     ``tolerance_ns``). Returns ``{stamp_ns: (H, W) depth}``; a stamp without a match raises
     :class:`CalibrationError`. Only messages of ``topic`` are deserialised."""
-    from robotrack_data.bags import BagError, header_stamp_ns, open_bag
+    from robotrack_data.bags import BagError, header_stamp_ns, open_bag, read_messages
 
     wanted = np.array(sorted({int(s) for s in stamps_ns}), dtype=np.int64)
     best: dict[int, tuple[int, Any]] = {}
@@ -55,7 +55,7 @@ def read_depth_frames(
             conns = [c for c in reader.connections if c.topic == topic]  # type: ignore[attr-defined]
             if not conns:
                 raise CalibrationError(f"{bag}: no depth topic {topic}")
-            for conn, _, raw in reader.messages(connections=conns):  # type: ignore[attr-defined]
+            for conn, _, raw in read_messages(reader, Path(bag), conns):  # a damaged bag: one line
                 msg = reader.deserialize(raw, conn.msgtype)  # type: ignore[attr-defined]
                 stamp = header_stamp_ns(msg)
                 k = int(np.argmin(np.abs(wanted - stamp)))
