@@ -26,3 +26,26 @@ def synth_small(tmp_path_factory: pytest.TempPathFactory):
     out = tmp_path_factory.mktemp("synth") / "small_seq"
     config = SynthConfig(frames=12, width=320, height=180, seed=3, depth=True, storage="mcap")
     return synthesize(out, config), config
+
+
+@pytest.fixture
+def make_unwritable():
+    """``make(folder)``: make ``folder`` (not there yet) refuse new files: its mode for an ordinary user; for root,
+    which ignores modes, a link to a kernel folder that refuses writes even to root (skips where there is none)."""
+    import os
+
+    def make(folder: Path) -> None:
+        if os.geteuid() != 0:
+            folder.mkdir()
+            folder.chmod(0o555)
+            return
+        target = Path("/sys/kernel")
+        try:
+            (target / ".rtd-probe").write_text("")
+        except OSError:
+            folder.symlink_to(target, target_is_directory=True)
+            return
+        (target / ".rtd-probe").unlink()
+        pytest.skip("no folder here refuses writes to root")
+
+    return make

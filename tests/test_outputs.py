@@ -142,26 +142,8 @@ def sequence(tmp_path_factory):
     return root, init
 
 
-def _unwritable(folder: Path) -> None:
-    """Make ``folder`` refuse new files: its mode for an ordinary user; for root (which ignores modes), a link to
-    a folder of the kernel's that refuses writes even to root."""
-    if os.geteuid() != 0:
-        folder.mkdir(exist_ok=True)
-        folder.chmod(0o555)
-        return
-    target = Path("/sys/kernel")
-    probe = target / ".rtd-probe"
-    try:
-        probe.write_text("")
-    except OSError:
-        folder.symlink_to(target, target_is_directory=True)
-        return
-    probe.unlink()
-    pytest.skip("no folder here refuses writes to root")
-
-
 @pytest.mark.parametrize("case", ["read-only", "name-too-long"])
-def test_track_fails_in_one_line_before_any_frame(sequence, tmp_path, case):
+def test_track_fails_in_one_line_before_any_frame(sequence, tmp_path, case, make_unwritable):
     root, init = sequence
     seq = tmp_path / "seq"
     seq.mkdir()
@@ -169,7 +151,7 @@ def test_track_fails_in_one_line_before_any_frame(sequence, tmp_path, case):
         (seq / p.name).symlink_to(p, target_is_directory=p.is_dir())
     name = "robust"
     if case == "read-only":
-        _unwritable(seq / "tracks")
+        make_unwritable(seq / "tracks")
     else:
         name = "r" * 256
     masks = root / "raw" / "masks"

@@ -263,6 +263,15 @@ def test_a_second_runner_on_one_dataset_is_refused(tmp_path):
     assert not (tmp_path / "data" / "rtd.lock").exists()
 
 
+def test_a_dataset_that_cannot_be_written_is_one_line(tmp_path, make_unwritable):
+    pipeline = write_toy(tmp_path)
+    make_unwritable(tmp_path / "ro")
+    args = ["run", str(pipeline), "--data", str(tmp_path / "ro" / "data"), "--sources", str(tmp_path / "data" / "src")]
+    res = CliRunner().invoke(cli, args)
+    assert res.exit_code == 1 and res.output.startswith("error: cannot write the dataset"), res.output
+    assert len(res.output.strip().splitlines()) == 1
+
+
 def test_interrupted_runner_ends_its_stages(tmp_path):
     """Ctrl-C reaches only the runner (its stages are in groups of their own): it ends them, then exits 130."""
     marker = tmp_path / "started"

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -324,3 +325,23 @@ def test_verify_needs_the_sha256_and_bytes_of_every_resource(dataset, tmp_path):
     assert "sequences/s1/meta.json: datapackage.json declares no sha256 or no bytes of it" in failures
     assert "sequences/s1/frames.parquet: datapackage.json declares no sha256 or no bytes of it" in failures
     assert any(f.startswith("datapackage.json: sha256 mismatch") for f in failures), failures
+
+
+@pytest.mark.parametrize("layout", ["archive", "folders"])
+def test_a_release_is_readable_by_others(dataset, tmp_path, layout):
+    """Under the usual umask 022 every file of a release is 0644 and every folder 0755 (not the temporaries'
+    private 0600 / 0700), the archives' members included."""
+    import stat
+    import tarfile
+
+    old = os.umask(0o022)
+    try:
+        out = make_release(dataset, "1.0.0", tmp_path / layout, layout=layout).out
+    finally:
+        os.umask(old)
+    modes = {p: stat.S_IMODE(p.stat().st_mode) for p in [out, *out.rglob("*")]}
+    assert {m for p, m in modes.items() if p.is_dir()} == {0o755}
+    assert {m for p, m in modes.items() if p.is_file()} == {0o644}
+    for archive in out.rglob("*.tar.gz"):
+        with tarfile.open(archive) as tar:
+            assert all(m.mode & 0o044 == 0o044 for m in tar.getmembers()), archive

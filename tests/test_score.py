@@ -317,6 +317,9 @@ def test_dataset_tables_forward_reverse_combined(chain):
     assert doc["per_sequence"]["m"]["seq"]["n"] == 2 * fwd["n"]
     md = (data / "scores/tables.md").read_text()
     assert "| m | combined | 3d |" in md and "| seq |" in md
+    # s has no reverse run: its forward rows only (the CSV and JSON keep every row)
+    assert "| s | forward | 3d |" in md and "| s | reverse |" not in md and "| s | combined |" not in md
+    assert "One run per sequence (forward rows only): s." in md
     header = (data / "scores/dynamic.csv").read_text().splitlines()[0]
     assert header.startswith("method,direction,axis,n,mean_cm")
     assert (data / "scores/violin.png").read_bytes()[:4] == b"\x89PNG"

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
 
+from robotrack_data.errors import OutputError
 from robotrack_data.pipeline.errors import PipelineError
 from robotrack_data.pipeline.plan import StageInstance
 
@@ -72,9 +73,13 @@ def run_command(
     full_env = {**os.environ, "PYTHONUNBUFFERED": "1", **env}
     keep = [a for fd in keep_fds for a in ("--keep-fd", str(fd))]
     supervised = [sys.executable, "-m", "robotrack_data.parent_watch", str(os.getpid()), *keep, "--"]
-    Path(log).parent.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    with open(log, "wb") as out:
+    try:
+        Path(log).parent.mkdir(parents=True, exist_ok=True)
+        out = open(log, "wb")  # noqa: SIM115 - closed by the with below
+    except OSError as err:
+        raise OutputError(f"cannot write the stage's log {log}: {err.strerror or err}") from err
+    with out:
         out.write(f"$ {' '.join(argv)}\n".encode())
         out.flush()
         try:

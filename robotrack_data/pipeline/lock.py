@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from robotrack_data.atomic import write_json_atomic
+from robotrack_data.errors import OutputError
 from robotrack_data.pipeline.errors import LockFileError
 from robotrack_data.pipeline.hashing import HashCache
 from robotrack_data.pipeline.plan import StageInstance
@@ -137,8 +138,11 @@ def dataset_mutex(data: Path) -> Iterator[int]:
     descriptor: stage subprocesses that inherit it keep the lock held while any of them lives (an flock belongs
     to the open file, shared by every process that has it open)."""
     state = Path(data) / STATE_DIR
-    state.mkdir(parents=True, exist_ok=True)
-    fd = os.open(state / "run.lock", os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        state.mkdir(parents=True, exist_ok=True)
+        fd = os.open(state / "run.lock", os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as err:
+        raise OutputError(f"cannot write the dataset {data}: {err.strerror or err}") from err
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)

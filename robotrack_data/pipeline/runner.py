@@ -134,8 +134,7 @@ def run_plan(
                 on_event(event)
 
     executor.validate(plan.instances)
-    data.mkdir(parents=True, exist_ok=True)
-    with dataset_mutex(data) as mutex_fd:
+    with dataset_mutex(data) as mutex_fd:  # makes the dataset folder (one line if it cannot)
         if isinstance(executor, LocalExecutor):
             executor.keep_fds = (mutex_fd,)  # the lock stays held while a stage lives, even if this process dies
         lock = LockFile.read(data)

@@ -223,13 +223,22 @@ def tables_markdown(t: DatasetTables) -> str:
             against = ", ".join(p.get("static_against") or []) or "none"
             lines.append(f"- {method}: from {starts} ({truth_free}); static endpoints against {against}")
         lines.append("")
+    # a method with no reverse run at all (a fused one: each frame already the better of both directions) has
+    # empty reverse rows and combined rows equal to its forward ones: the markdown shows its forward rows only
+    single = {m for m in t.methods if t.dynamic[m]["reverse"]["n"] == 0 and t.static[m]["reverse"]["n"] == 0}
+    if single:
+        lines += [f"One run per sequence (forward rows only): {', '.join(m for m in t.methods if m in single)}.", ""]
+
+    def shown(r: dict[str, Any]) -> bool:
+        return r["method"] not in single or r["direction"] == "forward"
+
     lines += [
         "## Static endpoint error (final frame of each run)",
         "",
         "| method | dir | n | trans mean cm | std | min | max | rot mean ° | std | min | max |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for r in static_rows(t):
+    for r in filter(shown, static_rows(t)):
         cells = [_v(r[f"{k}_{s}"]) for k in ("trans_cm", "rot_deg") for s in ("mean", "std", "min", "max")]
         lines.append(f"| {r['method']} | {r['direction']} | {r['n']} | " + " | ".join(cells) + " |")
     lines += [
@@ -239,7 +248,7 @@ def tables_markdown(t: DatasetTables) -> str:
         "| method | dir | axis | n | μ | σ | max | % < 1 cm | % > 5 cm | bias | bias ratio |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for r in dynamic_rows(t):
+    for r in filter(shown, dynamic_rows(t)):
         lines.append(
             f"| {r['method']} | {r['direction']} | {r['axis']} | {r['n']} | {_v(r.get('mean_cm'))} | "
             f"{_v(r.get('std_cm'))} | {_v(r.get('max_cm'))} | {_v(r.get('pct_below_1cm'), '{:.1f}')} | "
