@@ -473,6 +473,7 @@ def test_cli_noise_knobs_and_masks_only(tmp_path):
         (["--temporal-coherence", "1.5"], 1, "temporal_coherence"),
         (["--edge-bias", "5"], 1, "edge_bias_px"),
         (["--mask-resolution", "8x8"], 1, "at least 16"),
+        (["--mask-resolution", "4000x3000"], 1, "larger than the images"),
         (["--fp-blobs", "-1"], 1, "fp_blobs"),
         (["--peak-speed", "-1"], 1, "peak_speed_mps"),
         (["--edge-bias", "1:-1"], 1, "LO:HI"),

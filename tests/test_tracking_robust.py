@@ -227,3 +227,12 @@ def test_fusion_takes_the_better_direction_per_frame(tmp_path):
     assert (result.from_forward, result.from_reverse) == (1, 3) and not fused.reverse
     with pytest.raises(FusionError, match="forward track with a reverse"):
         fuse_sequence_tracks(seq, "a-rev", "a", "x")
+
+
+def test_a_calibrations_bias_is_scaled_to_the_render_width():
+    from tracking.config import TRACKER_DEFAULTS, bias_at_render_width
+
+    cfg = replace(TRACKER_DEFAULTS, edge_bias_px=0.6)
+    assert bias_at_render_width(cfg, 1920, 960).edge_bias_px == pytest.approx(0.3)  # half the pixels
+    assert bias_at_render_width(cfg, 960, 960) is cfg and bias_at_render_width(cfg, None, 960) is cfg
+    assert bias_at_render_width(TRACKER_DEFAULTS, 1920, 960) is TRACKER_DEFAULTS  # no bias to scale

@@ -111,6 +111,15 @@ class TrackerConfig:
 
 TRACKER_DEFAULTS = TrackerConfig()
 
+
+def bias_at_render_width(config: TrackerConfig, measured_width: int | None, render_width: int) -> TrackerConfig:
+    """``config`` with its ``edge_bias_px``, measured in images ``measured_width`` pixels wide (a calibration's
+    render width; ``None``: already the render's), in the render's pixels."""
+    if not measured_width or not config.edge_bias_px or measured_width == render_width:
+        return config
+    return replace(config, edge_bias_px=config.edge_bias_px * render_width / measured_width)
+
+
 #: the paper's tracker: 5 iterations from the previous pose, regimes from consecutive masks, no bias compensation
 PAPER = TrackerConfig(
     iters=5,

@@ -48,6 +48,7 @@ from robotrack_data.ingest.stage import BagPass, IngestOptions
 from robotrack_data.ingest.sync import PendingImage
 from robotrack_data.robot import RobotModel
 from robotrack_data.score.poses import DIAGNOSTICS, poses_table, write_track
+from tracking.config import bias_at_render_width
 from tracking.occluders import Occluder
 from tracking.pipeline import FrameTiming, intra_op_threads, run_pipeline, thread_plan
 from tracking.quality import QualitySummary, quality_thresholds, summarise_quality
@@ -304,6 +305,7 @@ def track_live(
     force: bool = False,
     progress: Callable[[int], None] | None = None,
     stop: threading.Event | None = None,
+    edge_bias_width: int | None = None,
 ) -> LiveRunResult:
     """Track a recording in progress; writes ``out_dir/tracks/<name>/`` when the recording ends.
 
@@ -313,7 +315,9 @@ def track_live(
     ``rtd track``'s pipeline: :mod:`tracking.pipeline`); ``False`` does one after the other. ``threads``: the
     CPU thread budget (default: torch's). ``queue_depth``: segmented pairs that may wait for the optimiser
     (one: the latency matters more than smoothing out uneven stages). ``stop``: set it to end the run early
-    (the frames tracked so far are written).
+    (the frames tracked so far are written). ``edge_bias_width``: the image width at which
+    ``config.edge_bias_px`` was measured, when it may differ from the render width (as in
+    :func:`tracking.run.track_sequence`).
     """
     if max_lag is not None and max_lag < 0:
         raise TrackError("max_lag must be at least 0")
@@ -376,6 +380,7 @@ def track_live(
             if resolution == "low":
                 rig = rig.scaled(*seg_size)
             size = (rig.left.width, rig.left.height)
+            config = bias_at_render_width(config, edge_bias_width, size[0])
             try:
                 tracker = StereoTracker(robot, rig, T_init, config, occluders=occluders)
             except ValueError as err:

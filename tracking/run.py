@@ -25,7 +25,7 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Literal
 
@@ -40,6 +40,7 @@ from robotrack_data.score.poses import DIAGNOSTICS, poses_table, write_track
 from robotrack_data.sequence import Sequence
 from robotrack_data.tables import column_matrices, read_table
 from robotrack_data.transform_json import TransformFileError, read_transform_json
+from tracking.config import bias_at_render_width
 from tracking.masks import probabilities
 from tracking.occluders import Occluder
 from tracking.pipeline import FrameTiming, intra_op_threads, run_pipeline, thread_plan
@@ -216,8 +217,7 @@ def track_sequence(
         def convert(pair: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
             return checked_probabilities(segmenter.spec, pair, seg_size, size)
 
-        if edge_bias_width and config.edge_bias_px and edge_bias_width != size[0]:
-            config = replace(config, edge_bias_px=config.edge_bias_px * size[0] / edge_bias_width)
+        config = bias_at_render_width(config, edge_bias_width, size[0])
         try:
             tracker = StereoTracker(robot, rig, T_init, config, occluders=occluders)
         except ValueError as err:

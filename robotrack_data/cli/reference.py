@@ -165,12 +165,14 @@ def ee_tag(
     Uses frames whose T_cam_base is known and forward kinematics of the sequence's joints, by least squares
     over the tag corners. The JSON is what `rtd score --ee-tag` reads.
     """
+    from robotrack_data.atomic import check_output
     from robotrack_data.reference import write_T_ee_tag
     from robotrack_data.reference.mount import estimate_sequence_T_ee_tag, parse_frames
     from robotrack_data.robot import load_robot, parse_package_paths
     from robotrack_data.sequence import Sequence
 
     seq = Sequence.open(seqdir)
+    check_output(out, force=force)  # before the estimate
     if frames_text is None:
         frames_text = "all" if poses.suffix == ".parquet" else _calibrated_frames(poses)
         if frames_text is None:

@@ -424,6 +424,7 @@ def track(
                 pipeline=pipeline,
                 threads=threads,
                 queue_depth=queue_depth or 1,
+                edge_bias_width=calibrated_bias[1] if calibrated_bias and edge_bias is None else None,
             )
         finally:
             segmenter.close()

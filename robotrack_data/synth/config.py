@@ -59,6 +59,12 @@ class SynthConfig:
             raise SynthError(f"unknown --storage {self.storage!r}; use mcap or sqlite3")
         if self.seed < 0:
             raise SynthError("seed must be non-negative")
+        res = self.mask.resolution
+        if res is not None and (res[0] > self.width or res[1] > self.height):
+            raise SynthError(
+                f"--mask-resolution {res[0]}x{res[1]} is larger than the images ({self.width}x{self.height}): a "
+                "network's output is at most the image size"
+            )
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
