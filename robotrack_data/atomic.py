@@ -150,6 +150,12 @@ def check_output(path: str | os.PathLike[str], *, force: bool = False) -> Path:
     return final
 
 
+def _appeared(final: Path) -> OutputExistsError:
+    return OutputExistsError(
+        f"{final} appeared while this stage ran (another writer?); it was not replaced; pass --force to overwrite it"
+    )
+
+
 def _commit_file(tmp: Path, final: Path, *, replace: bool) -> None:
     if replace:
         os.replace(tmp, final)
@@ -157,18 +163,12 @@ def _commit_file(tmp: Path, final: Path, *, replace: bool) -> None:
     try:
         os.link(tmp, final)  # atomic: fails if final exists
     except FileExistsError:
-        raise OutputExistsError(
-            f"{final} appeared while this stage ran (another writer?); it was not "
-            "replaced; pass --force to overwrite it"
-        ) from None
+        raise _appeared(final) from None
     except OSError as err:
         if err.errno not in (errno.EPERM, errno.EOPNOTSUPP, errno.EXDEV, errno.EMLINK):
             raise
         if final.exists():  # no hard links on this file system: the check and the rename are two steps
-            raise OutputExistsError(
-                f"{final} appeared while this stage ran (another writer?); it was not "
-                "replaced; pass --force to overwrite it"
-            ) from None
+            raise _appeared(final) from None
         os.replace(tmp, final)
         return
     tmp.unlink()
@@ -278,10 +278,7 @@ def _commit_dir(tmp: Path, final: Path, *, force: bool) -> None:
         os.rename(tmp, final)  # onto a folder with files (another writer's output) or a file: refused
     except OSError as err:
         if err.errno in (errno.EEXIST, errno.ENOTEMPTY, errno.ENOTDIR, errno.EISDIR):
-            raise OutputExistsError(
-                f"{final} appeared while this stage ran (another writer?); it was not "
-                "replaced; pass --force to overwrite it"
-            ) from None
+            raise _appeared(final) from None
         raise
 
 

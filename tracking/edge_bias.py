@@ -174,10 +174,6 @@ class EdgeBias:
         """Record the pose of an update (for :meth:`is_new_view`)."""
         self._last_view = np.array(T_cam_base, dtype=np.float64, copy=True)
 
-    def compensate(self, seg: np.ndarray) -> np.ndarray:
-        """``seg`` with the bias taken out."""
-        return shift_edges(seg, self.px)
-
     def _move(self, step: float) -> None:
         step = float(np.clip(step, -self.max_step_px, self.max_step_px))
         self.px = float(np.clip(self.px + step, -MAX_BIAS_PX, MAX_BIAS_PX))

@@ -142,10 +142,8 @@ class StereoObjective:
 
     def segs_stats(self, segs: dict[str, np.ndarray]) -> dict[str, tuple[float, int]]:
         """:meth:`seg_stats` of both views (concurrently, like the views' evaluations)."""
-        if self._threads() >= 2:
-            future = _view_pool().submit(self.seg_stats, segs["right"])
-            return {"left": self.seg_stats(segs["left"]), "right": future.result()}
-        return {view: self.seg_stats(segs[view]) for view in VIEWS}
+        left, right = self._both_views(self.seg_stats, {v: (segs[v],) for v in VIEWS})
+        return {"left": left, "right": right}
 
     def _threads(self) -> int:
         return numba.get_num_threads() if self.threads is None else self.threads
@@ -169,6 +167,20 @@ class StereoObjective:
             self.beta,
             self.eps,
         )
+
+    def _view_matrices(self, T_cam_base: np.ndarray) -> dict[str, np.ndarray]:
+        """Each view's ``(3, 4)`` camera <- base matrix for ``T_cam_base`` (left camera <- base)."""
+        T = np.asarray(T_cam_base, dtype=np.float64)
+        return {"left": np.ascontiguousarray(T[:3, :]), "right": np.ascontiguousarray((self._T_right_left @ T)[:3, :])}
+
+    def _both_views(self, fn, args: dict[str, tuple]) -> tuple:
+        """``fn(*args[view])`` for the left and the right view: concurrently when numba has two threads (the
+        kernels release the GIL), else one after the other."""
+        if self._threads() >= 2:
+            future = _view_pool().submit(fn, *args["right"])
+            left = fn(*args["left"])
+            return left, future.result()
+        return fn(*args["left"]), fn(*args["right"])
 
     def _one(self, view: str, M: np.ndarray, seg: np.ndarray, seg_sum: float, want_grad: bool):
         args = self._scene_args(view, seg, seg_sum)
@@ -213,19 +225,12 @@ class StereoObjective:
         view's own estimate at this pose, in ``stats``)."""
         if self._verts is None:
             raise RuntimeError("StereoObjective.set_scene was not called")
-        T = np.asarray(T_cam_base, dtype=np.float64)
         T_rl = self._T_right_left
-        M = {"left": np.ascontiguousarray(T[:3, :]), "right": np.ascontiguousarray((T_rl @ T)[:3, :])}
+        M = self._view_matrices(T_cam_base)
         pivots = {"left": np.asarray(pivot_left, dtype=np.float64), "right": T_rl[:3, :3] @ pivot_left + T_rl[:3, 3]}
         options = (min_scale_px, tukey_c, bias_px, scale_px or {})
         args = {v: (v, M[v], segs[v], seg_sums[v], pivots[v], search_px, options) for v in VIEWS}
-        if self._threads() >= 2:
-            future = _view_pool().submit(self._one_contour, *args["right"])
-            left = self._one_contour(*args["left"])
-            right = future.result()
-        else:
-            left = self._one_contour(*args["left"])
-            right = self._one_contour(*args["right"])
+        left, right = self._both_views(self._one_contour, args)
         # the right view's twist is the left one's rotated: v_r = R v, w_r = R w (B = diag(R, R))
         B = np.zeros((6, 6))
         B[:3, :3] = B[3:, 3:] = T_rl[:3, :3]
@@ -261,16 +266,9 @@ class StereoObjective:
         """
         if self._verts is None:
             raise RuntimeError("StereoObjective.set_scene was not called")
-        T = np.asarray(T_cam_base, dtype=np.float64)
-        M = {"left": np.ascontiguousarray(T[:3, :]), "right": np.ascontiguousarray((self._T_right_left @ T)[:3, :])}
+        M = self._view_matrices(T_cam_base)
         sums = {v: float(segs[v].sum()) for v in VIEWS} if seg_sums is None else seg_sums
-        if self._threads() >= 2:
-            future = _view_pool().submit(self._one, "right", M["right"], segs["right"], sums["right"], want_grad)
-            left = self._one("left", M["left"], segs["left"], sums["left"], want_grad)
-            right = future.result()
-        else:
-            left = self._one("left", M["left"], segs["left"], sums["left"], want_grad)
-            right = self._one("right", M["right"], segs["right"], sums["right"], want_grad)
+        left, right = self._both_views(self._one, {v: (v, M[v], segs[v], sums[v], want_grad) for v in VIEWS})
         grad = np.zeros((4, 4))
         grad[:3, :] = left[1] + self._T_right_left[:3, :3].T @ right[1]  # M_right = R_rl M_left + [0 | t_rl]
         renders = {

@@ -130,6 +130,10 @@ class Executor(Protocol):
 
     def run(self, inst: StageInstance, cwd: Path, log: Path) -> CommandResult: ...
 
+    def inherit(self, fds: tuple[int, ...]) -> None:
+        """Descriptors every command started from now on inherits (the runner's dataset lock)."""
+        ...
+
     def stop(self) -> None:
         """End the commands that are running (the runner stops: Ctrl-C, an error)."""
         ...
@@ -154,6 +158,9 @@ class LocalExecutor:
 
     def run(self, inst: StageInstance, cwd: Path, log: Path) -> CommandResult:
         return run_command(inst.argv, inst.env, str(cwd), str(log), keep_fds=self.keep_fds, live=self._live)
+
+    def inherit(self, fds: tuple[int, ...]) -> None:
+        self.keep_fds = tuple(fds)
 
     def stop(self) -> None:
         stop_groups(list(self._live.copy()))  # copy(): atomic, while run() threads add and discard
@@ -206,8 +213,11 @@ class RayExecutor:
         )
         return self._ray.get(task.remote(list(inst.argv), dict(inst.env), str(cwd), str(log)))
 
+    def inherit(self, fds: tuple[int, ...]) -> None:
+        pass  # Ray workers are other processes, maybe on other machines: they cannot share the lock
+
     def stop(self) -> None:
-        pass  # a Ray task's stage ends when its worker does (the stage watches its parent)
+        pass  # a Ray task's stage ends when its worker does (the supervisor watches its parent)
 
     def close(self) -> None:
         if self._started:

@@ -135,8 +135,7 @@ def run_plan(
 
     executor.validate(plan.instances)
     with dataset_mutex(data) as mutex_fd:  # makes the dataset folder (one line if it cannot)
-        if isinstance(executor, LocalExecutor):
-            executor.keep_fds = (mutex_fd,)  # the lock stays held while a stage lives, even if this process dies
+        executor.inherit((mutex_fd,))  # the lock stays held while a stage lives, even if this process dies
         lock = LockFile.read(data)
 
         def process(inst: StageInstance) -> _Outcome:

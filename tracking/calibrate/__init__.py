@@ -8,7 +8,7 @@ differentiable rendering (:mod:`tracking.calibrate.refine`). The frames are firs
 camera and robot base (:mod:`tracking.calibrate.stillness`).
 """
 
-from tracking.calibrate.contour import ContourFrame, ContourOptions, ContourResult, contour_refine, parse_edge_bias
+from tracking.calibrate.contour import ContourOptions, ContourResult, contour_refine, parse_edge_bias
 from tracking.calibrate.depth import backproject, decode_depth, read_depth_frames, robot_pixels, stereo_depth
 from tracking.calibrate.errors import CalibrationError
 from tracking.calibrate.global_init import GlobalOptions, GlobalResult, candidate_rotations, global_start
@@ -38,7 +38,6 @@ __all__ = [
     "CalibrationConfig",
     "CalibrationError",
     "CalibrationResult",
-    "ContourFrame",
     "ContourOptions",
     "ContourResult",
     "DepthTerm",

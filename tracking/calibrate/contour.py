@@ -45,13 +45,13 @@ import numpy as np
 from robotrack_data.camera import StereoRig
 from tracking._twist import pose
 from tracking.calibrate.errors import CalibrationError
-from tracking.calibrate.refine import DepthTerm
+from tracking.calibrate.refine import RefineFrame
 from tracking.edge_bias import MAX_BIAS_PX, shift_edges
 from tracking.objective import ContourSystem, StereoObjective, ViewRender
 from tracking.silhouette import FaceTopology, crop
 from tracking.thin_structures import suppress_thin
 
-__all__ = ["ContourFrame", "ContourOptions", "ContourResult", "EdgeBiasMode", "contour_refine", "parse_edge_bias"]
+__all__ = ["ContourOptions", "ContourResult", "EdgeBiasMode", "contour_refine", "parse_edge_bias"]
 
 VIEWS = ("left", "right")
 EdgeBiasMode = str | float  # "auto", "off", or a known bias in px
@@ -86,17 +86,6 @@ class ContourOptions:
     def __post_init__(self) -> None:
         if self.search_px < 1 or self.iterations < 0 or self.outer < 1 or self.bias_tol_px <= 0:
             raise CalibrationError(f"bad contour refinement options {self}")
-
-
-@dataclass(frozen=True, eq=False)
-class ContourFrame:
-    """One frame: the posed robot (and occluders) ``vertices_base`` ``(V, 3)`` (base frame, metres) and the
-    masks ``seg_left``, ``seg_right`` ``(H, W)`` in [0, 1] at the rig's resolution, as segmented (bias in)."""
-
-    vertices_base: np.ndarray
-    seg_left: np.ndarray
-    seg_right: np.ndarray
-    depth: DepthTerm | None = None
 
 
 @dataclass(frozen=True)
@@ -149,7 +138,7 @@ class _Problem:
 
     def __init__(
         self,
-        frames: Sequence[ContourFrame],
+        frames: Sequence[RefineFrame],
         topology: FaceTopology,
         n_silhouette_faces: int,
         cull: np.ndarray | bool,
@@ -328,7 +317,7 @@ def _ious(systems: list[ContourSystem], segs: list[dict[str, np.ndarray]]) -> np
 
 
 def contour_refine(
-    frames: Sequence[ContourFrame],
+    frames: Sequence[RefineFrame],
     topology: FaceTopology,
     rig: StereoRig,
     T_cam_base: np.ndarray,

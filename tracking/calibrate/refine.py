@@ -65,8 +65,9 @@ class DepthTerm:
 
 @dataclass(frozen=True, eq=False)
 class RefineFrame:
-    """One frame: the posed robot ``vertices_base`` ``(V, 3)`` (base frame, metres), the masks
-    ``seg_left``, ``seg_right`` ``(H, W)`` in [0, 1] at the rig's resolution, and optionally its depth matches."""
+    """One frame of a refinement (this one's and :func:`tracking.calibrate.contour.contour_refine`'s): the posed
+    robot (and occluders) ``vertices_base`` ``(V, 3)`` (base frame, metres), the masks ``seg_left``, ``seg_right``
+    ``(H, W)`` in [0, 1] at the rig's resolution, and optionally its depth matches."""
 
     vertices_base: np.ndarray
     seg_left: np.ndarray

@@ -33,7 +33,7 @@ from robotrack_data.camera import StereoRig
 from robotrack_data.robot import RobotModel
 from robotrack_data.sequence import Sequence, SequenceError
 from robotrack_data.transform_json import write_transform_json
-from tracking.calibrate.contour import ContourFrame, ContourOptions, ContourResult, contour_refine, parse_edge_bias
+from tracking.calibrate.contour import ContourOptions, ContourResult, contour_refine, parse_edge_bias
 from tracking.calibrate.depth import backproject, read_depth_frames, robot_pixels, stereo_depth
 from tracking.calibrate.errors import CalibrationError
 from tracking.calibrate.global_init import GlobalOptions, global_start
@@ -479,7 +479,7 @@ def refine_static(
     if cfg.contour is not None:
         t0 = time.perf_counter()
         frames_c = [
-            ContourFrame(verts, s["left"], s["right"], None if depth_terms is None else depth_terms[k])
+            RefineFrame(verts, s["left"], s["right"], None if depth_terms is None else depth_terms[k])
             for k, ((verts, _, _), s) in enumerate(zip(scenes, segs, strict=True))
         ]
         report = None if progress is None else (lambda done, total: progress("contour", done, total))
