@@ -43,13 +43,14 @@ bench: $(STAMP)
 	$(BIN)/python bench/synth.py
 	$(BIN)/python bench/video_presets.py
 	$(BIN)/python bench/ingest.py
-	$(BIN)/python bench/reference.py
+	$(BIN)/python bench/reference.py --suite
 	$(BIN)/python bench/silhouette.py
 	$(BIN)/python bench/track.py
 	$(BIN)/python bench/pipeline.py
 	$(BIN)/python bench/live.py
 	$(BIN)/python bench/calibrate.py
 	$(BIN)/python bench/score.py
+	$(BIN)/python bench/dataset.py
 
 clean:
 	rm -rf $(VENV) $(DEMO) bench/results .pytest_cache

@@ -46,6 +46,7 @@ sys.path.insert(0, str(REPO))
 from robotrack_data.atomic import write_json_atomic  # noqa: E402
 from robotrack_data.geometry import rotation_angle_deg  # noqa: E402
 from robotrack_data.ingest import ingest_bag  # noqa: E402
+from robotrack_data.masks import open_masks  # noqa: E402
 from robotrack_data.robot import load_robot  # noqa: E402
 from robotrack_data.sequence import Sequence  # noqa: E402
 from robotrack_data.synth import SynthConfig, synthesize  # noqa: E402
@@ -59,7 +60,6 @@ from tracking.calibrate import (  # noqa: E402
     refine_static,
     resolve_frames,
 )
-from tracking.masks import open_masks  # noqa: E402
 from tracking.occluders import tag_plate  # noqa: E402
 
 #: --part bias: name -> rtd synth mask options (besides the resolution and seed)

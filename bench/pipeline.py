@@ -16,7 +16,7 @@ Two parts, each ``--reps`` rounds of three runs over the same frames, one after 
 
 ``camera`` (the paper's measure): the frames are already decoded in memory, as a camera driver or a live bag
 delivers them, and go through :func:`tracking.pipeline.run_pipeline` with the segment and optimise steps of
-``rtd track`` (segmenter, :func:`tracking.masks.probabilities`, :meth:`StereoTracker.step`). The stages are
+``rtd track`` (segmenter, :func:`robotrack_data.masks.probabilities`, :meth:`StereoTracker.step`). The stages are
 exactly the paper's two, so its bound ``(t_seg + t_opt) / max(t_seg, t_opt)``, from the stage times of the
 ``sequential-share`` run (the same resources with and without overlap), is what perfect overlap gives.
 
@@ -67,13 +67,13 @@ import torch  # noqa: E402
 
 from robotrack_data.frames import StereoFrame  # noqa: E402
 from robotrack_data.ingest import ingest_bag  # noqa: E402
+from robotrack_data.masks import probabilities  # noqa: E402
 from robotrack_data.robot import load_robot  # noqa: E402
 from robotrack_data.score.poses import read_track  # noqa: E402
 from robotrack_data.sequence import Sequence  # noqa: E402
 from robotrack_data.synth import SynthConfig, synthesize  # noqa: E402
 from robotrack_data.tables import column_matrices, read_table  # noqa: E402
 from tracking.config import PAPER  # noqa: E402
-from tracking.masks import probabilities  # noqa: E402
 from tracking.pipeline import intra_op_threads, run_pipeline  # noqa: E402
 from tracking.run import track_sequence  # noqa: E402
 from tracking.segment import make_segmenter  # noqa: E402

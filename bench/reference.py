@@ -9,9 +9,12 @@ For each detector configuration the same decoded images are processed by
 
 ``overhead`` = stage seconds / bare seconds at the same parallelism (1.0 = no cost beyond detection).
 Each timing is the best of ``--repeats`` interleaved runs (the machine may be shared). Accuracy against the
-synthetic truth is reported at 1920x1080 and 960x540 (the same scene, seed 3).
+synthetic truth is reported at 1920x1080 and 960x540 (the same scene, seed 3), and, with ``--suite``, at 1920x1080
+on a suite of conditions that vary what real recordings vary (:data:`SUITE`: camera motion, both moving with an
+occluder, a small oblique tag far away, heavy blur and sensor noise), for the two default configurations. The
+suite's figures are pooled over its frames and reported per condition.
 
-    .venv/bin/python bench/reference.py [--frames 20] [--repeats 2] [--out bench/results/reference.json]
+    .venv/bin/python bench/reference.py [--frames 20] [--repeats 2] [--suite] [--out bench/results/reference.json]
 """
 
 from __future__ import annotations
@@ -37,7 +40,7 @@ from robotrack_data.camera import StereoRig, zed2i_like
 from robotrack_data.frames import StereoFrame
 from robotrack_data.geometry import rotation_angle_deg
 from robotrack_data.reference import TagParams, compute_reference, make_detector
-from robotrack_data.synth import SynthConfig, synthesize
+from robotrack_data.synth import SensorNoise, SynthConfig, synthesize
 from robotrack_data.tables import column_matrices, read_table
 
 CONFIGS: dict[str, tuple[str, dict[str, Any]]] = {
@@ -47,6 +50,19 @@ CONFIGS: dict[str, tuple[str, dict[str, Any]]] = {
     "opencv(subpix only)": ("opencv", {"refine_edges": False}),
 }
 SEED = 3
+#: ``--suite``: conditions at 1920x1080 (name -> SynthConfig overrides); each a scene of its own (seed).
+SUITE: dict[str, dict[str, Any]] = {
+    "robot motion": {"kind": "robot", "seed": 3},
+    "camera motion": {"kind": "camera", "seed": 4},
+    "both moving, mild occlusion": {"kind": "both", "occlusion": "mild", "seed": 5},
+    "oblique tag (yaw 55 deg), fast motion": {"kind": "robot", "tag_yaw_deg": 55.0, "motion_scale": 2.0, "seed": 6},
+    "heavy blur and noise": {
+        "kind": "robot",
+        "seed": 7,
+        "sensor": SensorNoise(blur_sigma_px=1.6, read_noise=3.0, shot_gain=0.03),
+    },
+}
+SUITE_CONFIGS = ("pupil(quad_decimate=1.0, default)", "opencv(subpix+edges, default)")
 
 
 def load(out_dir: Path) -> tuple[list[StereoFrame], StereoRig, TagParams, Any]:
@@ -131,10 +147,58 @@ def accuracy(result, truth) -> dict[str, float]:
     return out
 
 
+def pooled(errors: list[tuple[np.ndarray, np.ndarray]], detected: list[np.ndarray]) -> dict[str, float]:
+    """Median / p95 / max of position (mm) and rotation (deg) errors pooled over conditions, and detection."""
+    pos = np.concatenate([p for p, _ in errors])
+    rot = np.concatenate([r for _, r in errors])
+    return {
+        "views_with_tag_visible": int(sum(len(d) for d in detected)),
+        "valid_poses": int(pos.size),
+        "detection_rate": round(float(np.mean(np.concatenate(detected))), 4),
+        "position_median_mm": round(float(np.median(pos)), 4),
+        "position_p95_mm": round(float(np.percentile(pos, 95)), 4),
+        "position_max_mm": round(float(np.max(pos)), 4),
+        "rotation_median_deg": round(float(np.median(rot)), 4),
+        "rotation_p95_deg": round(float(np.percentile(rot, 95)), 4),
+    }
+
+
+def run_suite(frames: int, tmp: Path) -> dict[str, Any]:
+    """Accuracy of :data:`SUITE_CONFIGS` on every :data:`SUITE` condition at 1920x1080, and pooled."""
+    out: dict[str, Any] = {"conditions": {}, "pooled": {}}
+    errors: dict[str, list] = {label: [] for label in SUITE_CONFIGS}
+    detected: dict[str, list] = {label: [] for label in SUITE_CONFIGS}
+    for condition, overrides in SUITE.items():
+        folder = tmp / f"suite_{len(out['conditions'])}"
+        synthesize(folder, SynthConfig(frames=frames, width=1920, height=1080, **overrides))
+        seq_frames, rig, tag, truth = load(folder)
+        T_true = column_matrices(truth, "T_cam_tag")
+        entry: dict[str, Any] = {}
+        for label in SUITE_CONFIGS:
+            name, options = CONFIGS[label]
+            result = compute_reference(seq_frames, rig, tag, detector=name, detector_options=options)
+            entry[label] = accuracy(result, truth)
+            valid = result.columns["valid"]
+            errors[label].append(
+                (
+                    np.linalg.norm(result.T_cam_tag[:, :3, 3] - T_true[:, :3, 3], axis=1)[valid] * 1000.0,
+                    rotation_angle_deg(result.T_cam_tag[:, :3, :3], T_true[:, :3, :3])[valid],
+                )
+            )
+            for view in ("left", "right"):
+                visible = np.asarray(truth.column(f"tag_visible_{view}").to_pylist())
+                detected[label].append(np.asarray(result.columns[f"detected_{view}"])[visible])
+        out["conditions"][condition] = entry
+    for label in SUITE_CONFIGS:
+        out["pooled"][label] = pooled(errors[label], detected[label])
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=20)
     parser.add_argument("--repeats", type=int, default=2)
+    parser.add_argument("--suite", action="store_true", help="also the accuracy suite at 1920x1080 (SUITE)")
     parser.add_argument("--out", type=Path, default=Path("bench/results/reference.json"))
     args = parser.parse_args()
     results: dict[str, Any] = {
@@ -199,6 +263,19 @@ def main() -> None:
             f"{acc.get('rotation_median_deg', float('nan')):.3f} deg, detection {acc['detection_rate_left']:.2f} / "
             f"{acc['detection_rate_right']:.2f}"
         )
+    if args.suite:
+        with tempfile.TemporaryDirectory() as tmp:
+            results["suite_1920x1080"] = run_suite(args.frames, Path(tmp))
+        for condition, entry in results["suite_1920x1080"]["conditions"].items():
+            for label, acc in entry.items():
+                print(
+                    f"suite {condition:40s} {label:34s} position median {acc.get('position_median_mm', np.nan):.3f}"
+                    f" mm, rotation median {acc.get('rotation_median_deg', np.nan):.3f} deg, detection "
+                    f"{acc['detection_rate_left']:.2f} / {acc['detection_rate_right']:.2f}, valid "
+                    f"{acc['valid_fraction']:.2f}"
+                )
+        for label, acc in results["suite_1920x1080"]["pooled"].items():
+            print(f"suite pooled {label:34s} {acc}")
     results["load_average_end"] = os.getloadavg()[0]
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(results, indent=2) + "\n")

@@ -31,11 +31,11 @@ import numpy as np
 
 from robotrack_data.camera import zed2i_like
 from robotrack_data.geometry import rotation_angle_deg
+from robotrack_data.masks import open_masks
 from robotrack_data.robot import RobotModel, load_robot
 from robotrack_data.score.summary import pooled_stats
 from robotrack_data.synth import MOTION_PRESETS, MaskNoise, SynthConfig, mask_preset, synthesize
 from robotrack_data.tables import column_matrices, read_table
-from tracking.masks import open_masks
 from tracking.occluders import tag_plate
 from tracking.tracker import StereoTracker, TrackerConfig
 

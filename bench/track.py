@@ -59,13 +59,13 @@ sys.path.insert(0, str(REPO))
 
 from robotrack_data.camera import zed2i_like  # noqa: E402
 from robotrack_data.geometry import axis_angle_to_matrix, make_T, rotation_angle_deg  # noqa: E402
+from robotrack_data.masks import open_masks  # noqa: E402
 from robotrack_data.render.raster import project_points  # noqa: E402
 from robotrack_data.robot import RobotModel, load_robot  # noqa: E402
 from robotrack_data.synth import SynthConfig, synthesize  # noqa: E402
 from robotrack_data.tables import column_matrices, read_table  # noqa: E402
 from tracking import _edges  # noqa: E402
 from tracking.config import ABLATIONS, PAPER, REALTIME, TRACKER_DEFAULTS  # noqa: E402
-from tracking.masks import open_masks  # noqa: E402
 from tracking.occluders import tag_plate  # noqa: E402
 from tracking.silhouette import Roi, coverage, shift_intrinsics  # noqa: E402
 from tracking.tracker import StereoTracker, TrackerConfig  # noqa: E402

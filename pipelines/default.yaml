@@ -47,7 +47,7 @@ stages:
     cmd: >-
       rtd reference ${seqdir} --tag-id ${params.tag_id} --tag-size ${params.tag_size} --detector ${params.detector}
       --force
-    params: {tag_id: 0, tag_size: 0.06, detector: pupil}
+    params: {tag_id: 0, tag_size: 0.06, detector: opencv}
     inputs:
       - ${seqdir}/frames.parquet
       - ${seqdir}/calibration.parquet

@@ -6,6 +6,7 @@
         ...
     frame = seq.frame(120)               # frame-accurate random access (seek + decode forward)
     depth = seq.depth(120)               # metres, NaN invalid (sequences ingested with --keep-depth)
+    T_cam_tag, valid = seq.reference_poses()   # (N, 4, 4) and (N,) per frame, from reference.parquet
 
 Layout and tables: see README "Dataset layout"; every table is validated against its schema on read.
 """
@@ -32,6 +33,26 @@ VIEWS = ("left", "right")
 
 class SequenceError(RtdError):
     """A sequence folder that is missing files or inconsistent."""
+
+
+def spread_by_frame(
+    frame_index: np.ndarray, n: int, values: np.ndarray, fill: Any, where: str
+) -> tuple[np.ndarray, np.ndarray]:
+    """Rows ``values`` of a per-frame table (one per ``frame_index``) spread over a sequence's ``n`` frames:
+    ``(out, has_row)``, ``out[frame_index] = values`` and ``fill`` where a frame has no row.
+
+    Raises :class:`SequenceError` (naming ``where``) for indices outside ``0..n-1``: a table made for another
+    sequence."""
+    frame_index = np.asarray(frame_index, dtype=np.int64)
+    if len(frame_index) and (frame_index.min() < 0 or frame_index.max() >= n):
+        raise SequenceError(f"{where} names frames outside the sequence's 0..{n - 1}: was it made for another one?")
+    values = np.asarray(values)
+    out = np.empty((n, *values.shape[1:]), dtype=values.dtype)
+    out[...] = fill
+    has = np.zeros(n, dtype=bool)
+    out[frame_index] = values
+    has[frame_index] = True
+    return out, has
 
 
 @dataclass(frozen=True)
@@ -163,6 +184,26 @@ class Sequence:
             raise SequenceError(f"frame {index} out of range (the sequence has {n} frames)")
         with self._video("left") as left, self._video("right") as right:
             return StereoFrame(index, int(self.stamps_ns[index]), left.read(index), right.read(index))
+
+    @property
+    def has_reference(self) -> bool:
+        """Whether ``rtd reference`` has written ``reference.parquet``."""
+        return (self.path / "reference.parquet").is_file()
+
+    def reference_poses(self) -> tuple[np.ndarray, np.ndarray]:
+        """The AprilTag reference per frame: ``T_cam_tag`` ``(N, 4, 4)`` (left camera optical <- tag frame,
+        metres; the table's pose, also for outliers; identity for frames without a row) and ``valid`` ``(N,)``
+        (``reference.parquet``'s ``valid``: a pose to trust). Raises :class:`SequenceError` without a reference."""
+        path = self.path / "reference.parquet"
+        if not path.is_file():
+            raise SequenceError(f"{self.path}: no reference.parquet (run rtd reference first)")
+        table = read_table(path, "reference")
+        index = table.column("frame_index").to_numpy()
+        T, _ = spread_by_frame(index, len(self), column_matrices(table, "T_cam_tag"), np.eye(4), str(path))
+        valid, _ = spread_by_frame(
+            index, len(self), table.column("valid").to_numpy(zero_copy_only=False), False, str(path)
+        )
+        return T, valid.astype(bool)
 
     @property
     def has_depth(self) -> bool:

@@ -268,9 +268,9 @@ def test_frames_where_the_base_moved_are_refused_unless_told(sequence_with_depth
 
 
 def test_stillness_checks_on_still_moved_and_shifted_frames(sequence_with_depth, robot):
+    from robotrack_data.masks import open_masks
     from robotrack_data.sequence import Sequence
     from tracking.calibrate.stillness import check_stillness
-    from tracking.masks import open_masks
 
     synth, seqdir = sequence_with_depth
     seq = Sequence.open(seqdir)

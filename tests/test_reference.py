@@ -258,8 +258,12 @@ def test_detection_rate_and_accuracy_540p(seq540, ref540, record_testsuite_prope
         assert visible.sum() >= N_FRAMES - 2
         assert np.mean(cols[f"detected_{view}"][visible]) >= 0.98
         assert np.all(np.isfinite(cols[f"tag_corners_{view}"][cols[f"detected_{view}"]]))
-        assert np.all(cols[f"hamming_{view}"][cols[f"detected_{view}"]] >= 0)
-        assert np.all(cols[f"decision_margin_{view}"][cols[f"detected_{view}"]] > 0)
+        # the default (opencv) reports neither a decision margin nor corrected bits: NaN and -1
+        assert np.all(cols[f"hamming_{view}"] == -1) and np.all(np.isnan(cols[f"decision_margin_{view}"]))
+    pupil = compute_reference(seq540.frames[:3], seq540.rig, seq540.tag, detector="pupil").columns
+    for view in ("left", "right"):
+        assert np.all(pupil[f"detected_{view}"])
+        assert np.all(pupil[f"hamming_{view}"] >= 0) and np.all(pupil[f"decision_margin_{view}"] > 0)
     summary = ref540.summary.to_dict()
     assert summary["pose_methods"]["stereo"] == N_FRAMES and summary["valid"] == N_FRAMES
     assert summary["detection_rate"]["stereo"] == 1.0

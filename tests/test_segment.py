@@ -14,9 +14,9 @@ from click.testing import CliRunner
 from robotrack_data.cli.main import cli
 from robotrack_data.errors import OutputExistsError
 from robotrack_data.ingest import ingest_bag
+from robotrack_data.masks import open_masks
 from robotrack_data.sequence import Sequence
 from robotrack_data.synth import SynthConfig, synthesize
-from tracking.masks import open_masks
 from tracking.segment import SegmentError, index_frame, make_segmenter, parse_options, segment_sequence
 from tracking.segment.network import NetworkSettings, postprocess, preprocess
 

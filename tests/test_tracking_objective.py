@@ -11,11 +11,11 @@ import torch
 
 from robotrack_data.camera import zed2i_like
 from robotrack_data.geometry import axis_angle_to_matrix, make_T, se3_exp, se3_right_jacobian
+from robotrack_data.masks import open_masks
 from robotrack_data.robot import load_robot
 from robotrack_data.synth import SynthConfig, synthesize
 from robotrack_data.tables import column_matrices, read_table
 from tracking._twist import pose, twist_gradient
-from tracking.masks import open_masks
 from tracking.objective import StereoObjective
 from tracking.occluders import tag_plate
 from tracking.optim import AdamW, clip_grad_norm

@@ -11,7 +11,7 @@
   :mod:`tracking.optim`, ``_twist``);
 * :mod:`tracking.run` + :mod:`tracking.pipeline`: a whole sequence, decode / segment / optimise overlapped;
   :mod:`tracking.live`: a recording in progress (``rtd track --follow``);
-* :mod:`tracking.masks`, :mod:`tracking.segment`: segmentation probabilities on disk and segmenters;
+* :mod:`tracking.segment`: segmenters (the probabilities on disk are read by :mod:`robotrack_data.masks`);
 * :mod:`tracking.calibrate`: static registration from depth (ICP) refined by differentiable rendering.
 
 It builds on :mod:`robotrack_data.robot`, :mod:`robotrack_data.geometry` and :mod:`robotrack_data.camera`.

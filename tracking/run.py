@@ -4,7 +4,7 @@ The segmentation comes from a segmenter (:mod:`tracking.segment`): precomputed m
 ``rtd track --masks DIR``: PNG folders ``DIR/left/``, ``DIR/right/`` or mask videos ``DIR/left.mp4``,
 ``DIR/right.mp4``, 8-bit probabilities indexed by ``frame_index``, any resolution) or a segmenter run
 inline on the decoded images (``rtd track --segmenter SPEC``). Either way the tracker sees the same 8-bit
-probabilities, converted and resized by :func:`tracking.masks.probabilities`, so a run with an inline
+probabilities, converted and resized by :func:`robotrack_data.masks.probabilities`, so a run with an inline
 segmenter and a run on the masks ``rtd segment`` wrote with it give the same poses.
 
 Frames go decode -> segment -> optimise, overlapped across frames (:mod:`tracking.pipeline`: threads on
@@ -35,13 +35,13 @@ from robotrack_data import __version__
 from robotrack_data.atomic import check_output
 from robotrack_data.errors import RtdError
 from robotrack_data.geometry import TransformError, check_transform
+from robotrack_data.masks import probabilities
 from robotrack_data.robot import RobotModel
 from robotrack_data.score.poses import DIAGNOSTICS, poses_table, write_track
 from robotrack_data.sequence import Sequence
 from robotrack_data.tables import column_matrices, read_table
 from robotrack_data.transform_json import TransformFileError, read_transform_json
 from tracking.config import bias_at_render_width
-from tracking.masks import probabilities
 from tracking.occluders import Occluder
 from tracking.pipeline import FrameTiming, intra_op_threads, run_pipeline, thread_plan
 from tracking.pipeline import Mode as PipelineMode

@@ -117,6 +117,39 @@ def robot_options(func: F) -> F:
     return _with_options(func, options)
 
 
+def robot_given(ctx: click.Context) -> bool:
+    """Did the user choose a robot (``--robot`` / ``--urdf`` given) rather than take the default?"""
+    return any(
+        ctx.get_parameter_source(name) not in (None, click.core.ParameterSource.DEFAULT) for name in ("robot", "urdf")
+    )
+
+
+def track_robot(
+    ctx: click.Context,
+    track_dir: Path,
+    robot: str,
+    urdf: str | None,
+    ee_link: str | None,
+    package_paths: tuple[str, ...],
+) -> Any:
+    """The :class:`~robotrack_data.robot.RobotModel` to draw a track with: ``--robot`` / ``--urdf`` where given,
+    else the robot recorded in the track's ``meta.json`` (the built-in med7 where the track has none or is
+    missing: the stage then reports the missing track)."""
+    from robotrack_data.errors import RtdError
+    from robotrack_data.report import robot_spec_from_track
+    from robotrack_data.robot import load_robot, parse_package_paths
+    from robotrack_data.score import read_track
+
+    if robot_given(ctx):
+        spec, track_ee = robot_spec(robot, urdf), None
+    else:
+        try:
+            spec, track_ee = robot_spec_from_track(read_track(track_dir).meta)
+        except RtdError:
+            spec, track_ee = "med7", None
+    return load_robot(spec, ee_link=ee_link or track_ee, package_paths=parse_package_paths(package_paths))
+
+
 def robot_spec(robot: str, urdf: str | None) -> str:
     """The spec for :func:`robotrack_data.robot.load_robot` from ``--robot`` / ``--urdf``."""
     from robotrack_data.errors import RtdError

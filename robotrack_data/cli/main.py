@@ -11,6 +11,7 @@ import click
 
 from robotrack_data import __version__
 from robotrack_data.cli.calibrate import calibrate
+from robotrack_data.cli.export import export
 from robotrack_data.cli.fuse import fuse
 from robotrack_data.cli.ingest import ingest
 from robotrack_data.cli.reference import ee_tag, reference
@@ -59,7 +60,8 @@ def cli() -> None:
     from static frames; `rtd track` runs the stereo differentiable-rendering tracker (`rtd fuse` merges a forward and a
     reverse run); `rtd score`
     compares tracks with the reference (the paper's tables); `rtd overlay` and `rtd report` show them;
-    `rtd import-poses` / `export-poses` exchange tracks with other tools. `rtd run` / `rtd status`
+    `rtd import-poses` / `export-poses` exchange tracks with other tools, `rtd export` writes LeRobot datasets and
+    Foxglove/Rerun MCAPs. `rtd run` / `rtd status`
     chain the stages through a pipeline file, `rtd release` / `rtd verify` publish a dataset.
     Conventions: T_a_b maps points in frame b into frame a; cameras are OpenCV optical frames; data in
     SI units (m, rad, ns).
@@ -76,6 +78,7 @@ cli.add_command(fuse)
 cli.add_command(calibrate)
 cli.add_command(import_poses)
 cli.add_command(export_poses)
+cli.add_command(export)
 cli.add_command(score)
 cli.add_command(run)
 cli.add_command(status)

@@ -17,9 +17,11 @@ from robotrack_data.cli.common import progress_bar, reports_errors, robot_option
 @click.option(
     "--detector",
     type=click.Choice(["pupil", "opencv"]),
-    default="pupil",
+    default="opencv",
     show_default=True,
-    help="pupil-apriltags (most accurate) or OpenCV's ArUco AprilTag detector (faster).",
+    help="opencv: OpenCV's ArUco AprilTag detector with rtd's edge refit of the corners (the default: on rtd's "
+    "1080p suite more accurate than pupil and 15x faster, see the README); pupil: pupil-apriltags (reports a "
+    "decision margin and corrected bits).",
 )
 @click.option(
     "--quad-decimate",

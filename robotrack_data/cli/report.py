@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from robotrack_data.cli.common import progress_bar, reports_errors, robot_options, robot_spec
+from robotrack_data.cli.common import progress_bar, reports_errors, robot_given, robot_options, robot_spec, track_robot
 
 
 def _views(text: str) -> tuple[str, ...]:
@@ -15,13 +15,6 @@ def _views(text: str) -> tuple[str, ...]:
     if not views or bad:
         raise click.BadParameter(f"comma-separated views out of left,right; got {text!r}", param_hint="--views")
     return views
-
-
-def _robot_given(ctx: click.Context) -> bool:
-    """Did the user choose a robot (--robot / --urdf given) rather than take the default?"""
-    return any(
-        ctx.get_parameter_source(name) not in (None, click.core.ParameterSource.DEFAULT) for name in ("robot", "urdf")
-    )
 
 
 @click.command()
@@ -59,23 +52,12 @@ def overlay(
     overlay.json. The robot defaults to the one recorded in the track's meta.json (else the built-in med7);
     --robot / --urdf override it.
     """
-    from robotrack_data.report import robot_spec_from_track, write_overlay
-    from robotrack_data.robot import load_robot, parse_package_paths
-    from robotrack_data.score import read_track
+    from robotrack_data.report import write_overlay
     from robotrack_data.sequence import Sequence
 
     chosen = _views(views)
     seq = Sequence.open(seqdir)
-    if _robot_given(ctx):
-        spec, track_ee = robot_spec(robot, urdf), None
-    else:
-        from robotrack_data.errors import RtdError
-
-        try:
-            spec, track_ee = robot_spec_from_track(read_track(seq.path / "tracks" / run).meta)
-        except RtdError:
-            spec, track_ee = "med7", None  # write_overlay reports the missing track
-    model = load_robot(spec, ee_link=ee_link or track_ee, package_paths=parse_package_paths(package_paths))
+    model = track_robot(ctx, seq.path / "tracks" / run, robot, urdf, ee_link, package_paths)
     n = len(range(0, len(seq), every))
     with progress_bar(f"overlay {seq.name}/{run}", n) as progress:
         result = write_overlay(
@@ -139,7 +121,7 @@ def report(
         raise click.BadParameter("name at least one track", param_hint="--tracks")
     chosen = _views(views)
     model = None
-    if _robot_given(ctx):
+    if robot_given(ctx):
         model = load_robot(robot_spec(robot, urdf), package_paths=parse_package_paths(package_paths))
     n_runs = sum(
         (d / "scores" / r / "errors.parquet").is_file()

@@ -11,10 +11,10 @@ column stays finite); ``valid`` is true only for a pose that exists and passed e
 Parallelism: ``jobs > 1`` runs frames on a thread pool (each thread owns its detector). Both back ends
 release the GIL in their native code (pupil-apriltags through ctypes, OpenCV in C++), so threads scale
 without copying images to processes: at 1080p with pupil (quad_decimate 1.0) two threads on two cores
-gave 2.0x the frames/s of one (``bench/reference.py``); the OpenCV back end is fast enough (~13 ms a
-stereo frame) that the Python part (PnP, ~2 ms) limits it to ~1.25x. At most ``2 * jobs`` frames are in
-flight, so a lazy frame iterator is never read far ahead. Output order and values do not depend on
-``jobs``.
+gave 1.4-2.0x the frames/s of one (``bench/reference.py``); the OpenCV back end (the default) is fast enough
+(~30 ms a stereo frame with its edge refit) that the Python part (PnP, edge fits) limits it to 1.1-1.5x.
+At most ``2 * jobs`` frames are in flight, so a lazy frame iterator is never read far ahead. Output order and
+values do not depend on ``jobs``.
 """
 
 from __future__ import annotations
@@ -269,7 +269,7 @@ def compute_reference(
     rig: StereoRig,
     spec: Any,
     *,
-    detector: str = "pupil",
+    detector: str = "opencv",
     detector_options: Mapping[str, Any] | None = None,
     jobs: int = 1,
     max_reproj_px: float = 1.5,

@@ -49,6 +49,7 @@ __all__ = [
     "overlay_outputs",
     "render_silhouette",
     "robot_spec_from_track",
+    "valid_tag_poses",
     "write_overlay",
 ]
 
@@ -187,18 +188,12 @@ def contact_sheet(
     return sheet
 
 
-def _reference(seq: Sequence) -> tuple[dict[int, np.ndarray], float]:
-    """Valid reference ``T_cam_tag`` by frame index, and the tag side in metres."""
-    path = seq.path / "reference.parquet"
-    if not path.is_file():
+def valid_tag_poses(seq: Sequence) -> tuple[dict[int, np.ndarray], float]:
+    """The valid reference ``T_cam_tag`` (left camera optical <- tag) by frame index (none without a
+    reference), and the tag's side in metres (from ``reference_summary.json``, else the default)."""
+    if not seq.has_reference:
         return {}, DEFAULT_TAG_SIZE_M
-    from robotrack_data.reference import read_reference
-    from robotrack_data.tables import column_matrices
-
-    table = read_reference(path)
-    T = column_matrices(table, "T_cam_tag")
-    valid = np.asarray(table.column("valid").to_pylist(), dtype=bool)
-    index = table.column("frame_index").to_numpy()
+    T, valid = seq.reference_poses()
     size = DEFAULT_TAG_SIZE_M
     summary = seq.path / "reference_summary.json"
     if summary.is_file():
@@ -206,7 +201,7 @@ def _reference(seq: Sequence) -> tuple[dict[int, np.ndarray], float]:
             size = float(json.loads(summary.read_text())["tag"]["size_m"])
         except (OSError, ValueError, KeyError, TypeError):
             size = DEFAULT_TAG_SIZE_M
-    return {int(i): T[k] for k, i in enumerate(index) if valid[k]}, size
+    return {int(i): T[i] for i in np.flatnonzero(valid)}, size
 
 
 def _check_views(views: SequenceT[str]) -> tuple[str, ...]:
@@ -280,7 +275,7 @@ def write_overlay(
         raise ReportError(f"track {run!r} has no pose for {len(missing)} frames of {seq.name} (first: {missing[:5]})")
     regimes = dict(zip(track.frame_index.tolist(), track.table.column("regime").to_pylist(), strict=True))
     q = seq.joint_positions_for(robot.joint_names)
-    reference, tag_size = _reference(seq) if axes else ({}, DEFAULT_TAG_SIZE_M)
+    reference, tag_size = valid_tag_poses(seq) if axes else ({}, DEFAULT_TAG_SIZE_M)
     frames = list(range(0, n, every))
     sample = set(np.unique(np.linspace(0, len(frames) - 1, min(SHEET_FRAMES, len(frames))).round().astype(int)))
     sheet_tiles: list[list[np.ndarray]] = []

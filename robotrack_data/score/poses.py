@@ -76,6 +76,22 @@ class Track:
     def reverse(self) -> bool:
         return bool(self.meta.get("reverse", False))
 
+    def by_frame(self, n: int, where: str = "poses.parquet") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The track spread over a sequence's ``n`` frames: ``T_cam_base`` ``(n, 4, 4)`` (NaN where the track
+        has no row or no finite pose), ``valid`` ``(n,)`` (a finite pose) and ``quality`` ``(n,)`` int64, the
+        frame's flag as an index into :data:`robotrack_data.score.summary.QUALITY_FLAGS` (-1: none, as for
+        imports). Raises :class:`robotrack_data.sequence.SequenceError` for frame indices outside ``0..n-1``."""
+        from robotrack_data.score.summary import QUALITY_FLAGS
+        from robotrack_data.sequence import spread_by_frame
+
+        T, has = spread_by_frame(self.frame_index, n, self.T_cam_base, np.nan, where)
+        valid = has & np.isfinite(T).all(axis=(1, 2))
+        T[~valid] = np.nan
+        flags = self.table.column("quality").to_pylist()
+        codes = np.array([QUALITY_FLAGS.index(f) if f in QUALITY_FLAGS else -1 for f in flags], dtype=np.int64)
+        quality, _ = spread_by_frame(self.frame_index, n, codes, -1, where)
+        return T, valid, quality
+
 
 def rigid(T: Any, name: str) -> np.ndarray:
     """``T`` (..., 4, 4) checked rigid within :data:`RIGID_ATOL` and projected onto SE(3) (SVD)."""

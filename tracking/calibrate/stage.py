@@ -30,6 +30,7 @@ import numpy as np
 
 from robotrack_data import __version__
 from robotrack_data.camera import StereoRig
+from robotrack_data.masks import MaskError, open_masks
 from robotrack_data.robot import RobotModel
 from robotrack_data.sequence import Sequence, SequenceError
 from robotrack_data.transform_json import write_transform_json
@@ -49,7 +50,6 @@ from tracking.calibrate.icp import (
 from tracking.calibrate.refine import DepthTerm, RefineFrame, RefineOptions, RefineResult, refine
 from tracking.calibrate.stillness import Stillness, StillOptions, check_stillness
 from tracking.edge_bias import shift_edges
-from tracking.masks import MaskError, open_masks
 from tracking.occluders import Occluder, OccluderError, posed_with_occluders
 from tracking.silhouette import closed_outward, neighbours
 

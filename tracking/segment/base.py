@@ -3,7 +3,7 @@
 A segmenter turns one stereo frame into robot probabilities for both views:
 :meth:`Segmenter.segment` takes a :class:`~robotrack_data.frames.StereoFrame` and returns two ``(h, w)``
 uint8 arrays (0 = background, 255 = robot) at :meth:`Segmenter.output_size` — exactly what
-``rtd segment`` stores in ``masks/{left,right}.mp4`` and what :mod:`tracking.masks` reads back, so a track
+``rtd segment`` stores in ``masks/{left,right}.mp4`` and what :mod:`robotrack_data.masks` reads back, so a track
 run inline and a track run from the written videos see the same bytes. Back ends that do not look at the
 images (precomputed masks) say so with ``needs_images = False``; the caller may then hand them frames
 without pixels (:func:`index_frame`).

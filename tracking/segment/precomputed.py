@@ -1,4 +1,4 @@
-"""``masks:DIR``: precomputed probabilities (PNG folders or mask videos, read by :mod:`tracking.masks`)."""
+"""``masks:DIR``: precomputed probabilities (PNG folders or mask videos, read by :mod:`robotrack_data.masks`)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 
 from robotrack_data.frames import StereoFrame
-from tracking.masks import MaskError, MaskSource, open_masks
+from robotrack_data.masks import MaskError, MaskSource, open_masks
 from tracking.segment.base import SegmentError, register_segmenter, unknown_options
 
 

@@ -2,7 +2,7 @@
 
 The videos hold the 8-bit probabilities bit-exactly: lossless RGB H.264
 (:meth:`~robotrack_data.video.EncoderSettings.lossless_rgb`, the probability replicated in all three channels),
-frame k = ``frame_index`` k, at the segmenter's output size. :mod:`tracking.masks` reads them back
+frame k = ``frame_index`` k, at the segmenter's output size. :mod:`robotrack_data.masks` reads them back
 (``rtd track --masks SEQDIR/masks``, the default when the folder exists). The folder is written atomically.
 """
 

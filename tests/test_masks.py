@@ -6,8 +6,8 @@ import cv2
 import numpy as np
 import pytest
 
+from robotrack_data.masks import MaskError, PngMasks, VideoMasks, open_masks
 from robotrack_data.video import EncoderSettings, VideoWriter
-from tracking.masks import MaskError, PngMasks, VideoMasks, open_masks
 
 
 def _probabilities(n: int, h: int = 36, w: int = 64) -> np.ndarray:

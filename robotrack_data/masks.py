@@ -20,8 +20,7 @@ import cv2
 import numpy as np
 
 from robotrack_data.errors import RtdError
-
-VIEWS = ("left", "right")
+from robotrack_data.sequence import VIEWS
 
 
 class MaskError(RtdError):
