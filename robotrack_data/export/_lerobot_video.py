@@ -104,8 +104,9 @@ class VideoFile:
                     continue
                 if (packet.pts - start) % ticks:
                     raise RemuxError(f"{src}: a frame at pts {packet.pts} is off the {ticks}-tick frame grid")
+                dts = packet.dts if packet.dts is not None else packet.pts
                 packet.pts = packet.pts - start + offset
-                packet.dts = (packet.dts if packet.dts is not None else packet.pts) - start + offset
+                packet.dts = dts - start + offset
                 packet.duration = ticks
                 packet.time_base = time_base
                 packet.stream = self._stream
