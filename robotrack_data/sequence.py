@@ -156,10 +156,18 @@ class Sequence:
             raise SequenceError(f"the sequence's joint states lack the robot's joints {missing} (have {list(names)})")
         return q[:, [names.index(n) for n in joint_names]]
 
-    def _video(self, view: str, threads: int | None = None) -> Any:
+    def video_path(self, view: str) -> Path:
+        """The H.264 video of ``view`` (``video/left.mp4`` or ``video/right.mp4``)."""
+        if view not in VIEWS:
+            raise SequenceError(f"unknown view {view!r}; use one of {', '.join(VIEWS)}")
+        return self.path / "video" / f"{view}.mp4"
+
+    def video(self, view: str, threads: int | None = None) -> Any:
+        """An open :class:`robotrack_data.video.VideoReader` of ``view``'s video (the caller closes it; frame k
+        is ``frame_index`` k). ``threads``: the decoder's threads (``None``: one per core)."""
         from robotrack_data.video import VideoReader
 
-        return VideoReader(self.path / "video" / f"{view}.mp4", threads=threads)
+        return VideoReader(self.video_path(view), threads=threads)
 
     def frames(
         self, start: int = 0, stop: int | None = None, *, decode_threads: int | None = None
@@ -172,7 +180,7 @@ class Sequence:
         if not 0 <= start <= stop:
             raise SequenceError(f"bad frame range {start}:{stop} for {n} frames")
         stamps = self.stamps_ns
-        left_reader, right_reader = self._video("left", decode_threads), self._video("right", decode_threads)
+        left_reader, right_reader = self.video("left", decode_threads), self.video("right", decode_threads)
         with left_reader, right_reader:
             for i in range(start, stop):
                 yield StereoFrame(i, int(stamps[i]), left_reader.read(i), right_reader.read(i))
@@ -182,7 +190,7 @@ class Sequence:
         n = len(self)
         if not 0 <= index < n:
             raise SequenceError(f"frame {index} out of range (the sequence has {n} frames)")
-        with self._video("left") as left, self._video("right") as right:
+        with self.video("left") as left, self.video("right") as right:
             return StereoFrame(index, int(self.stamps_ns[index]), left.read(index), right.read(index))
 
     @property
@@ -237,6 +245,6 @@ class Sequence:
         """Decode both videos completely and compare the frame counts with ``frames.parquet``."""
         decoded = {}
         for view in VIEWS:
-            with self._video(view) as reader:
+            with self.video(view) as reader:
                 decoded[view] = sum(1 for _ in reader)
         return SequenceCheck(len(self), decoded)

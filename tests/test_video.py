@@ -161,6 +161,29 @@ def test_forward_reads_do_not_seek(gop5_video: tuple[Path, list[np.ndarray]]) ->
 
 
 # -- timing ---------------------------------------------------------------------------------------------
+
+
+def test_an_unclosed_reader_is_freed_without_the_garbage_collector(gop5_video: tuple[Path, list[np.ndarray]]) -> None:
+    """No reference cycle: a reader dropped mid-decode is freed at once (a forked DataLoader worker whose
+    collector finalised an inherited reader's decoder would wait for threads that did not survive the fork)."""
+    import gc
+    import weakref
+
+    path, _ = gop5_video
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        reader = VideoReader(path)
+        reader.read(3)
+        reader.read(7)  # a seek and a forward decode: the frame generator is live
+        ref = weakref.ref(reader)
+        del reader
+        assert ref() is None
+    finally:
+        if was_enabled:
+            gc.enable()
+
+
 @pytest.mark.parametrize(
     ("fps", "expected"),
     [(29.97, Fraction(2997, 100)), (Fraction(30000, 1001), Fraction(30000, 1001)), (10.0, Fraction(10))],

@@ -227,9 +227,7 @@ def _reference_columns(seq: Sequence) -> dict[str, np.ndarray]:
 
 
 def _image_stats(seq: Sequence, view: str) -> lstats.Stats:
-    from robotrack_data.video import VideoReader
-
-    with VideoReader(seq.path / "video" / f"{view}.mp4") as reader:
+    with seq.video(view) as reader:
         frames = reader.read_many(lstats.sample_indices(len(seq)))
     return lstats.image_stats(
         lstats.downsample_chw(np.ascontiguousarray(f[..., ::-1].transpose(2, 0, 1))) for f in frames
@@ -310,7 +308,7 @@ def export_lerobot(
             continue
         keys, sizes = {}, {}
         for view in VIEWS:
-            keys[view], sizes[view] = probe(seq.path / "video" / f"{view}.mp4")
+            keys[view], sizes[view] = probe(seq.video_path(view))
         sources.append(_Source(seq, runs, keys, sizes))
     if not sources:
         raise LeRobotExportError(f"{dataset}: no sequence has a track to export (tracks/<run>/poses.parquet)")
@@ -379,9 +377,7 @@ def export_lerobot(
                     common.update(_reference_columns(seq))
                 segments = {}
                 for view in VIEWS:
-                    number, segment = videos[view].add(
-                        seq.path / "video" / f"{view}.mp4", s.keys[view], s.video_bytes[view]
-                    )
+                    number, segment = videos[view].add(seq.video_path(view), s.keys[view], s.video_bytes[view])
                     if segment.frames != n:
                         raise LeRobotExportError(
                             f"{seq.path}: video/{view}.mp4 has {segment.frames} frames, frames.parquet {n}"

@@ -236,7 +236,7 @@ class SequenceDataset(Dataset[Sample]):
             threads = 1
         try:
             for view in self.views:
-                readers.videos[view] = self.sequence._video(view, threads)
+                readers.videos[view] = self.sequence.video(view, threads)
             if self.masks is not None and self.views:
                 readers.masks = self._open_masks(self.masks)
         except BaseException:

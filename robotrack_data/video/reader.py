@@ -17,6 +17,7 @@ from collections.abc import Iterable, Iterator
 from fractions import Fraction
 from pathlib import Path
 from types import TracebackType
+from typing import Any
 
 import av
 import cv2
@@ -29,6 +30,14 @@ from robotrack_data.video.errors import VideoError
 _FORWARD_LIMIT = 32
 # AVColorSpace values (frame.colorspace) decoded with the BT.601 matrix: unspecified, bt470bg, smpte170m
 _BT601_COLORSPACES = (2, 5, 6)
+
+
+def _decode(container: Any, stream: Any) -> Iterator[av.VideoFrame]:
+    """The frames of ``stream`` from the container's position on. A function, not a method: a generator that
+    held the reader would make a reference cycle, and a reader dropped unclosed would then wait for the
+    garbage collector (in a forked DataLoader worker, forever) instead of being freed at once."""
+    for packet in container.demux(stream):
+        yield from packet.decode()
 
 
 class VideoReader:
@@ -204,16 +213,12 @@ class VideoReader:
                 self.seeks += 1
             except av.error.FFmpegError as err:
                 raise VideoError(f"{self.path}: seeking to frame {start} failed: {err}") from err
-            self._frames = self._decode_packets()
+            self._frames = _decode(self._container, self._stream)
             self._next, self._last = None, None
             frame = self._decode_next()
             if self._position() <= index or start == 0:
                 return frame
             back = max(2 * back, 30)  # landed after the target (an index whose timestamps lie): go further back
-
-    def _decode_packets(self) -> Iterator[av.VideoFrame]:
-        for packet in self._container.demux(self._stream):
-            yield from packet.decode()
 
     def _decode_next(self) -> av.VideoFrame:
         assert self._frames is not None
