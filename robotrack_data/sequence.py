@@ -135,6 +135,18 @@ class Sequence:
             )
         return StereoRig(cams["left"], cams["right"], T[rows["right"]])
 
+    def pinhole_cameras(self, views: tuple[str, ...] = VIEWS, *, doing: str) -> dict[str, PinholeCamera]:
+        """The cameras of ``views`` by view, refused (:class:`SequenceError`) where one has lens distortion: what
+        renders the robot into the images (``doing``, e.g. "overlays") needs rectified (pinhole) cameras."""
+        rig = self.rig()
+        cams = {"left": rig.left, "right": rig.right}
+        for view in views:
+            if cams[view].distorted:
+                raise SequenceError(
+                    f"the {view} camera has lens distortion: {doing} render rectified (pinhole) images only"
+                )
+        return {view: cams[view] for view in views}
+
     @cached_property
     def frame_joints_table(self) -> pa.Table:
         return read_table(self.path / "frame_joints.parquet", "frame_joints")

@@ -14,6 +14,7 @@ from robotrack_data.cli.calibrate import calibrate
 from robotrack_data.cli.export import export
 from robotrack_data.cli.fuse import fuse
 from robotrack_data.cli.ingest import ingest
+from robotrack_data.cli.label import label
 from robotrack_data.cli.reference import ee_tag, reference
 from robotrack_data.cli.release import release, verify
 from robotrack_data.cli.report import overlay, report
@@ -61,7 +62,7 @@ def cli() -> None:
     reverse run); `rtd score`
     compares tracks with the reference (the paper's tables); `rtd overlay` and `rtd report` show them;
     `rtd import-poses` / `export-poses` exchange tracks with other tools, `rtd export` writes LeRobot datasets and
-    Foxglove/Rerun MCAPs. `rtd run` / `rtd status`
+    Foxglove/Rerun MCAPs, `rtd label` renders segmentation labels from trusted poses. `rtd run` / `rtd status`
     chain the stages through a pipeline file, `rtd release` / `rtd verify` publish a dataset.
     Conventions: T_a_b maps points in frame b into frame a; cameras are OpenCV optical frames; data in
     SI units (m, rad, ns).
@@ -78,6 +79,7 @@ cli.add_command(fuse)
 cli.add_command(calibrate)
 cli.add_command(import_poses)
 cli.add_command(export_poses)
+cli.add_command(label)
 cli.add_command(export)
 cli.add_command(score)
 cli.add_command(run)

@@ -195,12 +195,10 @@ def write_mcap(
     rig = seq.rig()
     cams = {"left": rig.left, "right": rig.right}
     if overlay:
-        for v in VIEWS:
-            if cams[v].distorted:
-                raise McapExportError(
-                    f"the {v} camera has lens distortion: overlays render rectified (pinhole) images only; "
-                    "pass --no-overlay"
-                )
+        try:
+            seq.pinhole_cameras(doing="overlays")
+        except RtdError as err:
+            raise McapExportError(f"{err}; pass --no-overlay") from err
     n = len(seq)
     poses = dict(zip(track.frame_index.tolist(), track.T_cam_base, strict=True))
     frames = list(range(0, n, every))

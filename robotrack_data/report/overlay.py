@@ -264,10 +264,7 @@ def write_overlay(
     for path in outputs:  # refused if one exists (unless force), or cannot be written: before any frame is drawn
         check_output(path, force=force)
     rig = seq.rig()
-    cams = {"left": rig.left, "right": rig.right}
-    for v in views:
-        if cams[v].distorted:
-            raise ReportError(f"the {v} camera has lens distortion: overlays render rectified (pinhole) images only")
+    cams = seq.pinhole_cameras(views, doing="overlays")
     n = len(seq)
     poses = dict(zip(track.frame_index.tolist(), track.T_cam_base, strict=True))
     missing = [i for i in range(n) if i not in poses]

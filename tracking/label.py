@@ -1,0 +1,284 @@
+"""``rtd label``: segmentation labels for training a segmenter, rendered from a trusted pose.
+
+Per frame of a sequence, the robot is posed with the frame's joint positions and a ``T_cam_base`` (left camera
+optical <- robot base link) from a track (``tracks/<run>/poses.parquet``) or a static calibration (a JSON
+``{"T_cam_base": …}`` as ``rtd calibrate`` writes it), rendered into both views (the right one through
+``T_right_left @ T_cam_base``) with :func:`robotrack_data.render.rasterize`, together with the known occluders
+(the tag plate on the flange: :mod:`tracking.occluders`), which hide the robot and are labelled background as a
+segmenter should see them.
+
+The gate (a frame is kept only when all hold):
+
+* its pose is finite;
+* a track's quality flag is ``converged``; a pose without a flag (imports, a static calibration) is accepted
+  only through the IoU check, so it needs ``masks``;
+* with ``masks`` (a segmenter's probabilities, :func:`robotrack_data.masks.open_masks`): the IoU of the
+  rendered silhouette with the mask (probability > 0.5) is at least ``min_iou`` in both views.
+
+Outputs, one folder written atomically (default ``SEQDIR/labels/<run>/``)::
+
+    OUT/left/NNNNNN.png  OUT/right/NNNNNN.png   8-bit labels of the kept frames: 0 background, 1 robot,
+                                                255 ignore (within ignore_px of the silhouette's boundary)
+    OUT/labels.parquet                          the manifest, every frame (schemas/labels.json)
+    OUT/labels.json                             the parameters, the source and its sha256, the robot, counts
+
+Images are not copied: the manifest names each view's video and the ``frame_index`` to decode (the sequence's
+videos are the source of truth; decoded PNG copies would multiply the dataset's size).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import pyarrow as pa
+
+from robotrack_data import __version__
+from robotrack_data.atomic import atomic_dir, check_output
+from robotrack_data.errors import RtdError
+from robotrack_data.robot import RobotModel
+from robotrack_data.sequence import VIEWS, Sequence
+from robotrack_data.tables import write_table
+from robotrack_data.tables.schema import arrow_type
+
+__all__ = [
+    "DEFAULT_MIN_IOU",
+    "IGNORE",
+    "LabelError",
+    "LabelResult",
+    "label_image",
+    "render_labels",
+    "write_labels",
+]
+
+DEFAULT_MIN_IOU = 0.85
+MASK_THRESHOLD = 0.5
+BACKGROUND, ROBOT, IGNORE = 0, 1, 255
+REASONS = ("no_pose", "lagging", "lost", "unflagged", "low_iou")
+
+ProgressFn = Callable[[int, int], None]
+
+
+class LabelError(RtdError):
+    """Bad input to ``rtd label``: the pose source, masks, cameras, parameters."""
+
+
+@dataclass(frozen=True)
+class LabelResult:
+    """What :func:`write_labels` wrote: the folder, its manifest, and per-frame counts (``dropped``: reason ->
+    frames)."""
+
+    out: Path
+    manifest: Path
+    frames: int
+    kept: int
+    dropped: dict[str, int] = field(default_factory=dict)
+    seconds: float = 0.0
+
+
+def render_labels(
+    robot: RobotModel, q: np.ndarray, T_view_base: np.ndarray, camera: Any, occluders: tuple = ()
+) -> np.ndarray:
+    """``(H, W)`` bool: where the robot at joints ``q`` is the visible surface in ``camera`` (pinhole), with
+    ``occluders`` (:class:`tracking.occluders.Occluder`) hiding it. ``T_view_base`` maps base points into the
+    camera's optical frame."""
+    from robotrack_data.render import rasterize
+
+    if occluders:
+        from tracking.occluders import posed_with_occluders
+
+        verts, faces, n_robot = posed_with_occluders(robot, q, occluders)
+    else:
+        posed = robot.posed_mesh(q)
+        verts, faces = np.asarray(posed.vertices, np.float64), np.asarray(posed.faces, np.int64)
+        n_robot = len(faces)
+    T = np.asarray(T_view_base, dtype=np.float64)
+    face_id = rasterize(verts @ T[:3, :3].T + T[:3, 3], faces, camera.K, camera.width, camera.height).face_id
+    return (face_id >= 0) & (face_id < n_robot)
+
+
+def label_image(robot_mask: np.ndarray, ignore_px: int = 0) -> np.ndarray:
+    """The 8-bit label of a bool silhouette: 0 background, 1 robot, 255 where a pixel lies within ``ignore_px``
+    pixels (Euclidean) of the other class (a band ``2 * ignore_px`` wide about the boundary; 0: none)."""
+    mask = np.asarray(robot_mask, dtype=bool)
+    out = np.where(mask, ROBOT, BACKGROUND).astype(np.uint8)
+    if ignore_px > 0 and mask.any() and not mask.all():
+        inside = cv2.distanceTransform(mask.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        outside = cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        out[np.where(mask, inside, outside) <= ignore_px] = IGNORE
+    return out
+
+
+def _iou(rendered: np.ndarray, prob: np.ndarray) -> float:
+    seg = prob > MASK_THRESHOLD
+    union = np.count_nonzero(rendered | seg)
+    return 1.0 if union == 0 else np.count_nonzero(rendered & seg) / union
+
+
+def _write_png(path: Path, img: np.ndarray) -> None:
+    ok, png = cv2.imencode(".png", img)
+    if not ok:
+        raise LabelError(f"cannot encode {path}")
+    path.write_bytes(png.tobytes())
+
+
+def _poses(
+    seq: Sequence, track: str | None, static: str | os.PathLike[str] | np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray, list[str | None], str, str | None, str]:
+    """``(T (n, 4, 4), valid (n,), quality flags, source, source_sha256, default name)``."""
+    from robotrack_data.pipeline.hashing import sha256_file
+    from robotrack_data.score.poses import read_track
+    from robotrack_data.score.summary import QUALITY_FLAGS
+    from robotrack_data.transform_json import read_transform_json
+
+    n = len(seq)
+    if (track is None) == (static is None):
+        raise LabelError("give one pose source: a track (--track RUN) or a static calibration (--static FILE)")
+    if track is not None:
+        track_dir = seq.path / "tracks" / track
+        t = read_track(track_dir)
+        T, valid, codes = t.by_frame(n, str(track_dir / "poses.parquet"))
+        flags = [QUALITY_FLAGS[c] if c >= 0 else None for c in codes.tolist()]
+        return T, valid, flags, f"track:{track}", sha256_file(track_dir / "poses.parquet"), track
+    if isinstance(static, np.ndarray):
+        from robotrack_data.geometry import TransformError, check_transform
+
+        try:
+            T0 = check_transform(np.asarray(static, np.float64), "T_cam_base_static")
+        except TransformError as err:
+            raise LabelError(str(err)) from err
+        source, sha, name = "static:(in memory)", None, "static"
+    else:
+        path = Path(static)
+        T0 = read_transform_json(path, "T_cam_base")
+        source, sha, name = f"static:{path}", sha256_file(path), path.stem
+    return np.repeat(T0[None], n, axis=0), np.ones(n, bool), [None] * n, source, sha, name
+
+
+def write_labels(
+    seq: Sequence,
+    *,
+    track: str | None = None,
+    T_cam_base_static: str | os.PathLike[str] | np.ndarray | None = None,
+    robot: RobotModel,
+    out: str | os.PathLike[str] | None = None,
+    masks: str | os.PathLike[str] | None = None,
+    min_iou: float = DEFAULT_MIN_IOU,
+    ignore_px: int = 0,
+    occluders: tuple = (),
+    force: bool = False,
+    progress: ProgressFn | None = None,
+) -> LabelResult:
+    """Render and gate the labels of ``seq`` into ``out`` (default ``seq/labels/<run or static file stem>/``; see
+    the module docstring). The pose comes from ``track`` (a run name under ``seq/tracks/``) or
+    ``T_cam_base_static`` (a ``{"T_cam_base": …}`` JSON path, or a 4x4 array). ``masks``: a folder of the
+    segmenter's probabilities for the IoU gate. ``progress(done, total)`` after each frame. Refuses an existing
+    ``out`` unless ``force``; checks that it can write it before rendering."""
+    from robotrack_data.masks import open_masks
+
+    t0 = time.perf_counter()
+    if isinstance(ignore_px, bool) or not isinstance(ignore_px, int | np.integer) or ignore_px < 0:
+        raise LabelError(f"ignore_px must be a non-negative integer, got {ignore_px!r}")
+    if not (np.isfinite(min_iou) and 0.0 <= min_iou <= 1.0):
+        raise LabelError(f"min_iou must lie in [0, 1], got {min_iou!r}")
+    T, valid, flags, source, sha, name = _poses(seq, track, T_cam_base_static)
+    out_dir = Path(out) if out is not None else seq.path / "labels" / name
+    check_output(out_dir, force=force)
+    rig = seq.rig()
+    cams = seq.pinhole_cameras(doing="labels")
+    q = seq.joint_positions_for(robot.joint_names)
+    n = len(seq)
+    mask_src = open_masks(masks) if masks is not None else None
+    images = {v: os.path.relpath(seq.video_path(v), out_dir.absolute()) for v in VIEWS}
+    rows: dict[str, list[Any]] = {
+        k: [] for k in ("reason", "iou_left", "iou_right", "label_left", "label_right", "T_cam_base")
+    }
+    try:
+        with atomic_dir(out_dir, force=force) as tmp:
+            for v in VIEWS:
+                (tmp / v).mkdir()
+            for i in range(n):
+                reason: str | None = None
+                ious: dict[str, float | None] = {v: None for v in VIEWS}
+                if not valid[i]:
+                    reason = "no_pose"
+                elif flags[i] in ("lagging", "lost"):
+                    reason = flags[i]
+                elif flags[i] is None and mask_src is None:
+                    reason = "unflagged"
+                silhouettes: dict[str, np.ndarray] = {}
+                if valid[i]:
+                    for v in VIEWS:
+                        T_view = T[i] if v == "left" else rig.T_right_left @ T[i]
+                        silhouettes[v] = render_labels(robot, q[i], T_view, cams[v], occluders)
+                        if mask_src is not None:
+                            prob = mask_src.read(v, i, (cams[v].width, cams[v].height))
+                            ious[v] = _iou(silhouettes[v], prob)
+                    if reason is None and any(x is not None and x < min_iou for x in ious.values()):
+                        reason = "low_iou"
+                for v in VIEWS:
+                    rel = None
+                    if reason is None:
+                        rel = f"{v}/{i:06d}.png"
+                        _write_png(tmp / rel, label_image(silhouettes[v], int(ignore_px)))
+                    rows[f"label_{v}"].append(rel)
+                    rows[f"iou_{v}"].append(ious[v])
+                rows["reason"].append(reason)
+                rows["T_cam_base"].append(T[i].reshape(16).tolist() if valid[i] else None)
+                if progress is not None:
+                    progress(i + 1, n)
+            columns = {
+                "frame_index": np.arange(n, dtype=np.int64),
+                "stamp_ns": seq.stamps_ns,
+                "kept": [r is None for r in rows["reason"]],
+                "reason": rows["reason"],
+                "quality": flags,
+                "iou_left": rows["iou_left"],
+                "iou_right": rows["iou_right"],
+                "image_left": [images["left"]] * n,
+                "image_right": [images["right"]] * n,
+                "label_left": rows["label_left"],
+                "label_right": rows["label_right"],
+                "source": [source] * n,
+                "source_sha256": [sha] * n,
+                "T_cam_base": pa.array(rows["T_cam_base"], type=arrow_type("transform")),
+            }
+            write_table(tmp / "labels.parquet", "labels", columns)
+            kept = sum(r is None for r in rows["reason"])
+            dropped = {r: rows["reason"].count(r) for r in REASONS if r in rows["reason"]}
+            seconds = time.perf_counter() - t0
+            (tmp / "labels.json").write_text(
+                json.dumps(
+                    {
+                        "format": "rtd-labels",
+                        "rtd_version": __version__,
+                        "sequence": str(seq.path.absolute()),
+                        "source": source,
+                        "source_sha256": sha,
+                        "masks": str(Path(masks).absolute()) if masks is not None else None,
+                        "min_iou": float(min_iou),
+                        "mask_threshold": MASK_THRESHOLD,
+                        "ignore_px": int(ignore_px),
+                        "values": {"background": BACKGROUND, "robot": ROBOT, "ignore": IGNORE},
+                        "robot": {"name": robot.name, "source": robot.source, "ee_link": robot.ee_link},
+                        "occluders": [o.describe() for o in occluders],
+                        "frames": n,
+                        "kept": kept,
+                        "dropped": dropped,
+                        "seconds": round(seconds, 3),
+                    },
+                    indent=2,
+                )
+                + "\n"
+            )
+    finally:
+        if mask_src is not None:
+            mask_src.close()
+    return LabelResult(out_dir, out_dir / "labels.parquet", n, kept, dropped, seconds)
