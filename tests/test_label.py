@@ -166,3 +166,30 @@ def test_static_calibration_and_bad_input(labelled):
     assert "4x4" in _fail("label", str(seq), "--static", str(bad), "--out", str(labelled["root"] / "bad"))
     with pytest.raises(LabelError, match="ignore_px"):
         write_labels(Sequence.open(seq), track="truth", robot=load_robot("med7"), ignore_px=-1)
+
+
+def test_distorted_cameras_are_refused_by_what_renders_into_the_images(labelled, tmp_path):
+    """Labels, overlays and the MCAP overlays render pinhole images: a calibration with lens distortion is one
+    line naming the camera, before anything is written."""
+    import pyarrow as pa
+
+    from robotrack_data.tables import write_table
+
+    seq_dir = tmp_path / "distorted"
+    shutil.copytree(labelled["seq"], seq_dir)
+    table = read_table(seq_dir / "calibration.parquet", "calibration")
+    d = [
+        [0.1, -0.05, 0.0, 0.0, 0.0] if cam == "right" else list(row or [0.0] * 5)
+        for cam, row in zip(table.column("camera").to_pylist(), table.column("d").to_pylist(), strict=True)
+    ]
+    index = table.column_names.index("d")
+    table = table.set_column(index, "d", pa.array(d, type=table.schema.field("d").type))
+    write_table(seq_dir / "calibration.parquet", "calibration", table)
+    line = _fail("label", str(seq_dir), "--track", "truth")
+    assert "the right camera has lens distortion: labels render rectified (pinhole) images only" in line
+    assert not (seq_dir / "labels").exists()
+    line = _fail("overlay", str(seq_dir), "--track", "truth", "--force")
+    assert "the right camera has lens distortion: overlays render" in line
+    line = _fail("export", "mcap", str(seq_dir), str(tmp_path / "out.mcap"), "--track", "truth")
+    assert line.endswith("; pass --no-overlay") and not (tmp_path / "out.mcap").exists()
+    assert len(Sequence.open(seq_dir).pinhole_cameras(("left",), doing="x")) == 1
