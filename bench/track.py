@@ -27,14 +27,22 @@ condition (``ablation.json``, ``ablation.md``).
 Speed (``--part speed``): the optimisation frames/s of the default, real-time and paper settings on a moving
 960x540 sequence with the built-in model; and stereo iterations/s and frames/s of the paper's
 ``StereoTracker.step`` at ``--iters`` on a static synthetic frame at 960x540 and 1920x1080 with the built-in
-Med 7 and, when present, the real LBR Med 7 (``$RTD_MED7_DIR``; 73k triangles, and decimated variants):
+Med 7 and, when present, the real LBR Med 7 (``$RTD_MED7_DIR``; 73k triangles, decimated to 32k and 12k, and
+midpoint-subdivided to ~150k: whole link meshes, so the surface and the silhouette are unchanged):
 ``--speed-rounds`` rounds of ``--speed-frames`` frames after warm-up, the median frame time of each round; the
 best round is the headline figure and the worst is reported beside it (the benchmark machines are shared, and
-rounds differ by up to 1.5x). With a profile of one frame.
+rounds differ by up to 1.5x). With a profile of one frame, and per row the phases of one view's objective
+(``one_view_phases``, :func:`track_speed.view_phases`: projection, window, triangle setup, rasterising, coverage
+sums, boundary pairs, antialiasing, Tversky sums, backward; median ms each, timed separately from Python, and
+their sum beside one fused ``view_loss`` call). Summaries under ``speed_phases`` (the real Med 7 at both
+resolutions) and ``speed_scaling`` (stereo iterations/s of the real Med 7 against its triangle count at 960x540,
+best and worst round, and the growth of the time per iteration from the fewest to the most triangles); the plot
+``bench/results/track_speed_scaling.png``. ``--no-speed-phases``, ``--no-speed-scaling`` (no 150k model) and
+``--no-speed-rates`` (no frame rates) skip parts.
 
     .venv/bin/python bench/track.py [--part accuracy|bias|speed|stress|ablation|all] [--resolution 960x540]
         [--frames 40] [--seeds 3] [--modes adaptive,fixed,fixed-aggressive] [--predict none] [--alpha 0.7 --beta 0.3]
-        [--no-plate] [--out bench/results/track.json]
+        [--no-plate] [--no-speed-phases] [--no-speed-scaling] [--no-speed-rates] [--out bench/results/track.json]
 """
 
 from __future__ import annotations
@@ -72,6 +80,7 @@ from tracking.tracker import StereoTracker, TrackerConfig  # noqa: E402
 
 sys.path.insert(0, str(REPO / "bench"))
 import stress as stress_suite  # noqa: E402
+import track_speed  # noqa: E402
 
 MODES = ("adaptive", "fixed", "fixed-aggressive")
 MED7_DIR = Path(os.environ.get("RTD_MED7_DIR", REPO.parent / "shared/robots/lbr_med7"))
@@ -235,10 +244,11 @@ def view_breakdown(tracker: StereoTracker, T: np.ndarray, seg: np.ndarray) -> di
 
 
 def speed_one(
-    robot: RobotModel, seq: Path, meta: dict[str, Any], iters: int, frames: int, rounds: int
+    robot: RobotModel, seq: Path, meta: dict[str, Any], iters: int, frames: int, rounds: int, phases: bool = True
 ) -> dict[str, Any]:
     """``rounds`` rounds of ``frames`` tracked frames; the median per round (the machine is shared: rounds
-    differ), the best and worst round, and a profile of one frame."""
+    differ), the best and worst round, a profile of one frame and (``phases``) the phases of one view
+    (:func:`track_speed.view_phases`)."""
     cams = meta["cameras"]["left"]
     T0 = column_matrices(read_table(seq / "truth.parquet", "truth"), "T_cam_base")[0]
     q = np.array(meta["joint_positions_rad"])
@@ -250,6 +260,7 @@ def speed_one(
         tracker.step(*segs, q)
     medians = [float(np.median([tracker.step(*segs, q).ms for _ in range(frames)])) for _ in range(rounds)]
     breakdown = view_breakdown(tracker, tracker.T_ref, segs[0])
+    view_phases = track_speed.view_phases(tracker.objective, tracker.T_ref, segs[0]) if phases else None
     best, worst = min(medians), max(medians)
     profiler = cProfile.Profile()
     profiler.enable()
@@ -278,6 +289,7 @@ def speed_one(
         "worst_round_stereo_iterations_per_s": round(1000 * iters / worst, 1),
         "profile_one_frame": profile,
         "one_view_breakdown": breakdown,
+        **({"one_view_phases": view_phases} if view_phases else {}),
     }
 
 
@@ -288,11 +300,20 @@ def speed(args: argparse.Namespace, tmp: Path) -> list[dict[str, Any]]:
         robots.append(("real", load_robot(str(urdf))))
         for faces in (4000, 1500):
             robots.append((f"real-decimated-{faces}", load_robot(str(urdf), max_faces_per_link=faces)))
+        if args.speed_scaling:
+            big, links = track_speed.subdivided(robots[1][1], SUBDIVIDED_FACES)
+            print(f"real Med 7 subdivided to {big.n_faces} faces ({', '.join(links)} midpoint-subdivided)")
+            robots.append((f"real-subdivided-{SUBDIVIDED_FACES}", big))
     out = []
     for width, height in ((960, 540), (1920, 1080)):
         seq, meta = _static_frame(tmp, width, height)
         for label, robot in robots:
-            r = {"variant": label, **speed_one(robot, seq, meta, args.iters, args.speed_frames, args.speed_rounds)}
+            r = {
+                "variant": label,
+                **speed_one(
+                    robot, seq, meta, args.iters, args.speed_frames, args.speed_rounds, phases=args.speed_phases
+                ),
+            }
             out.append(r)
             print(
                 f"{label:22s} {r['faces']:6d} faces {width}x{height}: {r['ms_per_frame']:7.1f} ms/frame, "
@@ -300,6 +321,68 @@ def speed(args: argparse.Namespace, tmp: Path) -> list[dict[str, Any]]:
                 f"(worst round {r['worst_round_stereo_iterations_per_s']:.1f})",
                 flush=True,
             )
+            if "one_view_phases" in r:
+                ph = r["one_view_phases"]
+                parts = ", ".join(f"{k} {v:.2f}" for k, v in ph["phases_ms"].items())
+                print(
+                    f"{'':22s} one view (ms): {parts}; sum {ph['sum_of_phases_ms']:.2f} vs view_loss "
+                    f"{ph['view_loss_ms']:.2f}",
+                    flush=True,
+                )
+    return out
+
+
+SUBDIVIDED_FACES = 150_000
+
+
+def speed_summary(rows: list[dict[str, Any]], plot: Path | None) -> dict[str, Any]:
+    """The phases of one view of the real Med 7 (73k triangles) per resolution, and the stereo iterations/s of
+    the real Med 7 against its triangle count at 960x540 (decimated, as is, subdivided), and the plot."""
+    out: dict[str, Any] = {}
+    real = [r for r in rows if r["variant"] == "real" and "one_view_phases" in r]
+    if real:
+        out["speed_phases"] = {
+            "robot": real[0]["robot"],
+            "faces": real[0]["faces"],
+            "note": "median ms of each phase of one left-view view_loss call with the gradient, one thread, "
+            "timed separately from Python (tracking/_view_loss.py's kernels, copies of its inline loops); "
+            "phases: " + "; ".join(f"{k}: {d}" for k, d in track_speed.PHASES),
+            "per_resolution": {f"{r['width']}x{r['height']}": r["one_view_phases"] for r in real},
+        }
+    scaling = sorted(
+        (r for r in rows if r["width"] == 960 and r["variant"].startswith("real")), key=lambda r: r["faces"]
+    )
+    if len(scaling) >= 2:
+        lo, hi = scaling[0], scaling[-1]
+        out["speed_scaling"] = {
+            "resolution": "960x540",
+            "rows": [
+                {
+                    "variant": r["variant"],
+                    "faces": r["faces"],
+                    "stereo_iterations_per_s": r["stereo_iterations_per_s"],
+                    "worst_round_stereo_iterations_per_s": r["worst_round_stereo_iterations_per_s"],
+                    "ms_per_stereo_iteration": round(1000 / r["stereo_iterations_per_s"], 2),
+                    **({"one_view_loss_ms": r["one_view_phases"]["view_loss_ms"]} if "one_view_phases" in r else {}),
+                }
+                for r in scaling
+            ],
+            "faces_range": [lo["faces"], hi["faces"]],
+            "time_growth_best_round": round(lo["stereo_iterations_per_s"] / hi["stereo_iterations_per_s"], 2),
+            "time_growth_worst_round": round(
+                lo["worst_round_stereo_iterations_per_s"] / hi["worst_round_stereo_iterations_per_s"], 2
+            ),
+        }
+        s = out["speed_scaling"]
+        print(
+            f"scaling 960x540: {lo['faces']} -> {hi['faces']} faces, time per stereo iteration x"
+            f"{s['time_growth_best_round']} (best rounds), x{s['time_growth_worst_round']} (worst rounds)",
+            flush=True,
+        )
+        if plot is not None and real:
+            track_speed.plot(scaling, {f"{r['width']}x{r['height']}": r["one_view_phases"] for r in real}, plot)
+            out["speed_plot"] = str(plot)
+            print(f"wrote {plot}", flush=True)
     return out
 
 
@@ -434,6 +517,18 @@ def main() -> None:
     parser.add_argument("--no-plate", dest="plate", action="store_false", help="do not model the tag plate")
     parser.add_argument("--speed-frames", type=int, default=30, help="frames per speed round")
     parser.add_argument("--speed-rounds", type=int, default=3, help="speed rounds (best and worst reported)")
+    parser.add_argument(
+        "--no-speed-phases", dest="speed_phases", action="store_false", help="--part speed: no per-phase timing"
+    )
+    parser.add_argument(
+        "--no-speed-scaling",
+        dest="speed_scaling",
+        action="store_false",
+        help=f"--part speed: no {SUBDIVIDED_FACES}-triangle (subdivided) real Med 7",
+    )
+    parser.add_argument(
+        "--no-speed-rates", dest="speed_rates", action="store_false", help="--part speed: skip the frame rates"
+    )
     parser.add_argument("--out", type=Path, default=None, help="default: bench/results/<part or track>.json")
     args = parser.parse_args()
     if args.out is None:
@@ -454,7 +549,9 @@ def main() -> None:
             results["bias"] = bias(args, Path(tmp))
         if args.part in ("speed", "all"):
             results["speed"] = speed(args, Path(tmp))
-            results["frame_rates"] = frame_rates(args, Path(tmp))
+            results.update(speed_summary(results["speed"], args.out.parent / "track_speed_scaling.png"))
+            if args.speed_rates:
+                results["frame_rates"] = frame_rates(args, Path(tmp))
         if args.part in ("stress", "all"):
             results["stress"] = stress(args)
         if args.part == "ablation":

@@ -1,0 +1,313 @@
+"""Phases of one view of the tracker's compiled objective, meshes of more triangles, and the speed plot.
+
+:func:`view_phases` times the parts of :func:`tracking._view_loss.view_loss` one by one from Python, on the
+same inputs and in the same order as the fused call: the library's own kernels where the fused call uses one
+(``project_view``, ``_setup_triangles``, ``_raster_band``, ``_count_pairs`` / ``_fill_pairs``,
+``antialias_forward``), and, for the loops written inline in ``render_window`` / ``_silhouette_loss`` /
+``view_loss``, copies of those loops here (the production kernels are not changed). Each phase is warmed up
+and its median over many repeats is taken; their sum is reported beside the median of the fused call, and the
+copies' loss and gradient are checked against the fused call's.
+
+:func:`subdivided` builds a model with more triangles and the same surface (midpoint subdivision of whole link
+meshes: the silhouette is unchanged).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numba
+import numpy as np
+
+from robotrack_data.render.raster import _raster_band, _setup_triangles
+from robotrack_data.robot import RobotModel
+from robotrack_data.robot.model import LinkMesh
+from tracking._edges import _count_pairs, _fill_pairs, antialias_forward
+from tracking._view_loss import _chain_uv, _roi, project_view, view_loss
+from tracking.silhouette import _NEAR, ROI_MARGIN_PX
+
+PHASES = (
+    ("project", "pose and project the vertices (project_view)"),
+    ("window", "ROI and the window's pixel coordinates"),
+    ("triangle_setup", "cull, clip, project, orient, bound (_setup_triangles)"),
+    ("rasterise", "z-buffer allocation and rasterising (_raster_band)"),
+    ("coverage_sums", "hard coverage, |M| and |M S|"),
+    ("boundary_pairs", "boundary pairs (_count_pairs, _fill_pairs)"),
+    ("antialias", "boundary crossings and blending (antialias_forward)"),
+    ("tversky", "clamping the blended pixels, the Tversky sums and loss"),
+    ("backward", "dL/dM through the boundary pairs and the projection"),
+)
+
+
+@numba.njit(cache=True, nogil=True)
+def _window_phase(cam, uv_full, uv, K, width, height, near, margin):
+    """``render_window`` up to the triangle setup: the ROI and the window's pixel coordinates (into ``uv``)."""
+    z_min = np.inf
+    for i in range(cam.shape[0]):
+        z_min = min(z_min, cam[i, 2])
+    u0, v0, w, h = _roi(uv_full, z_min, near, width, height, margin)
+    fx, skew, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
+    cxr = cx - u0
+    cyr = cy - v0
+    for i in range(cam.shape[0]):
+        zc = max(cam[i, 2], near)
+        xn = cam[i, 0] / zc
+        yn = cam[i, 1] / zc
+        uv[i, 0] = fx * xn + skew * yn + cxr
+        uv[i, 1] = fy * yn + cyr
+    return u0, v0, w, h
+
+
+@numba.njit(cache=True, nogil=True)
+def _raster_phase(txy, tbox, tface, tbary, n_tri, w, h):
+    """``render_window`` after the triangle setup: the buffers and the z-buffer."""
+    depth = np.full((h, w), np.inf, dtype=np.float32)
+    fid2 = np.full((h, w), -1, dtype=np.int32)
+    no_bary = np.zeros((1, 1, 3), dtype=np.float32)
+    _raster_band(txy, tbox, tface, tbary, n_tri, 0, 1, False, depth, fid2, no_bary)
+    return fid2
+
+
+@numba.njit(cache=True, nogil=True)
+def _coverage_phase(fid2, u0, v0, n_silhouette_faces, seg):
+    """The first loop of ``_silhouette_loss``."""
+    h, w = fid2.shape
+    fid = fid2.reshape(-1)
+    mask = np.zeros(h * w)
+    m_sum = 0.0
+    tp = 0.0
+    s_hidden = 0.0
+    for v in range(h):
+        for u in range(w):
+            p = v * w + u
+            f = fid[p]
+            s = seg[v0 + v, u0 + u]
+            if f >= n_silhouette_faces:
+                fid[p] = -2
+                s_hidden += s
+            elif f >= 0:
+                mask[p] = 1.0
+                m_sum += 1.0
+                tp += s
+    return mask, m_sum, tp, s_hidden
+
+
+@numba.njit(cache=True, nogil=True)
+def _pairs_phase(fid2):
+    covered = fid2 >= 0
+    pairs = np.empty((_count_pairs(covered), 3), dtype=np.int64)
+    _fill_pairs(covered, pairs)
+    return pairs
+
+
+@numba.njit(cache=True, nogil=True)
+def _tversky_phase(mask, fid, w, u0, v0, pix, ok, seg, seg_sum, m_sum, tp, s_hidden, alpha, beta, eps):
+    """The clamping loop and the loss of ``_silhouette_loss``."""
+    state = np.zeros(mask.shape[0], dtype=np.int8)
+    for i in range(pix.shape[0]):
+        p = pix[i]
+        if not ok[i] or state[p] != 0:
+            continue
+        raw = mask[p]
+        value = min(max(raw, 0.0), 1.0)
+        state[p] = 1 if value == raw else 2
+        base = 1.0 if fid[p] >= 0 else 0.0
+        s = seg[v0 + p // w, u0 + p % w]
+        m_sum += value - base
+        tp += (value - base) * s
+        mask[p] = value
+    s_total = seg_sum - s_hidden
+    denom = tp + alpha * (m_sum - tp) + beta * (s_total - tp) + eps
+    return 1.0 - tp / denom, denom, tp, state
+
+
+@numba.njit(cache=True, nogil=True)
+def _backward_phase(verts_base, cam, K, w, u0, v0, seg, pix, ia, ib, dt, ok, state, denom, tp, alpha, beta):
+    """The gradient loop of ``view_loss``."""
+    fx, skew, fy = K[0, 0], K[0, 1], K[1, 1]
+    grad = np.zeros((3, 4))
+    dl_dtp = -1.0 / denom + tp * (1.0 - alpha - beta) / (denom * denom)
+    dl_dm = tp * alpha / (denom * denom)
+    for i in range(pix.shape[0]):
+        p = pix[i]
+        if not ok[i] or state[p] != 1:
+            continue
+        g = dl_dtp * seg[v0 + p // w, u0 + p % w] + dl_dm
+        if g == 0.0:
+            continue
+        for j in range(2):
+            a = ia[i] if j == 0 else ib[i]
+            gx, gy, gz = _chain_uv(
+                g * dt[i, 2 * j], g * dt[i, 2 * j + 1], cam[a, 0], cam[a, 1], cam[a, 2], fx, skew, fy
+            )
+            pa0, pa1, pa2 = verts_base[a, 0], verts_base[a, 1], verts_base[a, 2]
+            grad[0, 0] += gx * pa0
+            grad[0, 1] += gx * pa1
+            grad[0, 2] += gx * pa2
+            grad[0, 3] += gx
+            grad[1, 0] += gy * pa0
+            grad[1, 1] += gy * pa1
+            grad[1, 2] += gy * pa2
+            grad[1, 3] += gy
+            grad[2, 0] += gz * pa0
+            grad[2, 1] += gz * pa1
+            grad[2, 2] += gz * pa2
+            grad[2, 3] += gz
+    return grad
+
+
+def _interleaved_medians(calls: dict[str, Any], reps: int, rounds: int = 5) -> dict[str, float]:
+    """Median ms of each call over ``reps`` repeats, taken in ``rounds`` interleaved blocks (the machine is
+    shared: its load drifts, and interleaving spreads the drift over all calls alike); 3 warm-up calls each."""
+    for fn in calls.values():
+        for _ in range(3):
+            fn()
+    times: dict[str, list[float]] = {name: [] for name in calls}
+    for _ in range(rounds):
+        for name, fn in calls.items():
+            for _ in range(max(reps // rounds, 1)):
+                t0 = time.perf_counter()
+                fn()
+                times[name].append(time.perf_counter() - t0)
+    return {name: 1000 * float(np.median(t)) for name, t in times.items()}
+
+
+def view_phases(objective: Any, M: np.ndarray, seg: np.ndarray, reps: int = 100) -> dict[str, Any]:
+    """Median ms of each phase of one left-view ``view_loss`` (with the gradient) and of the fused call."""
+    seg = np.ascontiguousarray(seg, dtype=np.float64)
+    seg_sum = float(seg.sum())
+    width, height, faces, nbr, n_sil, cull, seg, seg_sum, alpha, beta, eps = objective._scene_args("left", seg, seg_sum)
+    verts, K = objective._verts, objective._K["left"]
+    M = np.ascontiguousarray(M[:3, :], dtype=np.float64)
+
+    def fused():
+        return view_loss(verts, M, K, width, height, faces, nbr, n_sil, cull, seg, seg_sum, alpha, beta, eps, True,
+                         _NEAR, ROI_MARGIN_PX)  # fmt: skip
+
+    loss_ref, grad_ref, *_ = fused()
+    # one pass through the phases, keeping each one's output as the next one's input
+    cam, uv_full, usable, _ = project_view(verts, M, K, _NEAR)
+    uv = np.empty_like(uv_full)
+    u0, v0, w, h = _window_phase(cam, uv_full, uv, K, width, height, _NEAR, ROI_MARGIN_PX)
+    fx, skew, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
+    setup_args = (cam, uv, faces, fx, skew, cx - u0, fy, cy - v0, _NEAR, w, h, cull, False)
+    txy, tbox, tface, tbary, n_tri = _setup_triangles(*setup_args)
+    fid2 = _raster_phase(txy, tbox, tface, tbary, n_tri, w, h)
+    mask0, m_sum, tp, s_hidden = _coverage_phase(fid2, u0, v0, n_sil, seg)
+    fid = fid2.reshape(-1)
+    pairs = _pairs_phase(fid2)
+    mask = mask0.copy()
+    pix, ia, ib, dt, ok = antialias_forward(mask, fid, w, pairs, faces, nbr, uv, usable)
+    blended = mask.copy()
+    loss, denom, tp1, state = _tversky_phase(
+        mask, fid, w, u0, v0, pix, ok, seg, seg_sum, m_sum, tp, s_hidden, alpha, beta, eps
+    )
+    grad = _backward_phase(verts, cam, K, w, u0, v0, seg, pix, ia, ib, dt, ok, state, denom, tp1, alpha, beta)
+    if not (math.isclose(loss, loss_ref, rel_tol=1e-12, abs_tol=1e-15) and np.allclose(grad, grad_ref, 1e-10, 1e-14)):
+        raise AssertionError(f"phases disagree with view_loss: loss {loss} vs {loss_ref}")
+
+    work = blended.copy()  # the Tversky phase clamps in place: time it on a copy made outside the timed call
+    calls = {
+        "project": lambda: project_view(verts, M, K, _NEAR),
+        "window": lambda: _window_phase(cam, uv_full, uv, K, width, height, _NEAR, ROI_MARGIN_PX),
+        "triangle_setup": lambda: _setup_triangles(*setup_args),
+        "rasterise": lambda: _raster_phase(txy, tbox, tface, tbary, n_tri, w, h),
+        "coverage_sums": lambda: _coverage_phase(fid2, u0, v0, n_sil, seg),
+        "boundary_pairs": lambda: _pairs_phase(fid2),
+        # antialias_forward only adds to the image (no branch on it): repeats cost the same
+        "antialias": lambda: antialias_forward(mask0, fid, w, pairs, faces, nbr, uv, usable),
+        "tversky": lambda: _tversky_phase(
+            work, fid, w, u0, v0, pix, ok, seg, seg_sum, m_sum, tp, s_hidden, alpha, beta, eps
+        ),
+        "backward": lambda: _backward_phase(
+            verts, cam, K, w, u0, v0, seg, pix, ia, ib, dt, ok, state, denom, tp1, alpha, beta
+        ),
+    }
+    medians = _interleaved_medians({**calls, "view_loss": fused}, reps)
+    total = medians.pop("view_loss")
+    phases = {name: round(ms, 4) for name, ms in medians.items()}
+    summed = sum(phases.values())
+    return {
+        "faces": int(n_sil),
+        "window": [int(u0), int(v0), int(w), int(h)],
+        "window_px": int(w * h),
+        "screen_triangles": int(n_tri),
+        "boundary_pairs": int(pairs.shape[0]),
+        "reps": reps,
+        "phases_ms": phases,
+        "sum_of_phases_ms": round(summed, 3),
+        "view_loss_ms": round(total, 3),
+        "sum_over_view_loss": round(summed / total, 3),
+    }
+
+
+def subdivided(robot: RobotModel, target_faces: int) -> tuple[RobotModel, list[str]]:
+    """``robot`` with the link meshes whose midpoint subdivision (4 faces for 1) brings the total closest to
+    ``target_faces`` subdivided; the surface, so the silhouette, is unchanged. Returns the model and the links."""
+    import trimesh.remesh
+
+    sizes = [len(m.faces) for m in robot.meshes]
+    best: tuple[int, ...] = ()
+    for k in range(len(sizes) + 1):
+        for subset in itertools.combinations(range(len(sizes)), k):
+            if abs(robot.n_faces + 3 * sum(sizes[i] for i in subset) - target_faces) < abs(
+                robot.n_faces + 3 * sum(sizes[i] for i in best) - target_faces
+            ):
+                best = subset
+    meshes = []
+    for i, m in enumerate(robot.meshes):
+        if i in best:
+            v, f = trimesh.remesh.subdivide(np.asarray(m.vertices), np.asarray(m.faces))
+            v = np.ascontiguousarray(v, dtype=np.float64)
+            f = np.ascontiguousarray(f, dtype=np.int32)
+            v.flags.writeable = False
+            f.flags.writeable = False
+            m = LinkMesh(m.link, v, f)
+        meshes.append(m)
+    return replace(robot, meshes=tuple(meshes)), [robot.meshes[i].link for i in best]
+
+
+def plot(scaling: list[dict[str, Any]], phases: dict[str, dict[str, Any]], path: Path) -> None:
+    """Time per stereo iteration against triangles (best and worst round), and the phases per resolution."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(13.5, 4.8))
+    faces = [r["faces"] for r in scaling]
+    best = [1000 / r["stereo_iterations_per_s"] for r in scaling]
+    worst = [1000 / r["worst_round_stereo_iterations_per_s"] for r in scaling]
+    ax0.plot(faces, best, "o-", label="best round")
+    ax0.plot(faces, worst, "s--", label="worst round")
+    for x, y in zip(faces, best, strict=True):
+        ax0.annotate(f"{y:.1f} ms", (x, y), textcoords="offset points", xytext=(4, -12), fontsize=8)
+    ax0.set_xlabel("triangles (real LBR Med 7; decimated / as is / subdivided)")
+    ax0.set_ylabel("ms per stereo iteration (median frame / iters)")
+    ax0.set_title("960x540, paper setting, static frame")
+    ax0.set_ylim(bottom=0)
+    ax0.grid(alpha=0.3)
+    ax0.legend()
+
+    labels = list(phases)
+    bottom = np.zeros(len(labels))
+    colours = plt.get_cmap("tab10")
+    for k, (name, _) in enumerate(PHASES):
+        values = np.array([phases[r]["phases_ms"][name] for r in labels])
+        ax1.bar(labels, values, bottom=bottom, label=name, color=colours(k))
+        bottom += values
+    for i, r in enumerate(labels):
+        ax1.plot([i - 0.4, i + 0.4], [phases[r]["view_loss_ms"]] * 2, "k--", lw=1)
+    ax1.plot([], [], "k--", lw=1, label="one view_loss call")
+    ax1.set_ylabel("ms per view (median, one thread)")
+    ax1.set_title(f"phases of one view, real Med 7 ({phases[labels[0]]['faces']} triangles)")
+    ax1.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
