@@ -176,7 +176,7 @@ def test_distorted_cameras_are_refused_by_what_renders_into_the_images(labelled,
     from robotrack_data.tables import write_table
 
     seq_dir = tmp_path / "distorted"
-    shutil.copytree(labelled["seq"], seq_dir)
+    shutil.copytree(labelled["seq"], seq_dir, ignore=shutil.ignore_patterns("labels"))  # other tests' labels
     table = read_table(seq_dir / "calibration.parquet", "calibration")
     d = [
         [0.1, -0.05, 0.0, 0.0, 0.0] if cam == "right" else list(row or [0.0] * 5)
