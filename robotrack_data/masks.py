@@ -53,6 +53,13 @@ def probabilities(img: np.ndarray, size: tuple[int, int] | None = None) -> np.nd
     return img.astype(np.float64) / 255.0
 
 
+def mask_iou(a: np.ndarray, b: np.ndarray, threshold: float = 0.5) -> float:
+    """IoU of ``a > threshold`` and ``b > threshold`` (probabilities or bool masks; 1 when both are empty)."""
+    ma, mb = a > threshold, b > threshold
+    union = np.count_nonzero(ma | mb)
+    return 1.0 if union == 0 else float(np.count_nonzero(ma & mb) / union)
+
+
 def _check_view(view: str) -> None:
     if view not in VIEWS:
         raise MaskError(f"unknown view {view!r}; use left or right")

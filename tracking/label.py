@@ -89,16 +89,25 @@ def render_labels(
     """``(H, W)`` bool: where the robot at joints ``q`` is the visible surface in ``camera`` (pinhole), with
     ``occluders`` (:class:`tracking.occluders.Occluder`) hiding it. ``T_view_base`` maps base points into the
     camera's optical frame."""
-    from robotrack_data.render import rasterize
+    return _visible(_scene(robot, q, occluders), T_view_base, camera)
 
+
+def _scene(robot: RobotModel, q: np.ndarray, occluders: tuple) -> tuple[np.ndarray, np.ndarray, int]:
+    """The robot at joints ``q`` and the occluders, posed in the base frame: ``(vertices, faces, robot faces)``
+    (the robot's faces first). Posed once per frame, rendered into each view by :func:`_visible`."""
     if occluders:
         from tracking.occluders import posed_with_occluders
 
-        verts, faces, n_robot = posed_with_occluders(robot, q, occluders)
-    else:
-        posed = robot.posed_mesh(q)
-        verts, faces = np.asarray(posed.vertices, np.float64), np.asarray(posed.faces, np.int64)
-        n_robot = len(faces)
+        return posed_with_occluders(robot, q, occluders)
+    posed = robot.posed_mesh(q)
+    faces = np.asarray(posed.faces, np.int64)
+    return np.asarray(posed.vertices, np.float64), faces, len(faces)
+
+
+def _visible(scene: tuple[np.ndarray, np.ndarray, int], T_view_base: np.ndarray, camera: Any) -> np.ndarray:
+    from robotrack_data.render import rasterize
+
+    verts, faces, n_robot = scene
     T = np.asarray(T_view_base, dtype=np.float64)
     face_id = rasterize(verts @ T[:3, :3].T + T[:3, 3], faces, camera.K, camera.width, camera.height).face_id
     return (face_id >= 0) & (face_id < n_robot)
@@ -114,12 +123,6 @@ def label_image(robot_mask: np.ndarray, ignore_px: int = 0) -> np.ndarray:
         outside = cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
         out[np.where(mask, inside, outside) <= ignore_px] = IGNORE
     return out
-
-
-def _iou(rendered: np.ndarray, prob: np.ndarray) -> float:
-    seg = prob > MASK_THRESHOLD
-    union = np.count_nonzero(rendered | seg)
-    return 1.0 if union == 0 else np.count_nonzero(rendered & seg) / union
 
 
 def _write_png(path: Path, img: np.ndarray) -> None:
@@ -181,7 +184,7 @@ def write_labels(
     ``T_cam_base_static`` (a ``{"T_cam_base": …}`` JSON path, or a 4x4 array). ``masks``: a folder of the
     segmenter's probabilities for the IoU gate. ``progress(done, total)`` after each frame. Refuses an existing
     ``out`` unless ``force``; checks that it can write it before rendering."""
-    from robotrack_data.masks import open_masks
+    from robotrack_data.masks import mask_iou, open_masks
 
     t0 = time.perf_counter()
     if isinstance(ignore_px, bool) or not isinstance(ignore_px, int | np.integer) or ignore_px < 0:
@@ -215,12 +218,13 @@ def write_labels(
                     reason = "unflagged"
                 silhouettes: dict[str, np.ndarray] = {}
                 if valid[i]:
+                    scene = _scene(robot, q[i], occluders)
                     for v in VIEWS:
                         T_view = T[i] if v == "left" else rig.T_right_left @ T[i]
-                        silhouettes[v] = render_labels(robot, q[i], T_view, cams[v], occluders)
+                        silhouettes[v] = _visible(scene, T_view, cams[v])
                         if mask_src is not None:
                             prob = mask_src.read(v, i, (cams[v].width, cams[v].height))
-                            ious[v] = _iou(silhouettes[v], prob)
+                            ious[v] = mask_iou(silhouettes[v], prob, MASK_THRESHOLD)
                     if reason is None and any(x is not None and x < min_iou for x in ious.values()):
                         reason = "low_iou"
                 for v in VIEWS:

@@ -91,27 +91,40 @@ def _with_options(func: F, options: list[Callable[[F], F]]) -> F:
     return func
 
 
+_ROBOT_OPTIONS = [
+    click.option(
+        "--robot",
+        default="med7",
+        show_default=True,
+        help="Built-in robot model ('med7': the LBR Med 7 that rtd generates itself).",
+    ),
+    click.option(
+        "--urdf",
+        type=click.Path(dir_okay=False, exists=True),
+        default=None,
+        help="Any other robot: a URDF (meshes relative, file:// or package://). Overrides --robot.",
+    ),
+    click.option(
+        "--package-path",
+        "package_paths",
+        multiple=True,
+        metavar="NAME=DIR",
+        help="Resolve package://NAME/ mesh paths of --urdf to DIR (repeatable).",
+    ),
+]
+
+
 def robot_options(func: F) -> F:
     """``--robot med7 | --urdf PATH`` with ``--package-path NAME=DIR`` on a command."""
+    return _with_options(func, _ROBOT_OPTIONS)
+
+
+def track_robot_options(func: F) -> F:
+    """:func:`robot_options` and ``--ee-link`` on a command that draws a track's robot (:func:`track_robot`)."""
     options = [
+        *_ROBOT_OPTIONS,
         click.option(
-            "--robot",
-            default="med7",
-            show_default=True,
-            help="Built-in robot model ('med7': the LBR Med 7 that rtd generates itself).",
-        ),
-        click.option(
-            "--urdf",
-            type=click.Path(dir_okay=False, exists=True),
-            default=None,
-            help="Any other robot: a URDF (meshes relative, file:// or package://). Overrides --robot.",
-        ),
-        click.option(
-            "--package-path",
-            "package_paths",
-            multiple=True,
-            metavar="NAME=DIR",
-            help="Resolve package://NAME/ mesh paths of --urdf to DIR (repeatable).",
+            "--ee-link", default=None, help="End link of the kinematic chain (default: the track's, else the end)."
         ),
     ]
     return _with_options(func, options)

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from robotrack_data.cli.common import progress_bar, reports_errors, robot_options, track_robot
+from robotrack_data.cli.common import progress_bar, reports_errors, track_robot, track_robot_options
 
 
 @click.group("export")
@@ -25,8 +25,7 @@ def export() -> None:
 @click.option(
     "--jpeg-quality", default=90, show_default=True, type=click.IntRange(1, 100), help="JPEG quality of the images."
 )
-@robot_options
-@click.option("--ee-link", default=None, help="End link of the kinematic chain (default: the track's, else the end).")
+@track_robot_options
 @click.option("--force", is_flag=True, help="Replace an existing OUT.")
 @click.pass_context
 @reports_errors

@@ -9,11 +9,11 @@ import click
 from robotrack_data.cli.common import (
     progress_bar,
     reports_errors,
-    robot_options,
     robot_spec,
     tag_plate_occluders,
     tag_plate_options,
     track_robot,
+    track_robot_options,
 )
 
 
@@ -54,8 +54,7 @@ from robotrack_data.cli.common import (
     help="Output folder (default SEQDIR/labels/RUN, or SEQDIR/labels/<static file's stem>).",
 )
 @tag_plate_options
-@robot_options
-@click.option("--ee-link", default=None, help="End link of the kinematic chain (default: the track's, else the end).")
+@track_robot_options
 @click.option("--force", is_flag=True, help="Replace an existing output folder.")
 @click.pass_context
 @reports_errors

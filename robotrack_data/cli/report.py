@@ -6,7 +6,15 @@ from pathlib import Path
 
 import click
 
-from robotrack_data.cli.common import progress_bar, reports_errors, robot_given, robot_options, robot_spec, track_robot
+from robotrack_data.cli.common import (
+    progress_bar,
+    reports_errors,
+    robot_given,
+    robot_options,
+    robot_spec,
+    track_robot,
+    track_robot_options,
+)
 
 
 def _views(text: str) -> tuple[str, ...]:
@@ -25,8 +33,7 @@ def _views(text: str) -> tuple[str, ...]:
 )
 @click.option("--every", default=1, show_default=True, type=click.IntRange(min=1), help="Draw every N-th frame only.")
 @click.option("--no-axes", is_flag=True, help="Do not draw the reference tag axes.")
-@robot_options
-@click.option("--ee-link", default=None, help="End link of the kinematic chain (default: the track's, else the end).")
+@track_robot_options
 @click.option("--force", is_flag=True, help="Replace an existing overlay of that track.")
 @click.pass_context
 @reports_errors

@@ -55,6 +55,7 @@ from robotrack_data import __version__
 from robotrack_data.atomic import atomic_path, check_output, remove_stale_partials
 from robotrack_data.errors import RtdError
 from robotrack_data.export import _mcap_messages as msgs
+from robotrack_data.geometry import invert
 from robotrack_data.robot import RobotModel
 from robotrack_data.sequence import VIEWS, Sequence
 
@@ -147,12 +148,7 @@ def _link_edges(robot: RobotModel) -> tuple[list[int], list[int]]:
 
 def _T_parent_child(T_base_link: dict[str, np.ndarray], parent: str, child: str) -> np.ndarray:
     """``T_parent_child = inv(T_base_parent) @ T_base_child`` from forward kinematics (4, 4)."""
-    T_bp, T_bc = T_base_link[parent], T_base_link[child]
-    R_pb = T_bp[:3, :3].T
-    T = np.eye(4)
-    T[:3, :3] = R_pb @ T_bc[:3, :3]
-    T[:3, 3] = R_pb @ (T_bc[:3, 3] - T_bp[:3, 3])
-    return T
+    return invert(T_base_link[parent]) @ T_base_link[child]
 
 
 def write_mcap(
@@ -173,7 +169,7 @@ def write_mcap(
     only); ``jpeg_quality`` (1-100) of every image. ``progress(done, total)`` is called after each frame.
     Refuses an existing ``out`` unless ``force``; nothing is left at ``out`` if the export fails.
     """
-    from robotrack_data.report.overlay import draw_outline, draw_tag_axes, render_silhouette, valid_tag_poses
+    from robotrack_data.report.overlay import draw_outline, draw_tag_axes, posed_silhouette, valid_tag_poses
     from robotrack_data.score.poses import read_track
     from robotrack_data.tables import column_vectors
 
@@ -243,7 +239,7 @@ def write_mcap(
                     counts[topic] += 1
 
                 t_first = int(stamps[frames[0]])
-                static = [msgs.transform_stamped(t_first, left_frame, right_frame, np.linalg.inv(rig.T_right_left))]
+                static = [msgs.transform_stamped(t_first, left_frame, right_frame, invert(rig.T_right_left))]
                 if fixed:
                     T0 = robot.fk(q[frames[0]])
                     static += [
@@ -263,6 +259,7 @@ def write_mcap(
                     stamp = int(stamps[i])
                     T_cam_base = poses[i]
                     T_base_link = robot.fk(q[i])
+                    posed = robot.posed_mesh(q[i]) if overlay else None
                     T_cam_tag = reference.get(i)
                     tf = [msgs.transform_stamped(stamp, left_frame, robot.base_link, T_cam_base)]
                     tf += [
@@ -283,7 +280,7 @@ def write_mcap(
                         write(f"/{v}/image/compressed", jpeg, stamp)
                         if overlay:
                             T_view = rig.T_right_left if v == "right" else np.eye(4)
-                            mask = render_silhouette(robot, q[i], T_view @ T_cam_base, cam)
+                            mask = posed_silhouette(posed, T_view @ T_cam_base, cam)
                             drawn = draw_outline(image.copy(), mask)
                             if T_cam_tag is not None:
                                 draw_tag_axes(drawn, cam, T_view @ T_cam_tag, tag_size)

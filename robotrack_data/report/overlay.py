@@ -47,6 +47,7 @@ __all__ = [
     "draw_tag_axes",
     "overlay_is_current",
     "overlay_outputs",
+    "posed_silhouette",
     "render_silhouette",
     "robot_spec_from_track",
     "valid_tag_poses",
@@ -112,10 +113,11 @@ def render_silhouette(robot: RobotModel, q: np.ndarray, T_cam_base: np.ndarray, 
 
     ``T_cam_base`` (4, 4) maps robot base points into this camera's optical frame.
     """
-    return _silhouette(robot.posed_mesh(q), T_cam_base, camera)
+    return posed_silhouette(robot.posed_mesh(q), T_cam_base, camera)
 
 
-def _silhouette(posed: PosedMesh, T_cam_base: np.ndarray, camera: PinholeCamera) -> np.ndarray:
+def posed_silhouette(posed: PosedMesh, T_cam_base: np.ndarray, camera: PinholeCamera) -> np.ndarray:
+    """The silhouette of an already posed robot (:meth:`RobotModel.posed_mesh`): pose once, render each view."""
     from robotrack_data.render import rasterize
 
     T = np.asarray(T_cam_base, dtype=np.float64)
@@ -300,7 +302,7 @@ def write_overlay(
             for v in views:
                 image = readers[v].read(i)
                 T_view = T_cam_base if v == "left" else rig.T_right_left @ T_cam_base
-                draw_outline(image, _silhouette(posed, T_view, cams[v]))
+                draw_outline(image, posed_silhouette(posed, T_view, cams[v]))
                 has_axes = False
                 if T_ref is not None:
                     T_view_tag = T_ref if v == "left" else rig.T_right_left @ T_ref

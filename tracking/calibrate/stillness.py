@@ -40,6 +40,7 @@ import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
+from robotrack_data.masks import mask_iou
 from tracking.calibrate.errors import CalibrationError
 
 __all__ = [
@@ -164,13 +165,6 @@ class Stillness:
             "errors": list(self.errors),
             "warnings": list(self.warnings),
         }
-
-
-def mask_iou(a: np.ndarray, b: np.ndarray, threshold: float = 0.5) -> float:
-    """IoU of ``a > threshold`` and ``b > threshold`` (1 when both are empty)."""
-    ma, mb = a > threshold, b > threshold
-    union = np.count_nonzero(ma | mb)
-    return 1.0 if union == 0 else float(np.count_nonzero(ma & mb) / union)
 
 
 def _cleaned(seg: np.ndarray) -> np.ndarray:
