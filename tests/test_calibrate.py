@@ -449,3 +449,18 @@ def test_calibrate_from_the_depth_the_sequence_kept_needs_no_bag(synth_small, ro
     T_true = column_matrices(read_table(synth.truth_path, "truth"), "T_cam_base")[0]
     t_err, r_err = _errors(res.T_cam_base, T_true)
     assert t_err < 0.001 and r_err < 0.05, (t_err, r_err)  # ICP alone on depth rounded to the millimetre
+
+
+def test_a_robot_mask_that_fills_the_view_leaves_no_background_shift_and_still_writes_json():
+    """Masks that call almost the whole image robot (a poorly trained segmenter) give no background shift
+    (NaN inside), and the calibration JSON says null rather than failing to write (found by the self-train loop)."""
+    from tracking.calibrate.stillness import Stillness, StillOptions, background_shifts
+
+    grays = [np.random.default_rng(k).integers(0, 255, (40, 60)).astype(np.uint8) for k in range(3)]
+    robot = np.ones((40, 60), bool)
+    robot[:2, :2] = False
+    shifts = background_shifts(grays, robot)
+    assert len(shifts) == 3 and all(np.isnan(s) for s in shifts)
+    report = Stillness(0, {}, {}, dict(enumerate(shifts)), StillOptions())
+    doc = json.loads(json.dumps(report.to_dict(), allow_nan=False))
+    assert [r["shift_px"] for r in doc["background_shift_px"]] == [None, None, None]

@@ -409,6 +409,26 @@ def test_shipped_pipelines_plan_the_demo_chain_and_the_ablation(tmp_path):
             assert ablation.by_id[inst.id].outputs == inst.outputs
 
 
+def test_self_train_pipeline_plans_the_loop(tmp_path):
+    """pipelines/self-train.yaml: pre-training on rendered scenes, round r0 with that model, labels, fine-tuning
+    on every recording's labels, round r1 with the fine-tuned model."""
+    sources = _fake_sources(tmp_path / "raw")
+    (sources / "robot_fast" / "masks").rename(sources / "robot_fast" / "no-masks")  # masks are not needed
+    plan = build_plan(load_pipeline(ROOT / "pipelines" / "self-train.yaml"), tmp_path / "data", sources=sources)
+    # 6 scenes x 3 + pretrain + finetune + tables; per recording: ingest, reference, label and per round
+    # segment, 2 calibrations, ee-tag, 2 tracks, fuse, score
+    assert len(plan.instances) == 6 * 3 + 3 + 2 * (3 + 2 * 8)
+    assert set(plan.by_id["pretrain"].upstream) == {f"pretrain_label@p{k}" for k in range(1, 7)}
+    assert set(plan.by_id["segment@robot_fast,r0"].upstream) >= {"pretrain", "ingest@robot_fast"}
+    assert set(plan.by_id["finetune"].upstream) == {"label@robot_fast", "label@camera_mild", "pretrain"}
+    assert "finetune" in plan.by_id["segment@camera_mild,r1"].upstream
+    label = plan.by_id["label@robot_fast"]
+    assert label.argv[label.argv.index("--track") + 1] == "selftrain-r0-fused"
+    track = plan.by_id["track@robot_fast,r1,reverse"]
+    assert track.argv[track.argv.index("--init") + 1] == "sequences/robot_fast/calib_end-r1.json"
+    assert plan.by_id["tables"].upstream and len(plan.by_id["tables"].upstream) == 4
+
+
 def test_optional_inputs_join_when_present(tmp_path):
     sources = _fake_sources(tmp_path / "raw")
     (sources / "camera_mild" / "truth.parquet").unlink()

@@ -7,11 +7,16 @@ optical <- robot base link) from a track (``tracks/<run>/poses.parquet``) or a s
 (the tag plate on the flange: :mod:`tracking.occluders`), which hide the robot and are labelled background as a
 segmenter should see them.
 
+A sequence ingested from an ``rtd synth`` recording can instead take the synthetic truth (``synth``: the
+``rtd synth`` output folder): its exact silhouettes (``silhouettes/{left,right}/``, every occluder of the scene
+already applied: the tag plate, the operator) are the labels of every frame, and the truth's ``T_cam_base`` goes
+into the manifest. The folder's ``truth.parquet`` must hold the sequence's frames (same count and stamps).
+
 The gate (a frame is kept only when all hold):
 
 * its pose is finite;
 * a track's quality flag is ``converged``; a pose without a flag (imports, a static calibration) is accepted
-  only through the IoU check, so it needs ``masks``;
+  only through the IoU check, so it needs ``masks``; the synthetic truth is trusted;
 * with ``masks`` (a segmenter's probabilities, :func:`robotrack_data.masks.open_masks`): the IoU of the
   rendered silhouette with the mask (probability > 0.5) is at least ``min_iou`` in both views.
 
@@ -113,6 +118,17 @@ def _visible(scene: tuple[np.ndarray, np.ndarray, int], T_view_base: np.ndarray,
     return (face_id >= 0) & (face_id < n_robot)
 
 
+def _synth_silhouette(synth: Path, view: str, i: int, camera: Any) -> np.ndarray:
+    """The exact robot silhouette of frame ``i`` in ``view`` from an ``rtd synth`` folder (link labels > 0)."""
+    path = synth / "silhouettes" / view / f"{i:06d}.png"
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise LabelError(f"cannot read the silhouette {path}")
+    if img.shape[:2] != (camera.height, camera.width):
+        raise LabelError(f"{path} is {img.shape[1]}x{img.shape[0]}, the images {camera.width}x{camera.height}")
+    return img > 0
+
+
 def label_image(robot_mask: np.ndarray, ignore_px: int = 0) -> np.ndarray:
     """The 8-bit label of a bool silhouette: 0 background, 1 robot, 255 where a pixel lies within ``ignore_px``
     pixels (Euclidean) of the other class (a band ``2 * ignore_px`` wide about the boundary; 0: none)."""
@@ -132,8 +148,29 @@ def _write_png(path: Path, img: np.ndarray) -> None:
     path.write_bytes(png.tobytes())
 
 
+def _synth_truth(seq: Sequence, synth: Path) -> np.ndarray:
+    """The truth's ``T_cam_base`` per frame of ``seq`` from the ``rtd synth`` folder ``synth``, checked to be the
+    sequence's own frames."""
+    from robotrack_data.tables import column_matrices, read_table
+
+    truth_path = synth / "truth.parquet"
+    if not truth_path.is_file() or not (synth / "silhouettes").is_dir():
+        raise LabelError(f"{synth} is not an rtd synth folder (it needs truth.parquet and silhouettes/)")
+    truth = read_table(truth_path, "truth")
+    stamps = np.asarray(truth.column("stamp_ns").to_numpy(), np.int64)
+    if len(stamps) != len(seq) or not np.array_equal(stamps, seq.stamps_ns):
+        raise LabelError(
+            f"{truth_path} holds {len(stamps)} frames that are not the {len(seq)} frames of {seq.path} "
+            "(a different recording, or a decimated ingest)"
+        )
+    return column_matrices(truth, "T_cam_base")
+
+
 def _poses(
-    seq: Sequence, track: str | None, static: str | os.PathLike[str] | np.ndarray | None
+    seq: Sequence,
+    track: str | None,
+    static: str | os.PathLike[str] | np.ndarray | None,
+    synth: Path | None = None,
 ) -> tuple[np.ndarray, np.ndarray, list[str | None], str, str | None, str]:
     """``(T (n, 4, 4), valid (n,), quality flags, source, source_sha256, default name)``."""
     from robotrack_data.pipeline.hashing import sha256_file
@@ -142,8 +179,14 @@ def _poses(
     from robotrack_data.transform_json import read_transform_json
 
     n = len(seq)
-    if (track is None) == (static is None):
-        raise LabelError("give one pose source: a track (--track RUN) or a static calibration (--static FILE)")
+    if sum(x is not None for x in (track, static, synth)) != 1:
+        raise LabelError(
+            "give one pose source: a track (track=RUN), a static calibration (T_cam_base_static=FILE) or the "
+            "synthetic truth (synth=FOLDER)"
+        )
+    if synth is not None:
+        T = _synth_truth(seq, synth)
+        return T, np.ones(n, bool), [None] * n, f"synth:{synth}", sha256_file(synth / "truth.parquet"), "synth"
     if track is not None:
         track_dir = seq.path / "tracks" / track
         t = read_track(track_dir)
@@ -170,6 +213,7 @@ def write_labels(
     *,
     track: str | None = None,
     T_cam_base_static: str | os.PathLike[str] | np.ndarray | None = None,
+    synth: str | os.PathLike[str] | None = None,
     robot: RobotModel,
     out: str | os.PathLike[str] | None = None,
     masks: str | os.PathLike[str] | None = None,
@@ -181,7 +225,8 @@ def write_labels(
 ) -> LabelResult:
     """Render and gate the labels of ``seq`` into ``out`` (default ``seq/labels/<run or static file stem>/``; see
     the module docstring). The pose comes from ``track`` (a run name under ``seq/tracks/``) or
-    ``T_cam_base_static`` (a ``{"T_cam_base": …}`` JSON path, or a 4x4 array). ``masks``: a folder of the
+    ``T_cam_base_static`` (a ``{"T_cam_base": …}`` JSON path, or a 4x4 array), or the labels are the exact
+    silhouettes of the ``rtd synth`` folder ``synth`` the sequence was ingested from. ``masks``: a folder of the
     segmenter's probabilities for the IoU gate. ``progress(done, total)`` after each frame. Refuses an existing
     ``out`` unless ``force``; checks that it can write it before rendering."""
     from robotrack_data.masks import mask_iou, open_masks
@@ -191,7 +236,8 @@ def write_labels(
         raise LabelError(f"ignore_px must be a non-negative integer, got {ignore_px!r}")
     if not (np.isfinite(min_iou) and 0.0 <= min_iou <= 1.0):
         raise LabelError(f"min_iou must lie in [0, 1], got {min_iou!r}")
-    T, valid, flags, source, sha, name = _poses(seq, track, T_cam_base_static)
+    synth_dir = Path(synth) if synth is not None else None
+    T, valid, flags, source, sha, name = _poses(seq, track, T_cam_base_static, synth_dir)
     out_dir = Path(out) if out is not None else seq.path / "labels" / name
     check_output(out_dir, force=force)
     rig = seq.rig()
@@ -214,14 +260,17 @@ def write_labels(
                     reason = "no_pose"
                 elif flags[i] in ("lagging", "lost"):
                     reason = flags[i]
-                elif flags[i] is None and mask_src is None:
+                elif flags[i] is None and mask_src is None and synth_dir is None:
                     reason = "unflagged"
                 silhouettes: dict[str, np.ndarray] = {}
                 if valid[i]:
-                    scene = _scene(robot, q[i], occluders)
+                    scene = _scene(robot, q[i], occluders) if synth_dir is None else None
                     for v in VIEWS:
-                        T_view = T[i] if v == "left" else rig.T_right_left @ T[i]
-                        silhouettes[v] = _visible(scene, T_view, cams[v])
+                        if scene is None:
+                            silhouettes[v] = _synth_silhouette(synth_dir, v, i, cams[v])
+                        else:
+                            T_view = T[i] if v == "left" else rig.T_right_left @ T[i]
+                            silhouettes[v] = _visible(scene, T_view, cams[v])
                         if mask_src is not None:
                             prob = mask_src.read(v, i, (cams[v].width, cams[v].height))
                             ious[v] = mask_iou(silhouettes[v], prob, MASK_THRESHOLD)

@@ -27,6 +27,13 @@ from robotrack_data.cli.common import (
     help='Pose source: a static calibration JSON {"T_cam_base": 4x4} (as `rtd calibrate` writes it), every frame.',
 )
 @click.option(
+    "--synth",
+    type=click.Path(path_type=Path, file_okay=False, exists=True),
+    default=None,
+    help="Labels from the synthetic truth: the exact silhouettes of the rtd synth folder SEQDIR was ingested from "
+    "(every frame kept; occluders already applied).",
+)
+@click.option(
     "--masks",
     type=click.Path(path_type=Path, file_okay=False, exists=True),
     default=None,
@@ -51,7 +58,7 @@ from robotrack_data.cli.common import (
     "--out",
     type=click.Path(path_type=Path, file_okay=False),
     default=None,
-    help="Output folder (default SEQDIR/labels/RUN, or SEQDIR/labels/<static file's stem>).",
+    help="Output folder (default SEQDIR/labels/RUN, SEQDIR/labels/<static file's stem> or SEQDIR/labels/synth).",
 )
 @tag_plate_options
 @track_robot_options
@@ -63,6 +70,7 @@ def label(
     seqdir: Path,
     run: str | None,
     static: Path | None,
+    synth: Path | None,
     masks: Path | None,
     min_iou: float,
     ignore_px: int,
@@ -86,24 +94,29 @@ def label(
     kept frames (8-bit: 0 background, 1 robot, 255 ignore), OUT/labels.parquet (every frame: kept or the reason
     for the drop, quality, IoU per view, the source video and frame index of each image -- images are not
     copied --, the label paths, the source and its sha256) and OUT/labels.json (the parameters).
+
+    --synth RAW (a sequence ingested from an rtd synth recording RAW) takes the labels from the synthetic truth
+    instead: RAW's exact silhouettes, every frame (the training data of `rtd train-segmenter` on rendered scenes).
     """
     from robotrack_data.robot import load_robot, parse_package_paths
     from robotrack_data.sequence import Sequence
     from tracking.label import write_labels
 
-    if (run is None) == (static is None):
-        raise click.UsageError("give one pose source: --track RUN or --static FILE")
+    if sum(x is not None for x in (run, static, synth)) != 1:
+        raise click.UsageError("give one pose source: --track RUN, --static FILE or --synth RAW")
     seq = Sequence.open(seqdir)
     if run is not None:
         model = track_robot(ctx, seq.path / "tracks" / run, robot, urdf, ee_link, package_paths)
     else:
         model = load_robot(robot_spec(robot, urdf), ee_link=ee_link, package_paths=parse_package_paths(package_paths))
     occluders = tag_plate_occluders(model, tag_plate, plate_size, plate_thickness)
-    with progress_bar(f"label {seq.name}/{run or static.stem}", len(seq)) as progress:
+    name = run or (static.stem if static is not None else "synth")
+    with progress_bar(f"label {seq.name}/{name}", len(seq)) as progress:
         result = write_labels(
             seq,
             track=run,
             T_cam_base_static=static,
+            synth=synth,
             robot=model,
             out=out,
             masks=masks,

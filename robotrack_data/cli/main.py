@@ -23,6 +23,7 @@ from robotrack_data.cli.score import export_poses, import_poses, score
 from robotrack_data.cli.segment import segment
 from robotrack_data.cli.synth import synth
 from robotrack_data.cli.track import track
+from robotrack_data.cli.train_segmenter import train_segmenter
 
 
 class RtdGroup(click.Group):
@@ -62,7 +63,8 @@ def cli() -> None:
     reverse run); `rtd score`
     compares tracks with the reference (the paper's tables); `rtd overlay` and `rtd report` show them;
     `rtd import-poses` / `export-poses` exchange tracks with other tools, `rtd export` writes LeRobot datasets and
-    Foxglove/Rerun MCAPs, `rtd label` renders segmentation labels from trusted poses. `rtd run` / `rtd status`
+    Foxglove/Rerun MCAPs, `rtd label` renders segmentation labels from trusted poses and
+    `rtd train-segmenter` trains a real-time segmenter on them. `rtd run` / `rtd status`
     chain the stages through a pipeline file, `rtd release` / `rtd verify` publish a dataset.
     Conventions: T_a_b maps points in frame b into frame a; cameras are OpenCV optical frames; data in
     SI units (m, rad, ns).
@@ -80,6 +82,7 @@ cli.add_command(calibrate)
 cli.add_command(import_poses)
 cli.add_command(export_poses)
 cli.add_command(label)
+cli.add_command(train_segmenter)
 cli.add_command(export)
 cli.add_command(score)
 cli.add_command(run)

@@ -18,8 +18,9 @@ SEGMENTER_HELP = (
 SEG_OPTION_HELP = (
     "Segmenter option KEY=VALUE (repeatable). Networks: size=HxW (576x960), aspect=stretch|pad, "
     "normalise=unit|imagenet|none, channels=rgb|bgr, output=logits|probabilities, snap=T (p >= T -> 1); "
-    "torchscript: device=auto|cpu|cuda, fp16=auto|0|1, cuda_graph=auto|0|1; onnx: provider=auto|cpu|cuda, "
-    "threads=N. color: s_max, v_min, canny, kernel_px, blur_px, border, min_area."
+    "defaults from a model.json beside the model (rtd train-segmenter writes one); "
+    "torchscript: device=auto|cpu|cuda, fp16=auto|0|1, cuda_graph=auto|0|1, freeze=auto|0|1 (CPU); onnx: "
+    "provider=auto|cpu|cuda, threads=N. color: s_max, v_min, canny, kernel_px, blur_px, border, min_area."
 )
 
 

@@ -60,12 +60,16 @@ A training loop (a small segmentation net trained on the left view's masks of ev
             loss.backward()
             optimiser.step()
 
+:class:`LabelDataset` reads the segmentation labels of ``rtd label`` (one view of a kept frame per sample: the
+decoded image and its 0/1/255 label), what ``rtd train-segmenter`` trains on.
+
 Importing this module imports torch; ``import robotrack_data`` does not.
 """
 
 from robotrack_data.torch.batching import SpanBatchSampler, collate
 from robotrack_data.torch.datasets import CHANNELS, QUALITY, DatasetOfSequences, Sample, SequenceDataset
 from robotrack_data.torch.errors import DatasetError, FrameIndexError
+from robotrack_data.torch.labels import LabelDataset
 
 __all__ = [
     "CHANNELS",
@@ -73,6 +77,7 @@ __all__ = [
     "DatasetError",
     "DatasetOfSequences",
     "FrameIndexError",
+    "LabelDataset",
     "Sample",
     "SequenceDataset",
     "SpanBatchSampler",

@@ -159,7 +159,10 @@ class Stillness:
             "reference_frame": self.reference_frame,
             "mask_motion": rows,
             "mask_iou": [{"frame_index": i, **v} for i, v in self.mask_iou.items()],
-            "background_shift_px": [{"frame_index": i, "shift_px": s} for i, s in self.background_shift_px.items()],
+            "background_shift_px": [  # null: the robot masks fill the view, no background to compare
+                {"frame_index": i, "shift_px": s if np.isfinite(s) else None}
+                for i, s in self.background_shift_px.items()
+            ],
             "thresholds": asdict(self.options),
             "still": self.still,
             "errors": list(self.errors),

@@ -5,7 +5,9 @@ The model takes one batch of both views, ``(2, 3, H, W)`` (left, right) float, a
 ``output=probabilities`` it already returns probabilities in [0, 1]. ``h, w`` may be smaller than the input
 (strided heads): the output is mapped back by its proportions.
 
-Settings (``--seg-option KEY=VALUE``, all recorded in ``meta.json``):
+Settings (``--seg-option KEY=VALUE``, all recorded in ``meta.json``; a ``model.json`` beside the model, as
+``rtd train-segmenter`` writes it, gives the defaults of ``size``, ``aspect``, ``normalise``, ``channels`` and
+``output``):
 
 * ``size=HxW`` network input, default ``576x960`` (roboreg's); an ONNX model with a static input size uses
   its own.
@@ -17,7 +19,10 @@ Settings (``--seg-option KEY=VALUE``, all recorded in ``meta.json``):
 * ``snap=T``: probabilities >= T become 1 (roboreg snaps confident pixels); default off.
 * ``device=auto|cpu|cuda`` (TorchScript; ``provider=auto|cpu|cuda`` for ONNX), ``fp16=auto|0|1`` and
   ``cuda_graph=auto|0|1`` (TorchScript on CUDA: half-precision input and model, CUDA-graph capture of the
-  forward pass; auto = on when on CUDA), ``threads=N`` (ONNX intra-op threads; default half the cores, the
+  forward pass; auto = on when on CUDA), ``freeze=auto|0|1`` (TorchScript on CPU: ``torch.jit.freeze`` and
+  ``optimize_for_inference``, which fold batch norms and pick oneDNN layouts; on rtd train-segmenter's network
+  the forward pass alone went from 40 to 25 ms, the whole call changed within this machine's noise; auto = on
+  for CPU), ``threads=N`` (ONNX intra-op threads; default half the cores, the
   other half being the tracker's).
 
 Output size: the image scaled to fit the input (1920x1080 at 576x960 -> 960x540), about the resolution the
@@ -109,8 +114,14 @@ class NetworkSettings:
 
 
 def preprocess(frame: StereoFrame, settings: NetworkSettings) -> np.ndarray:
-    """Both views as the network's ``(2, 3, H, W)`` float32 input."""
+    """Both views as the network's ``(2, 3, H, W)`` float32 input.
+
+    Written plane by plane (one contiguous copy and conversion per channel, then the normalisation in place):
+    the same values as converting the interleaved image and transposing it, about five times faster (3.7 against
+    21 ms for a 960x540 pair at 576x960).
+    """
     batch = np.zeros((2, 3, settings.height, settings.width), dtype=np.float32)
+    order = (2, 1, 0) if settings.channels == "rgb" else (0, 1, 2)  # images are BGR
     for k, image in enumerate((frame.left, frame.right)):
         if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
             raise SegmentError(f"segmentation networks take (H, W, 3) uint8 BGR images, got {image.shape}")
@@ -118,17 +129,18 @@ def preprocess(frame: StereoFrame, settings: NetworkSettings) -> np.ndarray:
         w, h = settings.placed((W, H))
         interp = cv2.INTER_AREA if w < W and h < H else cv2.INTER_LINEAR
         img = cv2.resize(image, (w, h), interpolation=interp) if (w, h) != (W, H) else image
-        if settings.channels == "rgb":
-            img = img[:, :, ::-1]
-        x = img.astype(np.float32)
+        planes = cv2.split(img)
+        for c, src in enumerate(order):
+            batch[k, c, :h, :w] = planes[src]
+        view = batch[k, :, :h, :w]
         if settings.normalise != "none":
-            x = x / np.float32(255.0)
+            np.divide(view, np.float32(255.0), out=view)
         if settings.normalise == "imagenet":
             mean, std = IMAGENET_MEAN, IMAGENET_STD
             if settings.channels == "bgr":
                 mean, std = mean[::-1], std[::-1]
-            x = (x - mean) / std
-        batch[k, :, :h, :w] = x.transpose(2, 0, 1)
+            view -= mean[:, None, None]
+            view /= std[:, None, None]
     return batch
 
 
@@ -265,6 +277,15 @@ class _CudaPingPong:
         return _CudaPending(self.done[k], self.host_out[k], finish)
 
 
+def _frozen(torch: Any, model: Any) -> tuple[Any, bool]:
+    """``model`` frozen for CPU inference (parameters inlined, batch norms folded into the convolutions, oneDNN
+    layouts: ``torch.jit.optimize_for_inference``), or unchanged where TorchScript cannot freeze it."""
+    try:
+        return torch.jit.optimize_for_inference(torch.jit.freeze(model)), True
+    except Exception:  # a model TorchScript cannot freeze (attributes it mutates, …) runs as it is
+        return model, False
+
+
 class TorchScriptSegmenter:
     """A TorchScript segmentation network (roboreg real-time model compatible); see the module docstring."""
 
@@ -278,6 +299,7 @@ class TorchScriptSegmenter:
         device: str = "auto",
         fp16: bool | None = None,
         cuda_graph: bool | None = None,
+        freeze: bool | None = None,
         spec: str | None = None,
     ) -> None:
         import torch
@@ -307,6 +329,9 @@ class TorchScriptSegmenter:
         model.eval()
         if self.fp16:
             model = model.half()
+        self.frozen = False
+        if not on_cuda and freeze is not False:
+            model, self.frozen = _frozen(torch, model)
         self.model = model
         self.asynchronous = on_cuda
         shape = (2, 3, settings.height, settings.width)
@@ -363,6 +388,7 @@ class TorchScriptSegmenter:
             "device": str(self.device),
             "fp16": self.fp16,
             "cuda_graph": self.cuda_graph,
+            "frozen": self.frozen,
             "streams": 2 if self._cuda is not None else 0,
         }
 
@@ -475,6 +501,21 @@ class OnnxSegmenter:
 _COMMON = ("size", "aspect", "normalise", "channels", "output", "snap")
 
 
+def _with_model_json(model: str, options: dict[str, Any]) -> dict[str, Any]:
+    """``options`` over the defaults of the ``model.json`` that ``rtd train-segmenter`` wrote beside ``model``
+    (its input size, aspect, normalisation, channel order and output kind); unchanged without one."""
+    from tracking.segment.export import read_model_json
+
+    meta = read_model_json(model)
+    if meta is None:
+        return options
+    given = meta.get("input", {})
+    defaults: dict[str, Any] = {k: given[k] for k in ("aspect", "normalise", "channels", "output") if k in given}
+    if "size" in given:
+        defaults["size"] = f"{int(given['size'][0])}x{int(given['size'][1])}"
+    return {**defaults, **options}
+
+
 def _settings(options: dict[str, Any]) -> tuple[NetworkSettings, bool]:
     kwargs: dict[str, Any] = {}
     size_given = "size" in options
@@ -500,7 +541,8 @@ def _auto_bool(value: Any, name: str) -> bool | None:
 def _torchscript(arg: str | None, spec: str, **options: Any) -> TorchScriptSegmenter:
     if not arg:
         raise SegmentError("torchscript needs a model file: torchscript:PATH")
-    unknown_options("torchscript", options, (*_COMMON, "device", "fp16", "cuda_graph"))
+    unknown_options("torchscript", options, (*_COMMON, "device", "fp16", "cuda_graph", "freeze"))
+    options = _with_model_json(arg, options)
     settings, _ = _settings(options)
     return TorchScriptSegmenter(
         arg,
@@ -508,6 +550,7 @@ def _torchscript(arg: str | None, spec: str, **options: Any) -> TorchScriptSegme
         device=str(options.get("device", "auto")).lower(),
         fp16=_auto_bool(options.get("fp16"), "fp16"),
         cuda_graph=_auto_bool(options.get("cuda_graph"), "cuda_graph"),
+        freeze=_auto_bool(options.get("freeze"), "freeze"),
         spec=spec,
     )
 
@@ -516,6 +559,7 @@ def _onnx(arg: str | None, spec: str, **options: Any) -> OnnxSegmenter:
     if not arg:
         raise SegmentError("onnx needs a model file: onnx:PATH")
     unknown_options("onnx", options, (*_COMMON, "provider", "threads"))
+    options = _with_model_json(arg, options)
     settings, size_given = _settings(options)
     threads = None
     if "threads" in options:
