@@ -3,9 +3,17 @@
 from __future__ import annotations
 
 import os
+import signal
 from pathlib import Path
 
 import pytest
+
+# A shell starts a background job (`make test &`, `nohup … &`) with SIGINT ignored, and an ignored signal stays
+# ignored through exec: the Ctrl-C tests would then interrupt nothing (`_thread.interrupt_main` does nothing
+# either), in this process and in the `rtd` processes they start. A handler is not inherited through exec, so
+# installing Python's own here gives every child the default disposition back.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 MED7_DIR = Path(os.environ.get("RTD_MED7_DIR", Path(__file__).resolve().parents[2] / "shared/robots/lbr_med7"))
 
