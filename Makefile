@@ -7,7 +7,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.rtd-installed
 DEMO   ?= demo
 
-.PHONY: install demo test lint bench clean
+.PHONY: install demo test test-fast lint bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -37,6 +37,11 @@ lint: $(STAMP)
 # pytest exits 5 when it collects no test; that is not a failure of the suite.
 test: $(STAMP) lint
 	$(BIN)/python -m pytest; rc=$$?; if [ $$rc -eq 5 ]; then echo "no tests collected"; exit 0; fi; exit $$rc
+
+# the tests not marked slow (no end-to-end run of a stage on a synthesised bag, none over about 3 s), on 2 workers:
+# the edit-test loop, 69 s on 2 cores; `make test` runs everything, one test at a time, and is what CI runs
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -m "not slow" -q -n 2
 
 bench: $(STAMP)
 	$(BIN)/python bench/render.py

@@ -26,9 +26,8 @@ import pyarrow as pa
 from robotrack_data.camera import PinholeCamera, StereoRig
 from robotrack_data.errors import RtdError
 from robotrack_data.frames import StereoFrame
+from robotrack_data.progress import VIEWS
 from robotrack_data.tables import column_matrices, column_vectors, read_table
-
-VIEWS = ("left", "right")
 
 
 class SequenceError(RtdError):

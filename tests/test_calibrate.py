@@ -175,6 +175,7 @@ def sequence_with_depth(synth_small, tmp_path_factory):
     return result, out
 
 
+@pytest.mark.slow
 def test_rtd_calibrate_end_to_end_is_usable_by_track_and_score(sequence_with_depth, tmp_path):
     """From no prior pose: within 5 mm and 0.3° of the truth on the static start; read by track and score, and
     its edge-bias estimate by rtd track --init."""
@@ -217,6 +218,7 @@ def test_rtd_calibrate_end_to_end_is_usable_by_track_and_score(sequence_with_dep
     assert no_bag.exit_code == 1 and "error:" in no_bag.output
 
 
+@pytest.mark.slow
 def test_stereo_depth_calibration_without_refinement(sequence_with_depth, robot):
     """SGBM depth instead of the topic, ICP only: a start for the refinement (measured 3.1 cm / 3.9° here: at
     320x180 the disparity of the robot is ~12 px, so stereo depth is coarse; bench/calibrate.py has 960x540)."""
@@ -235,6 +237,7 @@ def test_stereo_depth_calibration_without_refinement(sequence_with_depth, robot)
     assert "edge_bias_px" not in doc and res.edge_bias_px is None
 
 
+@pytest.mark.slow
 def test_frames_where_the_base_moved_are_refused_unless_told(sequence_with_depth, tmp_path):
     """The synthetic base moves after frame 1 (14 mm by frame 2, with the joints unchanged): calibrating from
     frames 0 and 2 is refused; looser thresholds let it through; with --no-still-check it runs, and the JSON
@@ -347,6 +350,7 @@ def _read_masks(out_dir, i: int) -> dict[str, np.ndarray]:
     }
 
 
+@pytest.mark.slow
 def test_stillness_passes_flickering_still_masks_and_refuses_a_centimetre(flickering_masks):
     """Still frames of flickering noisy masks overlap by IoU < 0.95 (the old test refused them) but pass; the same
     frames with one frame's masks shifted as a 1 cm sideways base move would shift them are refused."""

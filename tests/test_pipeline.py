@@ -470,6 +470,7 @@ def test_export_dvc_shape(tmp_path):
     assert res.exit_code == 0 and (tmp_path / "d2" / "dvc.yaml").is_file(), res.output
 
 
+@pytest.mark.slow
 def test_ray_executor_gives_the_local_results(tmp_path):
     ray = pytest.importorskip("ray", reason="Ray is not installed (pip install 'rtd[ray]'); --executor ray untested")
     from robotrack_data.pipeline import RayExecutor

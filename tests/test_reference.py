@@ -233,6 +233,7 @@ def test_canonical_corners_match_synth_tag_frame():
     assert set(available_detectors()) >= {"pupil", "opencv"}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("config", list(DETECTOR_CONFIGS))
 def test_detectors_agree_with_synth_truth_corners(seq540, config):
     """Same index, no matching, on the rendered synth frames: corner k within 0.5 px of truth corner k."""
@@ -251,6 +252,7 @@ def test_detectors_agree_with_synth_truth_corners(seq540, config):
 # the stage on synthetic sequences
 
 
+@pytest.mark.slow
 def test_detection_rate_and_accuracy_540p(seq540, ref540, record_testsuite_property):
     cols = ref540.columns
     for view in ("left", "right"):

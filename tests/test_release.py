@@ -256,6 +256,7 @@ def _frictionless_validate(release: Path) -> None:
     assert result["stats"]["tasks"] == len(json.loads((release / "datapackage.json").read_text())["resources"])
 
 
+@pytest.mark.slow
 def test_a_release_passes_the_frictionless_validator(dataset, tmp_path):
     """The reference validator (frictionless-py with its parquet plugin) finds every resource valid, as it is.
 

@@ -42,6 +42,7 @@ def _run(root: Path, pipeline: Path, command: str = "run") -> str:
     return res.output
 
 
+@pytest.mark.slow
 def test_the_default_pipeline_settles(dataset):
     pipeline = ROOT / "pipelines" / "default.yaml"
     assert _ran(_run(dataset, pipeline)) > 0
@@ -52,6 +53,7 @@ def test_the_default_pipeline_settles(dataset):
     assert "Dataset D" in title or ">D<" in title
 
 
+@pytest.mark.slow
 def test_the_paper_ablation_settles_on_top(dataset, tmp_path):
     if not (dataset / "D" / "rtd.lock").exists():
         _run(dataset, ROOT / "pipelines" / "default.yaml")

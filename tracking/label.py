@@ -36,7 +36,6 @@ from __future__ import annotations
 import json
 import os
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -48,6 +47,7 @@ import pyarrow as pa
 from robotrack_data import __version__
 from robotrack_data.atomic import atomic_dir, check_output
 from robotrack_data.errors import RtdError
+from robotrack_data.progress import ProgressFn
 from robotrack_data.robot import RobotModel
 from robotrack_data.sequence import VIEWS, Sequence
 from robotrack_data.tables import write_table
@@ -67,8 +67,6 @@ DEFAULT_MIN_IOU = 0.85
 MASK_THRESHOLD = 0.5
 BACKGROUND, ROBOT, IGNORE = 0, 1, 255
 REASONS = ("no_pose", "lagging", "lost", "unflagged", "low_iou")
-
-ProgressFn = Callable[[int, int], None]
 
 
 class LabelError(RtdError):

@@ -23,6 +23,7 @@ import numba
 import numpy as np
 
 from robotrack_data.camera import StereoRig
+from robotrack_data.progress import VIEWS
 from robotrack_data.render.raster import cull_faces
 from tracking._contour import CONTOUR_STATS, view_contour
 from tracking._view_loss import seg_stats, view_loss
@@ -30,7 +31,6 @@ from tracking.silhouette import _NEAR, ROI_MARGIN_PX, FaceTopology, Roi
 
 __all__ = ["ContourSystem", "StereoObjective", "ViewRender"]
 
-VIEWS = ("left", "right")
 
 _pool: ThreadPoolExecutor | None = None
 _pool_lock = threading.Lock()

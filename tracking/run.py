@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -36,6 +35,7 @@ from robotrack_data.atomic import check_output
 from robotrack_data.errors import RtdError
 from robotrack_data.geometry import TransformError, check_transform
 from robotrack_data.masks import probabilities
+from robotrack_data.progress import ProgressFn
 from robotrack_data.robot import RobotModel
 from robotrack_data.score.poses import DIAGNOSTICS, poses_table, write_track
 from robotrack_data.sequence import Sequence
@@ -51,7 +51,6 @@ from tracking.segment.precomputed import PrecomputedSegmenter
 from tracking.tracker import StereoTracker, TrackerConfig
 
 Resolution = Literal["full", "low"]
-ProgressFn = Callable[[int, int], None]
 
 
 class TrackError(RtdError):

@@ -54,6 +54,7 @@ import numpy as np
 import torch
 
 from robotrack_data.camera import StereoRig
+from robotrack_data.progress import VIEWS
 from robotrack_data.robot import RobotModel
 from tracking._twist import pose, twist_gradient
 from tracking.config import TrackerConfig
@@ -75,7 +76,6 @@ from tracking.silhouette import (
 )
 from tracking.thin_structures import suppress_thin
 
-VIEWS = ("left", "right")
 #: a view whose segmentation has fewer pixels above 0.5 is empty
 MIN_SEGMENTED_PX = 20
 _NOISE_START = 0.003  # the frame-to-frame IoU noise assumed before a sequence has shown its own

@@ -44,7 +44,6 @@ interval)``, the same for every sequence) unless given; the videos are retimed t
 from __future__ import annotations
 
 import json
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -59,6 +58,7 @@ from robotrack_data.camera import PinholeCamera
 from robotrack_data.errors import RtdError
 from robotrack_data.export import _lerobot_stats as lstats
 from robotrack_data.export._lerobot_video import Segment, StreamKey, VideoFile, probe
+from robotrack_data.progress import ProgressFn
 from robotrack_data.score import read_track
 from robotrack_data.sequence import VIEWS, Sequence
 
@@ -103,9 +103,6 @@ class LeRobotExport:
     video_files: int
     data_files: int
     max_stamp_offset_s: dict[str, float] = field(default_factory=dict)
-
-
-ProgressFn = Callable[[int, int], None]
 
 
 def _sequence_dirs(dataset: Path) -> list[Path]:

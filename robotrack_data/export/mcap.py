@@ -42,7 +42,6 @@ import json
 import os
 import shutil
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -56,6 +55,7 @@ from robotrack_data.atomic import atomic_path, check_output, remove_stale_partia
 from robotrack_data.errors import RtdError
 from robotrack_data.export import _mcap_messages as msgs
 from robotrack_data.geometry import invert
+from robotrack_data.progress import ProgressFn
 from robotrack_data.robot import RobotModel
 from robotrack_data.sequence import VIEWS, Sequence
 
@@ -70,7 +70,6 @@ __all__ = [
     "write_mcap",
 ]
 
-ProgressFn = Callable[[int, int], None]
 
 #: the tag frame's name in /tf (child of the left optical frame)
 TAG_FRAME = "tag"

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import contextlib
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -51,10 +50,10 @@ from robotrack_data.ingest.calibration import (
 from robotrack_data.ingest.depth import DEPTH_DIR, DepthRecorder
 from robotrack_data.ingest.joints import JointRecorder, joints_at
 from robotrack_data.ingest.sync import Decimator, PendingImage, StereoPairer
+from robotrack_data.progress import ProgressFn
 from robotrack_data.tables import write_table
 from robotrack_data.video import BackgroundWriter, EncoderSettings, VideoWriter
 
-ProgressFn = Callable[[int, int], None]
 SEQUENCE_FORMAT = "rtd-sequence"
 # 1.1.0 added ``recovery`` (null unless the bag was read with --recover)
 SEQUENCE_FORMAT_VERSION = "1.1.0"

@@ -24,7 +24,8 @@ from robotrack_data.reference.ee_tag import (
     read_T_ee_tag,
     write_T_ee_tag,
 )
-from robotrack_data.reference.errors import ReferenceError
+from robotrack_data.reference.errors import ReferenceError as ReferenceError  # a deprecated alias of RefError
+from robotrack_data.reference.errors import RefError
 from robotrack_data.reference.labels import LabelStats, ViewLabelStats, read_labels, validate_labels
 from robotrack_data.reference.params import SUPPORTED_FAMILIES, TagParams, tag_object_points
 from robotrack_data.reference.pnp import PoseEstimate, estimate_tag_pose, ippe_candidates, refine_pose
@@ -49,7 +50,7 @@ __all__ = [
     "OutlierThresholds",
     "PoseEstimate",
     "PupilDetector",
-    "ReferenceError",
+    "RefError",
     "ReferenceResult",
     "ReferenceSummary",
     "TagParams",

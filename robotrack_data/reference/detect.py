@@ -38,7 +38,7 @@ import cv2
 import numpy as np
 
 from robotrack_data.reference.edges import refine_quad_edges
-from robotrack_data.reference.errors import ReferenceError
+from robotrack_data.reference.errors import RefError
 from robotrack_data.reference.params import TagParams
 
 #: pupil-apriltags corner k that is canonical corner i: ``canonical[i] = pupil[_PUPIL_TO_CANONICAL[i]]``.
@@ -83,7 +83,7 @@ class Detector(Protocol):
 
 
 DetectorFactory = Callable[..., Detector]
-"""``factory(params: TagParams, **options) -> Detector``; raises :class:`ReferenceError` on bad options."""
+"""``factory(params: TagParams, **options) -> Detector``; raises :class:`RefError` on bad options."""
 
 _REGISTRY: dict[str, DetectorFactory] = {}
 
@@ -91,7 +91,7 @@ _REGISTRY: dict[str, DetectorFactory] = {}
 def register_detector(name: str, factory: DetectorFactory, *, replace: bool = False) -> None:
     """Make ``factory`` available as detector ``name``."""
     if name in _REGISTRY and not replace:
-        raise ReferenceError(f"detector {name!r} is already registered")
+        raise RefError(f"detector {name!r} is already registered")
     _REGISTRY[name] = factory
 
 
@@ -104,7 +104,7 @@ def make_detector(name: str, params: TagParams, **options: Any) -> Detector:
     """Build detector ``name`` for ``params.family`` with back-end ``options``."""
     factory = _REGISTRY.get(name)
     if factory is None:
-        raise ReferenceError(f"unknown detector {name!r}; available: {', '.join(available_detectors())}")
+        raise RefError(f"unknown detector {name!r}; available: {', '.join(available_detectors())}")
     return factory(params, **options)
 
 
@@ -112,13 +112,13 @@ def _check_gray(gray: np.ndarray) -> np.ndarray:
     if not isinstance(gray, np.ndarray) or gray.ndim != 2 or gray.dtype != np.uint8:
         shape = getattr(gray, "shape", None)
         dtype = getattr(gray, "dtype", type(gray).__name__)
-        raise ReferenceError(f"detectors take (H, W) uint8 grayscale images, got shape {shape} dtype {dtype}")
+        raise RefError(f"detectors take (H, W) uint8 grayscale images, got shape {shape} dtype {dtype}")
     return np.ascontiguousarray(gray)
 
 
 def _unknown_options(backend: str, options: dict[str, Any]) -> None:
     if options:
-        raise ReferenceError(f"detector {backend!r}: unknown option(s) {', '.join(sorted(options))}")
+        raise RefError(f"detector {backend!r}: unknown option(s) {', '.join(sorted(options))}")
 
 
 class PupilDetector:
@@ -139,13 +139,13 @@ class PupilDetector:
     ) -> None:
         _unknown_options(self.name, options)
         if not (isinstance(quad_decimate, int | float) and quad_decimate >= 1.0):
-            raise ReferenceError(f"detector 'pupil': quad_decimate must be >= 1.0, got {quad_decimate!r}")
+            raise RefError(f"detector 'pupil': quad_decimate must be >= 1.0, got {quad_decimate!r}")
         if not (isinstance(quad_sigma, int | float) and quad_sigma >= 0.0):
-            raise ReferenceError(f"detector 'pupil': quad_sigma must be >= 0, got {quad_sigma!r}")
+            raise RefError(f"detector 'pupil': quad_sigma must be >= 0, got {quad_sigma!r}")
         if not (isinstance(nthreads, int) and nthreads >= 1):
-            raise ReferenceError(f"detector 'pupil': nthreads must be a positive integer, got {nthreads!r}")
+            raise RefError(f"detector 'pupil': nthreads must be a positive integer, got {nthreads!r}")
         if not (isinstance(decode_sharpening, int | float) and decode_sharpening >= 0.0):
-            raise ReferenceError(f"detector 'pupil': decode_sharpening must be >= 0, got {decode_sharpening!r}")
+            raise RefError(f"detector 'pupil': decode_sharpening must be >= 0, got {decode_sharpening!r}")
         import pupil_apriltags
 
         self.options = {
@@ -193,7 +193,7 @@ class PupilDetector:
 
     def detect(self, gray: np.ndarray) -> list[Detection]:
         if getattr(self._detector, "tag_detector_ptr", None) is None:
-            raise ReferenceError("detector 'pupil' was closed")
+            raise RefError("detector 'pupil' was closed")
         gray = _check_gray(gray)
         out = []
         for det in self._detector.detect(gray):
@@ -221,16 +221,16 @@ class OpenCVDetector:
     ) -> None:
         _unknown_options(self.name, options)
         if params.family not in _CV_DICTIONARIES:
-            raise ReferenceError(f"detector 'opencv' does not know tag family {params.family!r}")
+            raise RefError(f"detector 'opencv' does not know tag family {params.family!r}")
         if corner_refinement not in _CV_REFINEMENT:
-            raise ReferenceError(
+            raise RefError(
                 f"detector 'opencv': corner_refinement must be one of {', '.join(_CV_REFINEMENT)}, "
                 f"got {corner_refinement!r}"
             )
         if not (isinstance(win_size, int) and win_size >= 1):
-            raise ReferenceError(f"detector 'opencv': win_size must be a positive integer, got {win_size!r}")
+            raise RefError(f"detector 'opencv': win_size must be a positive integer, got {win_size!r}")
         if not (isinstance(relative_win_size, int | float) and relative_win_size > 0):
-            raise ReferenceError(f"detector 'opencv': relative_win_size must be > 0, got {relative_win_size!r}")
+            raise RefError(f"detector 'opencv': relative_win_size must be > 0, got {relative_win_size!r}")
         self.options = {
             "corner_refinement": corner_refinement,
             "win_size": win_size,

@@ -24,7 +24,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from robotrack_data.geometry import TransformError, axis_angle_to_matrix, check_transform, invert, rotation_angle_deg
-from robotrack_data.reference.errors import ReferenceError
+from robotrack_data.reference.errors import RefError
 from robotrack_data.reference.params import tag_object_points
 from robotrack_data.transform_json import TransformFileError, read_transform_json, write_transform_json
 
@@ -73,17 +73,17 @@ def _stack(name: str, T: Any, n: int | None) -> np.ndarray:
     try:
         arr = np.asarray(T, dtype=np.float64)
     except (TypeError, ValueError) as err:
-        raise ReferenceError(f"{name} must be a numeric (N, 4, 4) array") from err
+        raise RefError(f"{name} must be a numeric (N, 4, 4) array") from err
     if arr.shape == (4, 4) and n is not None:
         arr = np.broadcast_to(arr, (n, 4, 4))
     if arr.ndim != 3 or arr.shape[1:] != (4, 4):
-        raise ReferenceError(f"{name} must have shape (N, 4, 4), got {arr.shape}")
+        raise RefError(f"{name} must have shape (N, 4, 4), got {arr.shape}")
     if n is not None and arr.shape[0] != n:
-        raise ReferenceError(f"{name} has {arr.shape[0]} poses, T_cam_tag has {n}")
+        raise RefError(f"{name} has {arr.shape[0]} poses, T_cam_tag has {n}")
     try:
         check_transform(arr, name, atol=1e-5)
     except TransformError as err:
-        raise ReferenceError(str(err)) from err
+        raise RefError(str(err)) from err
     return arr
 
 
@@ -109,17 +109,17 @@ def estimate_T_ee_tag(
     robot base <- end-effector link (FK). ``size_m``: tag edge, sets the corner points of the residual.
     ``robust``: median translation start and ``soft_l1`` loss with scale ``f_scale_m`` (m).
 
-    Returns ``(T_ee_tag, fit)``. Raises :class:`ReferenceError` on bad shapes, non-rigid or non-finite
+    Returns ``(T_ee_tag, fit)``. Raises :class:`RefError` on bad shapes, non-rigid or non-finite
     transforms, or no frames.
     """
     if not (isinstance(size_m, int | float) and math.isfinite(size_m) and size_m > 0):
-        raise ReferenceError(f"size_m must be a positive length in metres, got {size_m!r}")
+        raise RefError(f"size_m must be a positive length in metres, got {size_m!r}")
     if not (isinstance(f_scale_m, int | float) and f_scale_m > 0):
-        raise ReferenceError(f"f_scale_m must be a positive length in metres, got {f_scale_m!r}")
+        raise RefError(f"f_scale_m must be a positive length in metres, got {f_scale_m!r}")
     meas = _stack("T_cam_tag", T_cam_tag, None)
     n = meas.shape[0]
     if n == 0:
-        raise ReferenceError("estimate_T_ee_tag needs at least one frame")
+        raise RefError("estimate_T_ee_tag needs at least one frame")
     A = _stack("T_cam_base", T_cam_base, n) @ _stack("T_base_ee", T_base_ee, n)  # camera <- ee, (N, 4, 4)
 
     direct = invert(A) @ meas  # per-frame T_ee_tag
@@ -175,7 +175,7 @@ def write_T_ee_tag(
     try:
         T = check_transform(T_ee_tag, "T_ee_tag", atol=1e-6)
     except TransformError as err:
-        raise ReferenceError(str(err)) from err
+        raise RefError(str(err)) from err
     doc: dict[str, Any] = dict(extra or {})
     if fit is not None:
         doc["residuals"] = fit.to_dict()
@@ -187,4 +187,4 @@ def read_T_ee_tag(path: str | os.PathLike[str]) -> np.ndarray:
     try:
         return read_transform_json(path, "T_ee_tag")
     except TransformFileError as err:
-        raise ReferenceError(str(err)) from err
+        raise RefError(str(err)) from err

@@ -1,7 +1,7 @@
 """The error type of the reference stage.
 
-``ReferenceError`` shadows Python's builtin of the same name (weak-reference errors) inside modules that
-import it; import it as ``from robotrack_data.reference import ReferenceError`` where that matters.
+:class:`RefError` is named so that it does not shadow Python's builtin ``ReferenceError`` (weak-reference
+errors). ``ReferenceError`` is kept as a deprecated alias, importable from :mod:`robotrack_data.reference`.
 """
 
 from __future__ import annotations
@@ -9,5 +9,9 @@ from __future__ import annotations
 from robotrack_data.errors import RtdError
 
 
-class ReferenceError(RtdError):
+class RefError(RtdError):
     """Bad input to ``rtd reference``: tag parameters, detector names and options, frames, labels, poses."""
+
+
+#: deprecated alias of :class:`RefError` (it shadowed the builtin in modules that imported it)
+ReferenceError = RefError

@@ -24,7 +24,7 @@ from typing import Any, Literal
 import numpy as np
 import pyarrow as pa
 
-from robotrack_data.reference.errors import ReferenceError
+from robotrack_data.reference.errors import RefError
 from robotrack_data.tables import column_vectors
 
 LABEL_COLUMNS = ("frame_index", "view", "corner", "u", "v")
@@ -92,7 +92,7 @@ def read_labels(
 ) -> list[tuple[int, str, int, float, float]]:
     """Parse a labels CSV into ``(frame_index, view, corner, u, v)`` tuples in OpenCV's convention."""
     if convention not in ("opencv", "corner"):
-        raise ReferenceError(f"unknown label convention {convention!r}; use 'opencv' or 'corner'")
+        raise RefError(f"unknown label convention {convention!r}; use 'opencv' or 'corner'")
     shift = 0.5 if convention == "corner" else 0.0
     path = Path(path)
     try:
@@ -100,7 +100,7 @@ def read_labels(
             reader = csv.DictReader(fh)
             missing = [c for c in LABEL_COLUMNS if c not in (reader.fieldnames or [])]
             if missing:
-                raise ReferenceError(f"{path}: labels CSV lacks column(s) {', '.join(missing)}")
+                raise RefError(f"{path}: labels CSV lacks column(s) {', '.join(missing)}")
             rows = []
             seen: set[tuple[int, str, int]] = set()
             for line, rec in enumerate(reader, start=2):
@@ -108,23 +108,23 @@ def read_labels(
                     frame, corner = int(rec["frame_index"]), int(rec["corner"])
                     u, v = float(rec["u"]) - shift, float(rec["v"]) - shift
                 except (TypeError, ValueError) as err:
-                    raise ReferenceError(f"{path}:{line}: bad number ({err})") from err
+                    raise RefError(f"{path}:{line}: bad number ({err})") from err
                 view = (rec["view"] or "").strip().lower()
                 if view not in _VIEWS:
-                    raise ReferenceError(f"{path}:{line}: view must be left or right, got {rec['view']!r}")
+                    raise RefError(f"{path}:{line}: view must be left or right, got {rec['view']!r}")
                 if not 0 <= corner <= 3:
-                    raise ReferenceError(f"{path}:{line}: corner must be 0..3 (canonical order), got {corner}")
+                    raise RefError(f"{path}:{line}: corner must be 0..3 (canonical order), got {corner}")
                 if not (math.isfinite(u) and math.isfinite(v)):
-                    raise ReferenceError(f"{path}:{line}: u and v must be finite")
+                    raise RefError(f"{path}:{line}: u and v must be finite")
                 key = (frame, view, corner)
                 if key in seen:
-                    raise ReferenceError(f"{path}:{line}: corner {corner} of frame {frame} {view} labelled twice")
+                    raise RefError(f"{path}:{line}: corner {corner} of frame {frame} {view} labelled twice")
                 seen.add(key)
                 rows.append((frame, view, corner, u, v))
     except OSError as err:
-        raise ReferenceError(f"{path}: cannot read labels ({err})") from err
+        raise RefError(f"{path}: cannot read labels ({err})") from err
     if not rows:
-        raise ReferenceError(f"{path}: no labels")
+        raise RefError(f"{path}: no labels")
     return rows
 
 
@@ -137,9 +137,7 @@ def _reference_table(reference: Any) -> pa.Table:
         return reference
     if isinstance(reference, str | os.PathLike):
         return read_reference(reference)
-    raise ReferenceError(
-        f"reference must be a ReferenceResult, an Arrow table or a path, got {type(reference).__name__}"
-    )
+    raise RefError(f"reference must be a ReferenceResult, an Arrow table or a path, got {type(reference).__name__}")
 
 
 def validate_labels(
@@ -159,7 +157,7 @@ def validate_labels(
     for frame, view, corner, u, v in labels:
         row = index.get(frame)
         if row is None:
-            raise ReferenceError(f"{labels_csv}: frame {frame} is labelled but not in the reference")
+            raise RefError(f"{labels_csv}: frame {frame} is labelled but not in the reference")
         detected = corners[view][row, corner]
         if not np.all(np.isfinite(detected)):
             missing[view] += 1

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from robotrack_data.reference.ee_tag import EeTagFit, estimate_T_ee_tag
-from robotrack_data.reference.errors import ReferenceError
+from robotrack_data.reference.errors import RefError
 from robotrack_data.reference.stage import read_reference
 from robotrack_data.robot import RobotModel
 from robotrack_data.sequence import Sequence
@@ -42,10 +42,10 @@ def parse_frames(text: str, n_frames: int) -> list[int]:
             elif part:
                 out.append(int(part))
         except ValueError as err:
-            raise ReferenceError(f"bad frame list {text!r}: use indices and ranges like 0-19,40 or 'all'") from err
+            raise RefError(f"bad frame list {text!r}: use indices and ranges like 0-19,40 or 'all'") from err
     bad = [i for i in out if not 0 <= i < n_frames]
     if bad:
-        raise ReferenceError(f"frames {bad[:5]} out of range (the sequence has {n_frames} frames)")
+        raise RefError(f"frames {bad[:5]} out of range (the sequence has {n_frames} frames)")
     return sorted(set(out))
 
 
@@ -57,12 +57,12 @@ def known_camera_poses(path: Path, frames: list[int]) -> np.ndarray:
         index = {int(i): k for k, i in enumerate(truth.column("frame_index").to_pylist())}
         missing = [i for i in frames if i not in index]
         if missing:
-            raise ReferenceError(f"{path}: no truth for frames {missing[:5]}")
+            raise RefError(f"{path}: no truth for frames {missing[:5]}")
         return column_matrices(truth, "T_cam_base")[[index[i] for i in frames]]
     try:
         T = read_transform_json(path, "T_cam_base")
     except TransformFileError as err:
-        raise ReferenceError(str(err)) from err
+        raise RefError(str(err)) from err
     return np.broadcast_to(T, (len(frames), 4, 4)).copy()
 
 
@@ -79,7 +79,7 @@ def estimate_sequence_T_ee_tag(
     valid = dict(zip(reference.column("frame_index").to_pylist(), reference.column("valid").to_pylist(), strict=True))
     used = [i for i in frames if valid.get(i)]
     if not used:
-        raise ReferenceError("none of the chosen frames has a valid reference tag pose")
+        raise RefError("none of the chosen frames has a valid reference tag pose")
     rows = {int(i): k for k, i in enumerate(reference.column("frame_index").to_pylist())}
     T_cam_tag = column_matrices(reference, "T_cam_tag")[[rows[i] for i in used]]
     T, fit = estimate_T_ee_tag(

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from robotrack_data.reference.errors import ReferenceError
+from robotrack_data.reference.errors import RefError
 
 #: Families both detector back ends decode with the same ids and the canonical corner order
 #: (checked by tests/test_reference.py against OpenCV's marker images).
@@ -44,20 +44,20 @@ class TagParams:
 
     def __post_init__(self) -> None:
         if self.family not in SUPPORTED_FAMILIES:
-            raise ReferenceError(f"unknown tag family {self.family!r}; supported: {', '.join(SUPPORTED_FAMILIES)}")
+            raise RefError(f"unknown tag family {self.family!r}; supported: {', '.join(SUPPORTED_FAMILIES)}")
         if isinstance(self.tag_id, bool) or not isinstance(self.tag_id, int | np.integer):
-            raise ReferenceError(f"tag id must be an integer, got {self.tag_id!r}")
+            raise RefError(f"tag id must be an integer, got {self.tag_id!r}")
         n_ids = _FAMILY_IDS[self.family]
         if not 0 <= int(self.tag_id) < n_ids:
-            raise ReferenceError(f"tag id {self.tag_id} outside 0..{n_ids - 1} for {self.family}")
+            raise RefError(f"tag id {self.tag_id} outside 0..{n_ids - 1} for {self.family}")
         try:
             size = float(self.size_m)
         except (TypeError, ValueError) as err:
-            raise ReferenceError(f"tag size must be a number in metres, got {self.size_m!r}") from err
+            raise RefError(f"tag size must be a number in metres, got {self.size_m!r}") from err
         if not math.isfinite(size) or size <= 0:
-            raise ReferenceError(f"tag size must be a positive length in metres, got {self.size_m!r}")
+            raise RefError(f"tag size must be a positive length in metres, got {self.size_m!r}")
         if size > 2.0:
-            raise ReferenceError(f"tag size {size} m is implausible; give the black square's edge in metres")
+            raise RefError(f"tag size {size} m is implausible; give the black square's edge in metres")
         object.__setattr__(self, "tag_id", int(self.tag_id))
         object.__setattr__(self, "size_m", size)
 
@@ -72,7 +72,7 @@ class TagParams:
                 return cls(spec["family"], spec["tag_id"], spec["size_m"])
             return cls(spec.family, spec.tag_id, spec.size_m)
         except (KeyError, AttributeError) as err:
-            raise ReferenceError(f"tag spec needs family, tag_id and size_m; got {spec!r}") from err
+            raise RefError(f"tag spec needs family, tag_id and size_m; got {spec!r}") from err
 
     @property
     def object_points(self) -> np.ndarray:

@@ -30,7 +30,7 @@ from scipy.optimize import least_squares
 from robotrack_data.camera import PinholeCamera, StereoRig
 from robotrack_data.geometry import axis_angle_to_matrix, hat, invert
 from robotrack_data.geometry._series import so3_coeffs
-from robotrack_data.reference.errors import ReferenceError
+from robotrack_data.reference.errors import RefError
 from robotrack_data.reference.params import tag_object_points
 
 Loss = Literal["linear", "huber", "soft_l1"]
@@ -155,7 +155,7 @@ def refine_pose(
     Returns ``(T_cam_tag, converged)``.
     """
     if loss not in LOSSES:
-        raise ReferenceError(f"unknown loss {loss!r}; use one of {', '.join(LOSSES)}")
+        raise RefError(f"unknown loss {loss!r}; use one of {', '.join(LOSSES)}")
     obj = tag_object_points(size_m)
     R0 = T_init[:3, :3]
     measured = np.concatenate([o.corners.reshape(-1) for o in observations])

@@ -19,7 +19,7 @@ import numpy as np
 
 from robotrack_data.camera import PinholeCamera, StereoRig
 from robotrack_data.geometry import hat
-from robotrack_data.reference.errors import ReferenceError
+from robotrack_data.reference.errors import RefError
 from robotrack_data.reference.pnp import PoseEstimate
 
 REASONS = ("reproj_left", "reproj_right", "epipolar", "negative_depth", "not_converged")
@@ -36,7 +36,7 @@ class OutlierThresholds:
         for name in ("max_reproj_px", "max_row_disparity_px"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and np.isfinite(value) and value > 0):
-                raise ReferenceError(f"{name} must be a positive number of pixels, got {value!r}")
+                raise RefError(f"{name} must be a positive number of pixels, got {value!r}")
 
 
 def is_rectified(rig: StereoRig, atol: float = 1e-9) -> bool:

@@ -37,19 +37,16 @@ import pyarrow as pa
 from robotrack_data.atomic import check_output
 from robotrack_data.camera import PinholeCamera, StereoRig
 from robotrack_data.frames import StereoFrame
+from robotrack_data.progress import VIEWS, OpenProgressFn
 from robotrack_data.reference.detect import Detection, Detector, make_detector
-from robotrack_data.reference.errors import ReferenceError
+from robotrack_data.reference.errors import RefError
 from robotrack_data.reference.params import TagParams
 from robotrack_data.reference.pnp import LOSSES, Loss, estimate_tag_pose
 from robotrack_data.reference.quality import REASONS, OutlierThresholds, epipolar_error, outlier_reasons, row_disparity
 from robotrack_data.tables import build_table, read_table, write_table
 
 SCHEMA = "reference"
-VIEWS = ("left", "right")
 POSE_METHODS = ("stereo", "left", "right", "none")
-
-ProgressFn = Callable[[int, int | None], None]
-"""``progress(done, total)``: frames finished so far; ``total`` is ``None`` when the input has no length."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -154,15 +151,15 @@ class ReferenceResult:
 
 def _to_gray(image: np.ndarray, camera: PinholeCamera, what: str) -> np.ndarray:
     if not isinstance(image, np.ndarray) or image.dtype != np.uint8:
-        raise ReferenceError(f"{what}: images must be uint8 arrays, got {getattr(image, 'dtype', type(image))}")
+        raise RefError(f"{what}: images must be uint8 arrays, got {getattr(image, 'dtype', type(image))}")
     if image.ndim == 3 and image.shape[2] == 3:
         gray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
     elif image.ndim == 2:
         gray = image
     else:
-        raise ReferenceError(f"{what}: expected an (H, W, 3) BGR image, got shape {image.shape}")
+        raise RefError(f"{what}: expected an (H, W, 3) BGR image, got shape {image.shape}")
     if gray.shape != (camera.height, camera.width):
-        raise ReferenceError(
+        raise RefError(
             f"{what}: image is {gray.shape[1]}x{gray.shape[0]}, the rig's camera is {camera.width}x{camera.height}"
         )
     return gray
@@ -276,7 +273,7 @@ def compute_reference(
     max_row_disparity_px: float = 2.0,
     loss: Loss = "linear",
     f_scale_px: float = 1.0,
-    progress: ProgressFn | None = None,
+    progress: OpenProgressFn | None = None,
 ) -> ReferenceResult:
     """AprilTag stereo-PnP reference for every frame of ``frames`` (rectified or not; see module docstring).
 
@@ -287,19 +284,19 @@ def compute_reference(
     limits. ``loss`` / ``f_scale_px``: the refinement's robust loss (``"linear"``, ``"huber"``,
     ``"soft_l1"``) and its scale in px. ``progress(done, total)`` is called after each frame, in order.
 
-    Raises :class:`ReferenceError` on bad parameters, images that do not match the rig, or repeated
+    Raises :class:`RefError` on bad parameters, images that do not match the rig, or repeated
     frame indices.
     """
     t0 = time.perf_counter()
     params = TagParams.from_spec(spec)
     if not isinstance(rig, StereoRig):
-        raise ReferenceError(f"rig must be a StereoRig, got {type(rig).__name__}")
+        raise RefError(f"rig must be a StereoRig, got {type(rig).__name__}")
     if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
-        raise ReferenceError(f"jobs must be a positive integer, got {jobs!r}")
+        raise RefError(f"jobs must be a positive integer, got {jobs!r}")
     if loss not in LOSSES:
-        raise ReferenceError(f"unknown loss {loss!r}; use one of {', '.join(LOSSES)}")
+        raise RefError(f"unknown loss {loss!r}; use one of {', '.join(LOSSES)}")
     if not (isinstance(f_scale_px, int | float) and f_scale_px > 0):
-        raise ReferenceError(f"f_scale_px must be a positive number of pixels, got {f_scale_px!r}")
+        raise RefError(f"f_scale_px must be a positive number of pixels, got {f_scale_px!r}")
     thresholds = OutlierThresholds(max_reproj_px, max_row_disparity_px)
     options = dict(detector_options or {})
     first = make_detector(detector, params, **options)  # fails fast on a bad name or options
@@ -311,7 +308,7 @@ def compute_reference(
 
     def collect(row: FrameReference) -> None:
         if row.frame_index in seen:
-            raise ReferenceError(f"frame index {row.frame_index} appears twice in the input")
+            raise RefError(f"frame index {row.frame_index} appears twice in the input")
         seen.add(row.frame_index)
         rows.append(row)
         if progress is not None:

@@ -24,7 +24,6 @@ import csv
 import json
 import re
 import shutil
-from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -34,6 +33,7 @@ import pyarrow.parquet as pq
 from robotrack_data import __version__
 from robotrack_data.atomic import atomic_dir
 from robotrack_data.pipeline.hashing import sha256_file, walk_files
+from robotrack_data.progress import ProgressFn
 from robotrack_data.release.archive import write_archive
 from robotrack_data.release.errors import ReleaseError
 from robotrack_data.release.metadata import (
@@ -53,7 +53,6 @@ _SEMVER = re.compile(r"^\d+\.\d+\.\d+$")
 METADATA_FILES = ("datapackage.json", "croissant.json", "README.md", "CITATION.cff")
 SUMS = "SHA256SUMS"
 PLAIN_SUFFIXES = (".parquet", ".json", ".md", ".csv")  # beside the archive (layout "archive"); the rest goes in it
-ProgressFn = Callable[[int, int], None]
 
 
 @dataclass(frozen=True)

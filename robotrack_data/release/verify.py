@@ -16,18 +16,16 @@ from __future__ import annotations
 import json
 import shutil
 import tempfile
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from robotrack_data.errors import RtdError
 from robotrack_data.pipeline.hashing import sha256_file, walk_files
+from robotrack_data.progress import ProgressFn
 from robotrack_data.release.archive import safe_extract
 from robotrack_data.release.build import SUMS
 from robotrack_data.release.errors import ReleaseError
 from robotrack_data.release.metadata import UNCOUNTED_SUFFIXES, suffix
-
-ProgressFn = Callable[[int, int], None]
 
 
 @dataclass(frozen=True)

@@ -28,7 +28,7 @@ import json
 import re
 import shutil
 import time
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -39,6 +39,7 @@ import numpy as np
 from robotrack_data import __version__
 from robotrack_data.atomic import atomic_dir
 from robotrack_data.errors import RtdError
+from robotrack_data.progress import VIEWS, ProgressFn
 from robotrack_data.report.exceptions import ReportError
 from robotrack_data.robot import RobotModel
 from robotrack_data.score.errors import FrameErrors
@@ -51,8 +52,6 @@ __all__ = [
     "run_regimes",
 ]
 
-VIEWS = ("left", "right")
-ProgressFn = Callable[[int, int], None]
 
 CSS = """
 body { font-family: system-ui, -apple-system, "Segoe UI", Roboto, sans-serif; margin: 1.5rem auto; max-width: 1200px;

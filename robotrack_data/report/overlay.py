@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Callable
 from collections.abc import Sequence as SequenceT
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,6 +33,7 @@ from robotrack_data import __version__
 from robotrack_data.atomic import atomic_path, check_output, write_json_atomic
 from robotrack_data.camera import PinholeCamera
 from robotrack_data.errors import RtdError
+from robotrack_data.progress import VIEWS, ProgressFn
 from robotrack_data.report.exceptions import ReportError
 from robotrack_data.robot import PosedMesh, RobotModel
 from robotrack_data.sequence import Sequence
@@ -54,14 +54,11 @@ __all__ = [
     "write_overlay",
 ]
 
-VIEWS = ("left", "right")
 OUTLINE_BGR = (255, 0, 255)  # magenta: distinct from the red / green / blue tag axes
 SHEET_FRAMES = 8
 SHEET_TILE_WIDTH = 400
 CAPTION_PX = 24
 DEFAULT_TAG_SIZE_M = 0.06
-
-ProgressFn = Callable[[int, int], None]
 
 
 @dataclass(frozen=True)

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import contextlib
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -30,6 +29,7 @@ from robotrack_data.atomic import atomic_dir, write_json_atomic
 from robotrack_data.camera import PinholeCamera, StereoRig, zed2i_like
 from robotrack_data.errors import SynthError
 from robotrack_data.geometry import invert
+from robotrack_data.progress import VIEWS, ProgressFn
 from robotrack_data.robot import load_robot
 from robotrack_data.synth.bag import SynthBagWriter
 from robotrack_data.synth.config import SynthConfig
@@ -39,8 +39,6 @@ from robotrack_data.synth.setup import choose_setup
 from robotrack_data.synth.structures import attached_structures
 from robotrack_data.tables import write_table
 
-ProgressFn = Callable[[int, int], None]
-VIEWS = ("left", "right")
 _PNG = [cv2.IMWRITE_PNG_COMPRESSION, 1]
 
 # random streams

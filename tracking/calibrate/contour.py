@@ -43,6 +43,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from robotrack_data.camera import StereoRig
+from robotrack_data.progress import VIEWS, ProgressFn
 from tracking._twist import pose
 from tracking.calibrate.errors import CalibrationError
 from tracking.calibrate.refine import RefineFrame
@@ -53,9 +54,7 @@ from tracking.thin_structures import suppress_thin
 
 __all__ = ["ContourOptions", "ContourResult", "EdgeBiasMode", "contour_refine", "parse_edge_bias"]
 
-VIEWS = ("left", "right")
 EdgeBiasMode = str | float  # "auto", "off", or a known bias in px
-ProgressFn = Callable[[int, int], None]
 
 
 @dataclass(frozen=True)

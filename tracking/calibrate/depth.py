@@ -8,7 +8,7 @@ rectified pair referenced to the left view).
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -16,11 +16,10 @@ import cv2
 import numpy as np
 
 from robotrack_data.camera import StereoRig
+from robotrack_data.progress import ProgressFn
 from tracking.calibrate.errors import CalibrationError
 
 __all__ = ["backproject", "decode_depth", "read_depth_frames", "robot_pixels", "stereo_depth"]
-
-ProgressFn = Callable[[int, int], None]
 
 
 def decode_depth(msg: Any) -> np.ndarray:

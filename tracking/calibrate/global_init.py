@@ -11,7 +11,7 @@ refinement that follows checks the silhouettes.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -19,12 +19,11 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from robotrack_data.geometry import axis_angle_to_matrix, make_T
+from robotrack_data.progress import ProgressFn
 from tracking.calibrate.errors import CalibrationError
 from tracking.calibrate.icp import IcpOptions, IcpResult, ModelSurface, Observation, icp
 
 __all__ = ["GlobalOptions", "GlobalResult", "candidate_rotations", "global_start"]
-
-ProgressFn = Callable[[int, int], None]
 
 
 @dataclass(frozen=True)

@@ -38,14 +38,12 @@ import torch
 
 from robotrack_data.camera import StereoRig
 from robotrack_data.geometry import se3_torch
+from robotrack_data.progress import VIEWS, ProgressFn
 from tracking.calibrate.errors import CalibrationError
 from tracking.losses import distance_loss, distance_weights, soft_dice_loss, tversky_loss
 from tracking.silhouette import FaceTopology, crop, mesh_roi, neighbours, render_occluded_silhouette
 
 __all__ = ["DepthTerm", "RefineFrame", "RefineOptions", "RefineResult", "refine"]
-
-VIEWS = ("left", "right")
-ProgressFn = Callable[[int, int], None]
 
 
 @dataclass(frozen=True, eq=False)

@@ -31,6 +31,7 @@ import numpy as np
 from robotrack_data import __version__
 from robotrack_data.camera import StereoRig
 from robotrack_data.masks import MaskError, open_masks
+from robotrack_data.progress import StepProgressFn
 from robotrack_data.robot import RobotModel
 from robotrack_data.sequence import Sequence, SequenceError
 from robotrack_data.transform_json import write_transform_json
@@ -64,7 +65,6 @@ __all__ = [
 ]
 
 DepthSource = Literal["auto", "topic", "stereo"]
-ProgressFn = Callable[[str, int, int], None]
 CALIBRATION_FORMAT = "rtd-calibration"
 CALIBRATION_FORMAT_VERSION = 1
 
@@ -264,7 +264,7 @@ def calibrate_sequence(
     *,
     bag: str | os.PathLike[str] | None = None,
     occluders: tuple[Occluder, ...] = (),
-    progress: ProgressFn | None = None,
+    progress: StepProgressFn | None = None,
 ) -> CalibrationResult:
     """Calibrate ``T_cam_base`` from ``frames`` of ``seq`` (static camera and base) and the masks at ``masks``.
 
@@ -431,7 +431,7 @@ def refine_static(
     *,
     occluders: tuple[Occluder, ...] = (),
     depth_terms: list[DepthTerm] | None = None,
-    progress: ProgressFn | None = None,
+    progress: StepProgressFn | None = None,
 ) -> Refinement:
     """Refine ``T_cam_base`` (4, 4: left camera <- robot base) against static frames' masks: the torch stage
     (``config.refine``), then the joint pose and edge-bias contour stage (``config.contour``).

@@ -41,6 +41,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from robotrack_data.masks import mask_iou
+from robotrack_data.progress import VIEWS
 from tracking.calibrate.errors import CalibrationError
 
 __all__ = [
@@ -59,7 +60,6 @@ MIN_SCALE_PX = 0.25  # floor of the robust residual scale of the outline fit
 MIN_COMPONENT = 0.02  # components smaller than this share of the largest one are dropped
 MIN_POINTS = 20  # an outline with fewer points cannot say how it moved
 TUKEY_C = 4.685  # Tukey's constant, in units of the robust scale
-VIEWS = ("left", "right")
 
 
 @dataclass(frozen=True)

@@ -34,6 +34,7 @@ import cv2
 import numpy as np
 
 from robotrack_data.errors import RtdError
+from robotrack_data.progress import ProgressFn
 from tracking.segment.augment import Augmentation, augment
 from tracking.segment.net import ARCHITECTURE, STRIDE, WIDTHS
 
@@ -43,8 +44,6 @@ CHECKPOINT_FORMAT = "rtd-segmenter-checkpoint"
 CHECKPOINT_VERSION = 1
 WARMUP = 0.03  # share of the steps with a linear warm-up
 FINAL_LR = 0.05  # the cosine ends at this share of lr
-
-ProgressFn = Callable[[int, int], None]
 
 
 class TrainError(RtdError):

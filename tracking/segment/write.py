@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -19,12 +19,12 @@ import numpy as np
 from robotrack_data import __version__
 from robotrack_data.atomic import atomic_dir
 from robotrack_data.frames import StereoFrame
+from robotrack_data.progress import ProgressFn
 from robotrack_data.sequence import Sequence
 from robotrack_data.video import EncoderSettings, VideoReader, VideoWriter
 from tracking.segment.base import Segmenter, SegmentError, index_frame
 
 MASKS_DIR = "masks"
-ProgressFn = Callable[[int, int], None]
 
 
 @dataclass(frozen=True)
