@@ -12,7 +12,7 @@ DEMO   ?= demo
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet torch==2.13.0
-	$(BIN)/python -m pip install --quiet -e '.[test]' ruff
+	$(BIN)/python -m pip install --quiet -e '.[test]' ruff 'mypy==2.5.0'
 	touch $(STAMP)
 
 install: $(STAMP)
@@ -30,9 +30,12 @@ demo: $(STAMP)
 	@echo "plots: $(DEMO)/data/scores/*.png and" $(foreach s,$(SEQS),"$(DEMO)/data/sequences/$(s)/scores/*/*.png")
 	@echo "report: $(DEMO)/data/report/index.html (open it from disk)"
 
+# ruff, then mypy on robotrack_data and tracking ([tool.mypy] in pyproject.toml: default strictness; mypy pinned
+# above, since a newer release may find more)
 lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
+	$(BIN)/mypy
 
 # pytest exits 5 when it collects no test; that is not a failure of the suite.
 test: $(STAMP) lint

@@ -13,6 +13,7 @@ resized (bilinear) to the size asked for (:func:`probabilities`); :meth:`MaskSou
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Protocol
 
@@ -138,7 +139,7 @@ class VideoMasks:
         self._readers = {}
 
 
-def open_masks(path: str | Path) -> MaskSource:
+def open_masks(path: str | os.PathLike[str]) -> MaskSource:
     """The masks at ``path``: mask videos when ``left.mp4`` is there, PNG folders otherwise."""
     path = Path(path)
     if not path.is_dir():

@@ -14,6 +14,7 @@ Layout and tables: see README "Dataset layout"; every table is validated against
 from __future__ import annotations
 
 import json
+import os
 from collections.abc import Iterator
 from dataclasses import dataclass
 from functools import cached_property
@@ -74,7 +75,7 @@ class Sequence:
         self.meta = meta
 
     @classmethod
-    def open(cls, path: str | Path) -> Sequence:
+    def open(cls, path: str | os.PathLike[str]) -> Sequence:
         path = Path(path)
         if not path.is_dir():
             raise SequenceError(f"{path}: not a sequence folder (run rtd ingest first)")

@@ -38,7 +38,7 @@ import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import cv2
 import numpy as np
@@ -200,7 +200,7 @@ def _poses(
             raise LabelError(str(err)) from err
         source, sha, name = "static:(in memory)", None, "static"
     else:
-        path = Path(static)
+        path = Path(cast(str | os.PathLike[str], static))  # the one pose source: track and synth are None
         T0 = read_transform_json(path, "T_cam_base")
         source, sha, name = f"static:{path}", sha256_file(path), path.stem
     return np.repeat(T0[None], n, axis=0), np.ones(n, bool), [None] * n, source, sha, name
@@ -242,6 +242,7 @@ def write_labels(
     cams = seq.pinhole_cameras(doing="labels")
     q = seq.joint_positions_for(robot.joint_names)
     n = len(seq)
+    # open_masks takes any path-like (it calls Path(path))
     mask_src = open_masks(masks) if masks is not None else None
     images = {v: os.path.relpath(seq.video_path(v), out_dir.absolute()) for v in VIEWS}
     rows: dict[str, list[Any]] = {
@@ -265,7 +266,8 @@ def write_labels(
                     scene = _scene(robot, q[i], occluders) if synth_dir is None else None
                     for v in VIEWS:
                         if scene is None:
-                            silhouettes[v] = _synth_silhouette(synth_dir, v, i, cams[v])
+                            # no scene: the synth folder is the pose source
+                            silhouettes[v] = _synth_silhouette(cast(Path, synth_dir), v, i, cams[v])
                         else:
                             T_view = T[i] if v == "left" else rig.T_right_left @ T[i]
                             silhouettes[v] = _visible(scene, T_view, cams[v])

@@ -30,7 +30,7 @@ from collections import deque
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, cast
 
 import numpy as np
 
@@ -140,7 +140,7 @@ class _Reader:
         finally:
             with self.shared.lock:
                 if self.shared.bag_pass is not None:
-                    self.shared.unmatched = dict(self.shared.bag_pass.pairer.unmatched)
+                    self.shared.unmatched = cast(dict[str, int], dict(self.shared.bag_pass.pairer.unmatched))
             self.sink.pairs.put(_END)
 
     def _choose_topics(self) -> bool:
@@ -165,7 +165,8 @@ class _Reader:
             raise BagError(f"{self.follower.file}: corrupt message on {m.topic} at {m.log_time_ns} ns ({err})") from err
         self.sink.arrival_ns = m.arrival_ns
         with self.shared.lock:
-            self.shared.bag_pass.handle(m.topic, msg, m.log_time_ns)  # type: ignore[union-attr]
+            # only called once _choose_topics has set the bag pass (self.wanted is empty before)
+            cast(BagPass, self.shared.bag_pass).handle(m.topic, msg, m.log_time_ns)
 
 
 class _LiveFrames:
@@ -330,7 +331,7 @@ def track_live(
         plan = thread_plan(threads, pipelined=pipeline, light_segmenter=not segmenter.needs_images)
     except ValueError as err:
         raise TrackError(str(err)) from err
-    mode = "threads" if pipeline else "sequential"
+    mode: Literal["threads", "sequential"] = "threads" if pipeline else "sequential"
     t0 = time.perf_counter()
     stop = stop or threading.Event()
     follower = McapFollower(bag, idle_timeout_s=idle_timeout_s, stop=stop)
@@ -470,7 +471,7 @@ def track_live(
         skipped=skipped,
         unmatched=shared.unmatched,
         closed=follower.closed,
-        seconds=meta["seconds"],  # type: ignore[arg-type]
+        seconds=meta["seconds"],
         held=held,
         interrupted=interrupted,
         latency_ms=stats,

@@ -148,7 +148,9 @@ class StereoObjective:
     def _threads(self) -> int:
         return numba.get_num_threads() if self.threads is None else self.threads
 
-    def _scene_args(self, view: str, seg: np.ndarray, seg_sum: float) -> tuple:
+    def _scene_args(
+        self, view: str, seg: np.ndarray, seg_sum: float
+    ) -> tuple[int, int, np.ndarray, np.ndarray, int, np.ndarray, np.ndarray, float, float, float, float]:
         """The kernels' common leading arguments for one view (checked: the segmentation has the view's size)."""
         assert self._verts is not None and self._topology is not None
         width, height = self._size[view]
@@ -184,12 +186,14 @@ class StereoObjective:
 
     def _one(self, view: str, M: np.ndarray, seg: np.ndarray, seg_sum: float, want_grad: bool):
         args = self._scene_args(view, seg, seg_sum)
+        assert self._verts is not None  # checked by _scene_args
         return view_loss(self._verts, M, self._K[view], *args, bool(want_grad), _NEAR, ROI_MARGIN_PX)
 
     def _one_contour(
         self, view: str, M: np.ndarray, seg: np.ndarray, seg_sum: float, pivot: np.ndarray, search_px: int, options
     ):
         args = self._scene_args(view, seg, seg_sum)
+        assert self._verts is not None  # checked by _scene_args
         min_scale, tukey_c, bias, scales = options
         return view_contour(
             self._verts,

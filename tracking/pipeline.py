@@ -104,7 +104,7 @@ def intra_op_threads(n: int) -> Iterator[None]:
     old_torch, old_cv, old_numba = torch.get_num_threads(), cv2.getNumThreads(), numba.get_num_threads()
     torch.set_num_threads(n)
     cv2.setNumThreads(n)
-    numba.set_num_threads(max(1, min(n, numba.config.NUMBA_NUM_THREADS)))
+    numba.set_num_threads(max(1, min(n, numba.config.NUMBA_NUM_THREADS)))  # type: ignore[attr-defined]  # numba.config sets its attributes at import time
     try:
         yield
     finally:
@@ -241,7 +241,7 @@ def run_pipeline(
         if mode == "threads":
             _consume_threads(segmented, optimise, emit, stop)
         else:
-            _consume_streams(decoded, submit, finish, optimise, emit, stop)  # type: ignore[arg-type]
+            _consume_streams(decoded, submit, finish, optimise, emit, stop)
     finally:
         stop.set()
         for w in workers:

@@ -162,7 +162,7 @@ class _Antialias(torch.autograd.Function):
     """``uv (V, 2) -> image (H, W)``; the coverage and face ids come in as fixed (non-differentiable) data."""
 
     @staticmethod
-    def forward(  # type: ignore[override]
+    def forward(
         ctx: Any, uv: Tensor, face_id: np.ndarray, faces: np.ndarray, nbr: np.ndarray, usable: np.ndarray
     ) -> Tensor:
         H, W = face_id.shape
@@ -177,7 +177,7 @@ class _Antialias(torch.autograd.Function):
         return torch.from_numpy(image.reshape(H, W)).to(uv.dtype)
 
     @staticmethod
-    def backward(ctx: Any, grad_out: Tensor) -> tuple[Tensor, None, None, None, None]:  # type: ignore[override]
+    def backward(ctx: Any, grad_out: Tensor) -> tuple[Tensor, None, None, None, None]:
         pix, ia, ib, dt, ok, passes, n_verts = ctx.saved
         g = np.ascontiguousarray(grad_out.detach().cpu().numpy(), dtype=np.float64).reshape(-1)
         g_uv = _edges.antialias_backward(g, pix, ia, ib, dt, ok, passes, n_verts)

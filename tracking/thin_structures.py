@@ -40,7 +40,7 @@ def suppress_thin(seg: np.ndarray, render: ViewRender | None, *, radius_px: int 
     disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius_px + 1, 2 * radius_px + 1))
     opened = cv2.morphologyEx(window, cv2.MORPH_OPEN, disc, borderType=cv2.BORDER_CONSTANT, borderValue=0.0)
     if render is not None:
-        near = np.zeros(window.shape, dtype=np.uint8)
+        near: np.ndarray = np.zeros(window.shape, dtype=np.uint8)
         r = render.roi
         a0, b0 = max(r.u0, u0), max(r.v0, v0)
         a1, b1 = min(r.u0 + r.width, u1), min(r.v0 + r.height, v1)

@@ -49,6 +49,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 import torch
@@ -193,7 +194,7 @@ class StereoTracker:
         self._n_robot_faces = 0
         self._prev_seg: np.ndarray | None = None
         self._T_prev: np.ndarray | None = None  # the pose of the frame before the previous one
-        self.regime = "stable" if self.config.mode == "adaptive" else self.config.mode
+        self.regime: str = "stable" if self.config.mode == "adaptive" else self.config.mode
         self.edge_bias = EdgeBias(self.config.edge_bias_px, adapt=self.config.adapt_edge_bias)
         self._iou_prev: float | None = None  # the previous frame's converged IoU (worst view)
         self._iou_noise = _NOISE_START  # frame-to-frame IoU change of still frames (EMA)
@@ -246,7 +247,7 @@ class StereoTracker:
             roi = mesh_roi(verts, cam.K, cam.width, cam.height)
             mask, occluded = render_occluded_silhouette(
                 verts,
-                self._topology,
+                cast(FaceTopology, self._topology),  # set with _verts_base (asserted by _views) in set_joints
                 self._n_robot_faces,
                 cam.K,
                 cam.width,
@@ -325,7 +326,7 @@ class StereoTracker:
             T_pred = self.T_ref @ np.linalg.inv(self._T_prev) @ self.T_ref
             if not _same_pose(T_pred, self.T_ref):  # a still robot: the prediction is the previous pose
                 candidates.append(("constant-velocity", T_pred))
-        evaluated = []
+        evaluated: list[tuple[float, str, np.ndarray, ContourSystem | np.ndarray, dict[str, ViewRender]]] = []
         for kind, T_c in candidates:
             if use_contour:
                 sys_c = self._contour_system(T_c, segs, sums)
@@ -340,7 +341,7 @@ class StereoTracker:
         needs_fit = cfg.regime_cue == "fit" or (use_contour and cfg.image_shift)
         iou_start = min(self._hard_iou(views[v], segs[v], stats[v][1]) for v in present) if needs_fit else None
         shift = iou_start is not None and use_contour and cfg.image_shift and "left" in present
-        if shift and self._moved(iou_start):  # type: ignore[arg-type]
+        if shift and self._moved(cast(float, iou_start)):  # shift: iou_start is not None
             shifted = self._shift_start(T_start, views["left"], segs, sums, stats, present)
             if shifted is not None and shifted[0] < value:
                 value, kind, T_start, extra, views, iou_start = shifted
@@ -541,7 +542,7 @@ class StereoTracker:
             T_best, value = T_last, math.nan
             views = self.objective(T_last, segs, sums, want_grad=False)[2]
         else:
-            value, T_best, views = best  # type: ignore[misc]
+            value, T_best, views = best
         self._T_prev = T_last
         self.T_ref = T_best.copy()  # continue from the best iterate
         self.xi[...] = 0.0

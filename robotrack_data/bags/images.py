@@ -8,7 +8,7 @@ them as metres.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, cast
 
 import cv2
 import numpy as np
@@ -32,7 +32,7 @@ def decode_image(msg: Any, msgtype: str) -> np.ndarray:
     """An image message as ``(H, W, 3)`` uint8 BGR (a copy that owns its memory)."""
     if msgtype.endswith("CompressedImage"):
         buf = np.frombuffer(np.asarray(msg.data, dtype=np.uint8).tobytes(), dtype=np.uint8)
-        img = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
+        img = cast(np.ndarray | None, cv2.imdecode(buf, cv2.IMREAD_UNCHANGED))  # None: undecodable
         if img is None:
             raise BagError(f"cannot decode compressed image (format {msg.format!r})")
         if img.dtype == np.uint16:

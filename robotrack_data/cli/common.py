@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import functools
 import sys
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, TypeVar
@@ -84,7 +84,7 @@ def progress_bar(description: str, total: int) -> Iterator[Callable[[int, int], 
             bar.stop()
 
 
-def _with_options(func: F, options: list[Callable[[F], F]]) -> F:
+def _with_options(func: F, options: Sequence[Callable[[F], F]]) -> F:
     """``func`` decorated with ``options`` in the order listed (the first shows first in ``--help``)."""
     for option in reversed(options):
         func = option(func)

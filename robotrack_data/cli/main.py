@@ -30,7 +30,7 @@ class RtdGroup(click.Group):
     """The ``rtd`` group: click's usage errors (a bad option, a path that does not exist) in rtd's one-line
     ``error:`` form with exit code 1, like every other error rtd reports."""
 
-    def main(self, *args, **kwargs):  # type: ignore[override]
+    def main(self, *args, **kwargs):
         kwargs["standalone_mode"] = False
         try:
             code = super().main(*args, **kwargs)

@@ -113,7 +113,7 @@ def run(
     options = {"address": ray_address} if executor == "ray" else {}
     runner = make_executor(executor, jobs=jobs or (64 if executor == "ray" else 1), **options)
 
-    def on_event(event) -> None:  # type: ignore[no-untyped-def]
+    def on_event(event) -> None:
         inst = event.instance
         if event.kind == "start":
             click.echo(f"  run      {inst.id}  ({event.reason})")

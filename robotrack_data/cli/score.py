@@ -156,6 +156,7 @@ def score(
         raise click.UsageError("--fused goes with --tracks (a dataset)")
     if ee_tag is None:
         raise click.UsageError("--track needs --ee-tag FILE")
+    assert run is not None  # exactly one of --track / --tracks, checked above
     seq = Sequence.open(path)
     out = check_output(seq.path / "scores" / run, force=force)
     model = load_robot(robot_spec(robot, urdf), ee_link=ee_link, package_paths=parse_package_paths(package_paths))

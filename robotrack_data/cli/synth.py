@@ -4,10 +4,16 @@ from __future__ import annotations
 
 import re
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 
 from robotrack_data.cli.common import progress_bar, reports_errors, robot_options, robot_spec
+
+if TYPE_CHECKING:  # the --kind, --occlusion and --storage choices
+    from robotrack_data.synth.bag import Storage
+    from robotrack_data.synth.config import Occlusion
+    from robotrack_data.synth.motion import MotionKind
 
 
 def _resolution(_ctx: click.Context, _param: click.Parameter, value: str | None) -> tuple[int, int] | None:
@@ -129,10 +135,10 @@ def synth(
     frames: int,
     resolution: tuple[int, int],
     fps: float,
-    kind: str,
-    occlusion: str,
+    kind: MotionKind,
+    occlusion: Occlusion,
     seed: int,
-    storage: str,
+    storage: Storage,
     depth: bool,
     noise: str,
     edge_bias: tuple[float, float] | None,
@@ -197,7 +203,7 @@ def synth(
         height=height,
         fps=fps,
         kind=kind,
-        occlusion=occlusion,  # type: ignore[arg-type]
+        occlusion=occlusion,
         seed=seed,
         storage=storage,
         depth=depth,

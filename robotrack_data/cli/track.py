@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import click
 
@@ -401,8 +401,10 @@ def track(
     label = run_label(preset, config)
     occluders = tag_plate_occluders(model, tag_plate, plate_size, plate_thickness)
     if follow is not None:
+        assert out_dir is not None  # --follow needs --out, checked above
         run = name or f"live-{label}-{resolution}"
-        segmenter = build_segmenter(spec, seg_options) if spec is not None else PrecomputedSegmenter(masks)
+        # without --segmenter, --masks was given (checked above)
+        segmenter = build_segmenter(spec, seg_options) if spec is not None else PrecomputedSegmenter(cast(Path, masks))
         try:
             topics = {"left": left, "right": right, "left_info": camera_info_left, "right_info": camera_info_right}
             topics["joints"] = joints
@@ -433,7 +435,7 @@ def track(
     seq = Sequence.open(seqdir)
     run = name or f"{label}-{resolution}" + ("-rev" if reverse else "")
     T_init = read_init(init, reverse=reverse)
-    source = build_segmenter(spec, seg_options) if spec is not None else masks
+    source = build_segmenter(spec, seg_options) if spec is not None else cast(Path, masks)  # set above if not given
     try:
         with progress_bar(f"track {seq.name}", len(seq)) as progress:
             result = track_sequence(

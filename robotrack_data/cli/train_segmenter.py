@@ -163,7 +163,7 @@ def train_segmenter(
     config = TrainConfig(
         input_size=_size(input_size, "--input-size"),
         crop=_size(crop, "--crop"),
-        widths=width_list,  # type: ignore[arg-type]
+        widths=width_list,
         epochs=epochs,
         batch_size=batch_size,
         lr=lr,

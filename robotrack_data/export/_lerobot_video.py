@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
 from types import TracebackType
+from typing import cast
 
 import av
 
@@ -81,7 +82,9 @@ class VideoFile:
         """Copy every packet of ``src`` after the frames already in the file; returns the episode's segment."""
         with av.open(str(src)) as inp:
             ist = inp.streams.video[0]
-            ticks_fraction = 1 / (Fraction(ist.average_rate or ist.guessed_rate) * Fraction(ist.time_base))
+            # av's stubs type the rates and the time base Fraction | None
+            rate = cast(Fraction, ist.average_rate or ist.guessed_rate)
+            ticks_fraction = 1 / (Fraction(rate) * Fraction(cast(Fraction, ist.time_base)))
             if ticks_fraction.denominator != 1:
                 raise RemuxError(
                     f"{src}: a frame lasts {ticks_fraction} ticks of its time base, not a whole number; "

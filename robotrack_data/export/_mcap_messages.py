@@ -141,7 +141,7 @@ def robot_meshes(stamp_ns: int, robot: RobotModel) -> Any:
         position=_T["geometry_msgs/msg/Point"](x=0.0, y=0.0, z=0.0),
         orientation=_T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
     )
-    Marker = _T["visualization_msgs/msg/Marker"]
+    Marker: Any = _T["visualization_msgs/msg/Marker"]  # the typestore's classes are typed as the bare MsgType
     for k, mesh in enumerate(robot.meshes):
         corners = mesh.vertices[mesh.faces.reshape(-1)]
         markers.append(

@@ -46,7 +46,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import pyarrow as pa
@@ -121,7 +121,8 @@ def nominal_fps(stamps_ns: np.ndarray) -> int:
     """A sequence's nominal whole-number frame rate: ``round(1 / median frame interval)``."""
     if len(stamps_ns) < 2:
         raise LeRobotExportError("a sequence of one frame has no frame rate; pass --fps")
-    dt = float(np.median(np.diff(stamps_ns.astype(np.int64))))
+    # numpy's stubs type np.diff of an int64 array as timedelta64; its median is a float64
+    dt = float(cast(np.float64, np.median(np.diff(stamps_ns.astype(np.int64)))))
     if dt <= 0:
         raise LeRobotExportError("frame stamps do not increase; cannot tell the frame rate (pass --fps)")
     return max(1, round(1e9 / dt))

@@ -278,6 +278,7 @@ def write_mcap(
                         jpeg = msgs.compressed_image(stamp, cam.frame_id, image, jpeg_quality)
                         write(f"/{v}/image/compressed", jpeg, stamp)
                         if overlay:
+                            assert posed is not None  # posed_mesh above, with overlay
                             T_view = rig.T_right_left if v == "right" else np.eye(4)
                             mask = posed_silhouette(posed, T_view @ T_cam_base, cam)
                             drawn = draw_outline(image.copy(), mask)

@@ -264,7 +264,7 @@ class BagPass:
         size = self.sink.size
         if size != (calibration.left.width, calibration.left.height):
             raise BagError(
-                f"{bag}: images are {size[0]}x{size[1]} but camera_info says "  # type: ignore[index]
+                f"{bag}: images are {size[0]}x{size[1]} but camera_info says "
                 f"{calibration.left.width}x{calibration.left.height}"
             )
         if unmatched["left"] or unmatched["right"]:
@@ -375,7 +375,7 @@ def ingest_bag(
                 )
         unmatched = state.pairer.unmatched
         duration_s = float((stamps[-1] - stamps[0]) / 1e9) if len(stamps) > 1 else 0.0
-        meta = {
+        meta: dict[str, Any] = {
             "format": SEQUENCE_FORMAT,
             "format_version": SEQUENCE_FORMAT_VERSION,
             "rtd_version": __version__,

@@ -71,8 +71,8 @@ class StereoPairer:
     def finish(self) -> None:
         """End of the bag: whatever is still waiting is unmatched."""
         for side in ("left", "right"):
-            self.unmatched[side] += len(self._queues[side])  # type: ignore[index]
-            self._queues[side].clear()  # type: ignore[index]
+            self.unmatched[side] += len(self._queues[side])
+            self._queues[side].clear()
 
 
 class Decimator:

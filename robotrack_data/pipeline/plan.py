@@ -187,11 +187,11 @@ def _expand_stage(
                 for binding in extra:
                     sub.update(binding)
                 inputs.append(_norm(format_value(_render(stage, "inputs", template, sub))))
-        for k, (path_t, args_t) in enumerate(stage.optional):  # used when present (e.g. a synthetic truth)
-            path = _norm(format_value(_render(stage, f"optional[{k}].path", path_t, ctx)))
+        for i, (path_t, args_t) in enumerate(stage.optional):  # used when present (e.g. a synthetic truth)
+            path = _norm(format_value(_render(stage, f"optional[{i}].path", path_t, ctx)))
             if abs_path(data, path).exists():
                 inputs.append(path)
-                argv += [format_value(_render(stage, f"optional[{k}].args", t, ctx)) for t in shlex.split(args_t)]
+                argv += [format_value(_render(stage, f"optional[{i}].args", t, ctx)) for t in shlex.split(args_t)]
         outputs = [_norm(format_value(_render(stage, "outputs", t, ctx))) for t in stage.outputs]
         keys = {a: _value_id(b) for a, b in zip(stage.foreach, combo, strict=True)}
         instance_id = stage.name + ("@" + ",".join(keys.values()) if keys else "")

@@ -357,7 +357,7 @@ def _stage(name: str, doc: Any, where: _Where, axes: Mapping[str, Axis]) -> Stag
     if not isinstance(env, Mapping) or not all(isinstance(k, str) and _is_scalar(v) for k, v in env.items()):
         raise where.error("a mapping of variable names to strings", stage=name, key="env")
     bound = set(foreach)
-    common = {"axes": axes, "bound": bound}
+    common: dict[str, Any] = {"axes": axes, "bound": bound}
     param_strings = [x for v in params.values() for x in (v if isinstance(v, list) else [v]) if isinstance(x, str)]
     _check_refs(param_strings, where, name, "params", params=None, gather=False, **common)
     _check_refs([cmd], where, name, "cmd", params=params, gather=False, **common)

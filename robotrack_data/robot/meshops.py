@@ -46,7 +46,7 @@ def cluster_vertices(vertices: np.ndarray, faces: np.ndarray, cell: float) -> tu
     _, inverse = np.unique(keys, axis=0, return_inverse=True)
     inverse = inverse.reshape(-1)
     counts = np.bincount(inverse)
-    merged = np.stack([np.bincount(inverse, weights=vertices[:, k]) for k in range(3)], axis=1)
+    merged: np.ndarray = np.stack([np.bincount(inverse, weights=vertices[:, k]) for k in range(3)], axis=1)
     merged /= counts[:, None]
     f = inverse[faces]
     f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])]

@@ -33,7 +33,7 @@ __all__ = [
 ]
 
 
-def _vec(x: Sequence[float]) -> np.ndarray:
+def _vec(x: Sequence[float] | np.ndarray) -> np.ndarray:
     return np.asarray(x, dtype=np.float64).reshape(3)
 
 
@@ -146,7 +146,7 @@ def superellipse_loft(
     return f
 
 
-def half_space(point: Sequence[float], normal: Sequence[float]) -> SDF:
+def half_space(point: Sequence[float] | np.ndarray, normal: Sequence[float] | np.ndarray) -> SDF:
     """Points on the side of the plane through ``point`` opposite to ``normal`` are inside."""
     c = _vec(point)
     n = _vec(normal)

@@ -353,10 +353,13 @@ def geometry_mesh(
         if geom.kind == "box":
             prim = trimesh.creation.box(extents=geom.size)
         elif geom.kind == "sphere":
+            assert geom.radius is not None  # the parser sets it for spheres
             prim = trimesh.creation.icosphere(subdivisions=2, radius=geom.radius)
         elif geom.kind == "cylinder":
+            assert geom.radius is not None  # the parser sets radius and length for cylinders
             prim = trimesh.creation.cylinder(radius=geom.radius, height=geom.length, sections=32)
         else:
+            assert geom.radius is not None and geom.length is not None  # the parser sets both for capsules
             prim = trimesh.creation.capsule(radius=geom.radius, height=geom.length, count=[16, 16])
         vertices = np.asarray(prim.vertices, dtype=np.float64)
         faces = np.asarray(prim.faces)

@@ -95,6 +95,7 @@ def dataset_tables(dataset: str | Path, methods: list[str]) -> DatasetTables:
     if not methods:
         raise ScoreError("name at least one track")
     seqs = dataset_sequences(Path(dataset))
+    per_sequence: dict[str, dict[str, Any]]
     dynamic, static, per_sequence, missing, err_3d, by_sequence = {}, {}, {}, [], {}, {}
     provenance: dict[str, dict[str, Any]] = {}
     for method in methods:

@@ -268,10 +268,10 @@ def plan_motion(
             eye_wp.append(eye_wp[-1].copy())
             target_wp.append(target_wp[-1].copy())
 
-    phase = tuple(p for p, length in segs for _ in range(length))
+    phases = tuple(p for p, length in segs for _ in range(length))
     eye = _interpolate(eye_wp, segs)
     return MotionPlan(
-        phase=phase,
+        phase=phases,
         base_params=_interpolate(base_wp, segs),
         eye=eye,
         target=_pan_targets(_interpolate(target_wp, segs), eye, segs, pans),

@@ -47,6 +47,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, replace
 from functools import lru_cache
+from typing import Any
 
 import cv2
 import numpy as np
@@ -161,7 +162,7 @@ def _pixel_grid(h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
 def sensor_image(rgb: np.ndarray, rng: np.random.Generator, params: SensorNoise) -> np.ndarray:
     """Turn a linear render ``(H, W, 3)`` RGB in [0, 1] into a camera image ``(H, W, 4)`` uint8 BGRA."""
     h, w, _ = rgb.shape
-    img = rgb.astype(np.float32) * 255.0
+    img: np.ndarray = rgb.astype(np.float32) * 255.0
     if params.blur_sigma_px > 0:
         img = cv2.GaussianBlur(img, (0, 0), params.blur_sigma_px)
     if params.vignetting > 0:
@@ -215,7 +216,8 @@ def _event_counts(
     c = params.temporal_coherence if persistent is not None else 0.0
     out: list[np.random.Generator] = []
     if c > 0:
-        out += [persistent] * int(persistent.poisson(c * rate))  # type: ignore[list-item]
+        assert persistent is not None  # c > 0 only with a persistent generator
+        out += [persistent] * int(persistent.poisson(c * rate))
     return out + [rng] * int(rng.poisson((1 - c) * rate))
 
 
@@ -264,7 +266,7 @@ def network_view(silhouette: np.ndarray, resolution: tuple[int, int] | None, edg
     """Step 0 of the noise model: the silhouette ``(H, W)`` (bool or coverage in [0, 1]) at the network's
     ``resolution`` ``(W, H)`` (area-averaged; ``None``: the image's), its boundary moved outward by
     ``edge_bias_px`` pixels of that resolution (< 0 erodes). Returns float32 probabilities."""
-    prob = np.asarray(silhouette, dtype=np.float32)
+    prob: np.ndarray = np.asarray(silhouette, dtype=np.float32)
     h, w = prob.shape
     if resolution is not None and tuple(resolution) != (w, h):
         prob = cv2.resize(prob, tuple(int(x) for x in resolution), interpolation=cv2.INTER_AREA)
@@ -291,7 +293,7 @@ def segmentation_probabilities(
     """
     full_h, full_w = silhouette.shape
     if params.resolution is None and edge_bias_px == 0.0:
-        prob = silhouette.astype(np.float32)
+        prob: np.ndarray = silhouette.astype(np.float32)
         robot = np.asarray(silhouette, dtype=bool)
     else:
         prob = network_view(silhouette, params.resolution, edge_bias_px)
@@ -312,14 +314,14 @@ def segmentation_probabilities(
     if len(xs):
         x0, x1, y0, y1 = xs.min(), xs.max(), ys.min(), ys.max()
         cx, cy, half_w, half_h = (x0 + x1) / 2, (y0 + y1) / 2, (x1 - x0) * 0.75 + 5, (y1 - y0) * 0.75 + 5
-        blobs = np.zeros((h, w), dtype=np.float32)
+        blobs: np.ndarray = np.zeros((h, w), dtype=np.float32)
         for g in _event_counts(params.fp_blobs, params, rng, persistent):
             centre = (cx + g.uniform(-half_w, half_w), cy + g.uniform(-half_h, half_h))
             _ellipse(blobs, centre, g.uniform(*params.fp_radius) * diag, g, g.uniform(*params.fp_prob))
         if blobs.any():
             blobs = cv2.GaussianBlur(blobs, (0, 0), max(1.0, params.edge_softness_px * 2))
             prob = np.maximum(prob, blobs)
-        holes = np.zeros((h, w), dtype=np.float32)
+        holes: np.ndarray = np.zeros((h, w), dtype=np.float32)
         for g in _event_counts(params.holes, params, rng, persistent):
             # centred on the robot pixel nearest to a point drawn in the bounding box (moves with the robot)
             px, py = x0 + g.uniform() * (x1 - x0), y0 + g.uniform() * (y1 - y0)
@@ -353,7 +355,7 @@ MASK_PRESETS: dict[str, MaskNoise] = {
 """``rtd synth --noise`` presets (``hard``'s network resolution is half the image size, set by the caller)."""
 
 
-def mask_preset(name: str, image_size: tuple[int, int], **overrides: object) -> MaskNoise:
+def mask_preset(name: str, image_size: tuple[int, int], **overrides: Any) -> MaskNoise:
     """The preset ``name`` for images of ``image_size`` ``(W, H)``, with fields replaced by ``overrides``
     (``None`` values are ignored)."""
     if name not in MASK_PRESETS:

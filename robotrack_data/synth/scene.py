@@ -170,7 +170,11 @@ class CellScene:
         _background(groups["world"], rng, robot_xy, camera_xy)
 
         self._ranges: dict[str, tuple[int, int]] = {}
-        vertices, faces, albedo, material, label = [], [], [], [], []
+        vertices: list[np.ndarray] = []
+        faces: list[np.ndarray] = []
+        albedo: list[np.ndarray] = []
+        material: list[np.ndarray] = []
+        label: list[np.ndarray] = []
         v_off = 0
         for name in GROUPS:
             g = groups[name]

@@ -16,7 +16,7 @@ from robotrack_data.camera import StereoRig
 from robotrack_data.errors import SynthError
 from robotrack_data.geometry import invert
 from robotrack_data.robot import RobotModel
-from robotrack_data.synth.motion import MotionPlan, MotionProfile, base_pose, look_at, plan_motion
+from robotrack_data.synth.motion import MotionKind, MotionPlan, MotionProfile, base_pose, look_at, plan_motion
 from robotrack_data.synth.tag import tag_object_points
 
 MAX_TAG_ANGLE_DEG = 30.0
@@ -81,7 +81,7 @@ def choose_setup(
     T_ee_tag: np.ndarray,
     tag_size: float,
     n_frames: int,
-    kind: str,
+    kind: MotionKind,
     rng: np.random.Generator,
     *,
     motion_scale: float = 1.0,

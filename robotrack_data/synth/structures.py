@@ -19,7 +19,9 @@ All geometry is in the robot base frame, for the sequence's (fixed) joints.
 from __future__ import annotations
 
 import itertools
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 import trimesh
@@ -38,7 +40,9 @@ class Structure:
     radius_m: float
 
 
-def capsule(a: np.ndarray, b: np.ndarray, radius: float, sections: int = 16) -> trimesh.Trimesh:
+def capsule(
+    a: Sequence[float] | np.ndarray, b: Sequence[float] | np.ndarray, radius: float, sections: int = 16
+) -> trimesh.Trimesh:
     """A capsule of ``radius`` from point ``a`` to point ``b`` (3,) (``sections`` segments around and along)."""
     a, b = np.asarray(a, float), np.asarray(b, float)
     length = float(np.linalg.norm(b - a))
@@ -56,7 +60,7 @@ def capsule(a: np.ndarray, b: np.ndarray, radius: float, sections: int = 16) -> 
 def _tube(points: np.ndarray, radius: float, sections: int = 8) -> trimesh.Trimesh:
     """A closed tube of ``radius`` along the polyline ``points`` ``(K, 3)``: one capsule per segment."""
     parts = [capsule(a, b, radius, sections) for a, b in itertools.pairwise(points) if np.linalg.norm(b - a) >= 1e-6]
-    return trimesh.util.concatenate(parts)
+    return cast(trimesh.Trimesh, trimesh.util.concatenate(parts))  # Trimesh parts concatenate to a Trimesh
 
 
 def _perpendicular(axis: np.ndarray, rng: np.random.Generator) -> np.ndarray:

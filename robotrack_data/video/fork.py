@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import gc
 import os
-from typing import Any
+from typing import Any, cast
 
 __all__ = ["after_fork", "hook_fork", "keep_inherited"]
 
@@ -40,7 +40,7 @@ def after_fork() -> None:
     try:
         from av.video import frame as av_frame
 
-        local = av_frame._thread_local  # PyAV's per-thread VideoReformatter cache (av 14-18)
+        local = cast(Any, av_frame)._thread_local  # PyAV's per-thread VideoReformatter cache (av 14-18)
     except (ImportError, AttributeError):
         return
     inherited = getattr(local, "reformatter", None)

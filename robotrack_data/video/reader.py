@@ -144,6 +144,7 @@ class VideoReader:
         """Yield ``(index, pts, frame_bgr)`` for every frame in order; pts in ``time_base`` units."""
         for i in range(self.n_frames):
             frame = self._frame(i)
+            assert frame.pts is not None  # _decode_next rejects frames without timestamps
             yield i, frame.pts, self._to_bgr(frame)
 
     def __len__(self) -> int:

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
 from types import TracebackType
-from typing import Any
+from typing import Any, cast
 
 import av
 import cv2
@@ -122,8 +122,9 @@ class VideoWriter:
         self._tmp = self._atomic.__enter__()
         try:
             self._container = av.open(str(self._tmp), "w", format=CONTAINER)
-            self._stream = self._container.add_stream(
-                self.settings.codec, rate=self.fps, options=self.settings.codec_options()
+            self._stream = cast(
+                av.VideoStream,
+                self._container.add_stream(self.settings.codec, rate=self.fps, options=self.settings.codec_options()),
             )
             ctx = self._stream.codec_context
             ctx.width, ctx.height, ctx.pix_fmt = width, height, self.settings.pix_fmt
@@ -158,7 +159,9 @@ class VideoWriter:
         if frame.strides[1:] != (3, 1):
             frame = np.ascontiguousarray(frame)  # e.g. a bgra[..., :3] view
         if self._opencv:
-            vframe = av.VideoFrame.from_numpy_buffer(cv2.cvtColor(frame, cv2.COLOR_BGR2YUV_I420), format="yuv420p")
+            vframe = av.VideoFrame.from_numpy_buffer(
+                cast(np.ndarray, cv2.cvtColor(frame, cv2.COLOR_BGR2YUV_I420)), format="yuv420p"
+            )
         else:
             vframe = av.VideoFrame.from_numpy_buffer(frame, format="bgr24")
             if self._reformatter is not None:

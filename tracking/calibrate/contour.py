@@ -173,6 +173,7 @@ class _Problem:
         ``renders`` (each frame's at the current pose) the thin structures away from them."""
         self.bias_px = float(bias_px)
         r = self.opts.thin_radius_px
+        frame_renders: Sequence[dict[str, ViewRender] | None] = renders or [None] * len(self.raw)
         self.segs = [
             {
                 v: suppress_thin(shift_edges(s[v], self.bias_px), rend[v], radius_px=r, keep_px=self.opts.thin_keep_px)
@@ -180,7 +181,7 @@ class _Problem:
                 else shift_edges(s[v], self.bias_px)
                 for v in VIEWS
             }
-            for s, rend in zip(self.raw, renders or [None] * len(self.raw), strict=True)
+            for s, rend in zip(self.raw, frame_renders, strict=True)
         ]
         self.sums = [{v: float(s[v].sum()) for v in VIEWS} for s in self.segs]
 

@@ -121,7 +121,7 @@ def stereo_depth(
         "speckleRange": 2,
         "mode": cv2.STEREO_SGBM_MODE_SGBM_3WAY,
     }
-    sgbm = cv2.StereoSGBM_create(**params)
+    sgbm = cv2.StereoSGBM_create(**params)  # type: ignore[attr-defined]  # missing from OpenCV's stubs (it exists at runtime)
     disp = sgbm.compute(gl, gr).astype(np.float64) / 16.0
     valid = disp > max(d_min, 0.5)
     depth = np.full(disp.shape, np.nan)
@@ -132,7 +132,7 @@ def stereo_depth(
 def robot_pixels(seg: np.ndarray, *, threshold: float = 0.5, erode_px: int = 2) -> np.ndarray:
     """``(H, W)`` bool: the segmented robot (``seg >= threshold``) eroded by ``erode_px`` pixels, so that the
     depth of the background just outside the silhouette (edge jitter, mixed pixels) stays out."""
-    mask = (np.asarray(seg) >= threshold).astype(np.uint8)
+    mask: np.ndarray = (np.asarray(seg) >= threshold).astype(np.uint8)
     if erode_px > 0:
         k = 2 * int(erode_px) + 1
         mask = cv2.erode(mask, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))

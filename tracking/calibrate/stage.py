@@ -23,7 +23,7 @@ import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, cast
 
 import cv2
 import numpy as np
@@ -468,7 +468,7 @@ def refine_static(
                 verts,
                 shift_edges(s["left"], known),
                 shift_edges(s["right"], known),
-                depth_terms[k] if use_depth else None,
+                cast(list[DepthTerm], depth_terms)[k] if use_depth else None,  # use_depth: depth_terms is not None
             )
             for k, ((verts, _, _), s) in enumerate(zip(scenes, segs, strict=True))
         ]

@@ -19,6 +19,7 @@ Inputs and outputs are ``(H, W, 3)`` uint8 RGB images and ``(H, W)`` uint8 label
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import cv2
 import numpy as np
@@ -125,7 +126,7 @@ def augment(
     label = label.copy()
     if rng.random() < aug.p_flip:
         image, label = image[:, ::-1], label[:, ::-1].copy()
-    img = image.astype(np.float32) / 255.0
+    img: np.ndarray = image.astype(np.float32) / 255.0
     if rng.random() < aug.p_background:
         robot = (label == 1).astype(np.float32)
         soft = cv2.GaussianBlur(robot, (0, 0), 0.7)[..., None]
@@ -146,7 +147,7 @@ def augment(
         kernel = np.zeros((n, n), np.float32)
         kernel[n // 2] = 1.0 / n
         rot = cv2.getRotationMatrix2D((n / 2 - 0.5, n / 2 - 0.5), float(rng.uniform(0, 180)), 1.0)
-        kernel = cv2.warpAffine(kernel, rot, (n, n))
+        kernel = cast(np.ndarray, cv2.warpAffine(kernel, rot, (n, n)))
         img = cv2.filter2D(img, -1, kernel / max(float(kernel.sum()), 1e-6))
     if aug.noise > 0:
         img = img + rng.normal(0, rng.uniform(0, aug.noise), img.shape).astype(np.float32)
@@ -154,5 +155,5 @@ def augment(
     if rng.random() < aug.p_jpeg:
         ok, buf = cv2.imencode(".jpg", out, [cv2.IMWRITE_JPEG_QUALITY, int(rng.integers(30, 90))])
         if ok:
-            out = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
+            out = cast(np.ndarray, cv2.imdecode(buf, cv2.IMREAD_UNCHANGED))  # not None: imencode just wrote it
     return np.ascontiguousarray(out), label

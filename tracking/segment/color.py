@@ -28,7 +28,7 @@ under grazing light, and it never sees the tag plate as robot. Real images need 
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import Any, cast
 
 import cv2
 import numpy as np
@@ -75,7 +75,10 @@ def _border_touch(labels: np.ndarray, i: int, x: int, y: int, w: int, h: int) ->
 def _components(mask: np.ndarray, min_px: float, border: float) -> tuple[np.ndarray, np.ndarray]:
     """``(kept, dropped_at_border)`` uint8 masks: 4-connected components of ``mask`` with at least ``min_px``
     pixels that touch no image side along more than ``border`` of it, and those dropped for the border."""
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=4)
+    n, labels, stats, _ = cast(  # (count, int32 labels, stats, centroids)
+        tuple[int, np.ndarray, np.ndarray, np.ndarray],
+        cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=4),
+    )
     keep = np.zeros(n, dtype=bool)
     at_border = np.zeros(n, dtype=bool)
     for i in range(1, n):
@@ -97,7 +100,7 @@ def color_mask(image: np.ndarray, params: ColorParams = ColorParams()) -> np.nda
     scale = W / REFERENCE_WIDTH
     blurred = cv2.medianBlur(image, _odd(params.blur_px * scale, 1)) if params.blur_px > 0 else image
     hsv = cv2.cvtColor(blurred, cv2.COLOR_BGR2HSV)
-    cand = ((hsv[..., 1] <= params.s_max) & (hsv[..., 2] >= params.v_min)).astype(np.uint8)
+    cand: np.ndarray = ((hsv[..., 1] <= params.s_max) & (hsv[..., 2] >= params.v_min)).astype(np.uint8)
     k = _odd(params.kernel_px * scale, 3)
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
     cand = cv2.morphologyEx(cand, cv2.MORPH_OPEN, kernel)
@@ -124,7 +127,7 @@ class ColorSegmenter:
         self.spec = spec
 
     def output_size(self, image_size: tuple[int, int]) -> tuple[int, int]:
-        return tuple(image_size)  # type: ignore[return-value]
+        return cast(tuple[int, int], tuple(image_size))
 
     def segment(self, frame: StereoFrame) -> tuple[np.ndarray, np.ndarray]:
         return color_mask(frame.left, self.params), color_mask(frame.right, self.params)

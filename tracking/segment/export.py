@@ -80,7 +80,9 @@ def export_model(model: Any, out: str | os.PathLike[str], meta: dict[str, Any], 
                     opset_version=17,
                 )
             written["onnx"] = path
-    files = {k: {"path": p.name, "sha256": sha256_file(p)} for k, p in written.items()}
+    files: dict[str, dict[str, str | None]] = {
+        k: {"path": p.name, "sha256": sha256_file(p)} for k, p in written.items()
+    }
     if onnx_note:
         files["onnx"] = {"path": None, "note": onnx_note}
     doc = {

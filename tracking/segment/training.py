@@ -150,7 +150,7 @@ def _load(
             image = cv2.resize(image, (W, H), interpolation=interp) if (h0, w0) != (H, W) else image
             label = cv2.resize(label, (W, H), interpolation=cv2.INTER_NEAREST) if (h0, w0) != (H, W) else label
             parts[k >= first_val].append((image, label, 0 if view == "left" else 1))
-    sets = []
+    sets: list[_Data | None] = []
     for key in (False, True):
         rows = parts[key]
         if not rows:

@@ -12,6 +12,7 @@ import json
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
+from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
@@ -68,7 +69,7 @@ def sequence_frames(
         stop = start
 
 
-def _fps(seq: Sequence) -> object:
+def _fps(seq: Sequence) -> Fraction:
     with VideoReader(seq.path / "video" / "left.mp4") as video:
         return video.fps
 
