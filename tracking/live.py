@@ -28,13 +28,12 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable, Iterator
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, cast
 
 import numpy as np
 
-from robotrack_data import __version__
 from robotrack_data.atomic import check_output
 from robotrack_data.bags.follow import LiveMessage, McapFollower
 from robotrack_data.bags.images import decode_image
@@ -47,11 +46,11 @@ from robotrack_data.ingest.joints import JointRecorder, joints_at
 from robotrack_data.ingest.stage import BagPass, IngestOptions
 from robotrack_data.ingest.sync import PendingImage
 from robotrack_data.robot import RobotModel
-from robotrack_data.score.poses import DIAGNOSTICS, poses_table, write_track
 from tracking.config import bias_at_render_width
 from tracking.occluders import Occluder
 from tracking.pipeline import FrameTiming, intra_op_threads, run_pipeline, thread_plan
-from tracking.quality import QualitySummary, quality_thresholds, summarise_quality
+from tracking.quality import QualitySummary
+from tracking.record import TrackRecord, write_record
 from tracking.run import TrackError, checked_probabilities
 from tracking.segment import Segmenter
 from tracking.segment.base import index_frame
@@ -345,9 +344,7 @@ def track_live(
     tracker: StereoTracker | None = None
     size: tuple[int, int] = (0, 0)
     seg_size: tuple[int, int] = (0, 0)
-    rows: dict[str, list] = {k: [] for k in ("index", "stamp", "pose", "result")}
-    timing: dict[str, list[float]] = {k: [] for k in ("ms", "decode_ms", "segment_ms", "latency_ms")}
-    held = 0
+    record = TrackRecord()
     interrupted = False
 
     def segment(frame: StereoFrame) -> tuple[np.ndarray, np.ndarray]:
@@ -358,20 +355,19 @@ def track_live(
         return tracker.step(segs[0], segs[1], _joints(shared, frame.stamp_ns, robot.joint_names))
 
     def on_frame(frame: StereoFrame, r: Any, stages: FrameTiming) -> None:
-        nonlocal held
         done_ns = time.monotonic_ns()
         arrival_ns, decode_ms = source.taken.pop(frame.frame_index)
-        rows["index"].append(frame.frame_index)
-        rows["stamp"].append(frame.stamp_ns)
-        rows["pose"].append(r.T_cam_base)
-        rows["result"].append(r)
-        timing["decode_ms"].append(decode_ms)
-        timing["segment_ms"].append(stages.segment_ms)
-        timing["ms"].append(r.ms)
-        timing["latency_ms"].append((done_ns - arrival_ns) / 1e6)
-        held += r.held
+        latency_ms = (done_ns - arrival_ns) / 1e6
+        record.add(
+            frame.frame_index,
+            frame.stamp_ns,
+            r,
+            decode_ms=decode_ms,
+            segment_ms=stages.segment_ms,
+            latency_ms=latency_ms,
+        )
         if progress is not None:
-            progress(len(rows["index"]))
+            progress(len(record))
 
     try:
         if source.first() is not None:
@@ -408,17 +404,10 @@ def track_live(
     interrupted = interrupted or stop_requested
     if shared.error is not None and not isinstance(shared.error, KeyboardInterrupt):
         raise shared.error
-    n = len(rows["stamp"])
+    n = len(record)
     if n == 0:
         raise BagError(f"{bag}: the recording ended without a stereo pair to track")
-    latency = np.asarray(timing["latency_ms"])
-    diagnostics: dict[str, Any] = {
-        k: [getattr(r, k) for r in rows["result"]] for k in DIAGNOSTICS if hasattr(rows["result"][0], k)
-    }
-    diagnostics["loss"] = [None if not np.isfinite(v) else v for v in diagnostics["loss"]]
-    diagnostics.update(timing)
-    quality = summarise_quality(rows["index"], rows["result"])
-    table = poses_table(rows["index"], rows["stamp"], np.asarray(rows["pose"]), diagnostics)
+    latency = np.asarray(record.timing["latency_ms"])
     stats = {
         "mean": float(latency.mean()),
         "median": float(np.median(latency)),
@@ -426,54 +415,49 @@ def track_live(
         "max": float(latency.max()),
     }
     assert tracker is not None
-    meta = {
-        "format": "rtd-track",
-        "tracker": "rtd stereo differentiable rendering",
-        "rtd_version": __version__,
-        "live": {
-            "bag": str(follower.file),
-            "closed_by_recorder": follower.closed,
-            "ends_inside_a_record": follower.truncated,
-            "topics": shared.topics.to_dict() if shared.topics else None,
-            "skipped_pairs": skipped,
-            "interrupted": interrupted,
-            "max_lag": max_lag,
-            "unmatched_images": shared.unmatched,
-            "latency_ms": stats,
-        },
-        "pipeline": {
+    seconds = time.perf_counter() - t0
+    meta = record.meta(
+        config=config,
+        robot=robot,
+        rig=tracker.rig,
+        segmenter=segmenter,
+        T_init=T_init,
+        occluders=occluders,
+        reverse=False,
+        resolution=resolution,
+        pipeline={
             "mode": mode,
+            "queue_depth": queue_depth,
             "thread_budget": plan.budget,
             "intra_op_threads": plan.intra,
             "decode_thread": plan.decode_thread,
-            "decode_ms_mean": float(np.mean(timing["decode_ms"])),
-            "segment_ms_mean": float(np.mean(timing["segment_ms"])),
-            "optimise_ms_mean": float(np.mean(timing["ms"])),
+            "frames_per_s": n / seconds if seconds > 0 else None,
         },
-        "reverse": False,
-        "resolution": resolution,
-        "render_size": list(size),
-        "segmenter": segmenter.describe(),
-        "config": asdict(config),
-        "robot": robot.describe(),
-        "occluders": [occ.describe() for occ in occluders],
-        "T_cam_base_init": np.asarray(T_init).tolist(),
-        "T_right_left": np.asarray(tracker.rig.T_right_left).tolist(),
-        "frames": n,
-        "held_frames": held,
-        "quality": {**quality_thresholds(config), **quality.to_dict()},
-        "seconds": time.perf_counter() - t0,
-    }
-    out = write_track(Path(out_dir) / "tracks" / name, table, meta, force=force)
+        seconds=seconds,
+        extra={
+            "live": {
+                "bag": str(follower.file),
+                "closed_by_recorder": follower.closed,
+                "ends_inside_a_record": follower.truncated,
+                "topics": shared.topics.to_dict() if shared.topics else None,
+                "skipped_pairs": skipped,
+                "interrupted": interrupted,
+                "max_lag": max_lag,
+                "unmatched_images": shared.unmatched,
+                "latency_ms": stats,
+            },
+        },
+    )
+    out = write_record(Path(out_dir) / "tracks" / name, record, meta, force=force)
     return LiveRunResult(
         out_dir=out,
         n_frames=n,
         skipped=skipped,
         unmatched=shared.unmatched,
         closed=follower.closed,
-        seconds=meta["seconds"],
-        held=held,
+        seconds=seconds,
+        held=record.held,
         interrupted=interrupted,
         latency_ms=stats,
-        quality=quality,
+        quality=record.quality(),
     )

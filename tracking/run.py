@@ -10,7 +10,8 @@ segmenter and a run on the masks ``rtd segment`` wrote with it give the same pos
 Frames go decode -> segment -> optimise, overlapped across frames (:mod:`tracking.pipeline`: threads on
 CPU, two CUDA streams for a TorchScript segmenter on CUDA) or sequentially (``pipeline=False``). Per-frame
 stage timings go into ``poses.parquet`` (``decode_ms``, ``segment_ms``, ``ms`` = optimisation,
-``latency_ms``) and their means into ``meta.json``.
+``latency_ms``) and their means into ``meta.json``; both are written by :mod:`tracking.record`, as for a
+live run.
 
 ``resolution="full"`` renders at the sequence's image size (masks are resized to it); ``"low"`` renders at
 the segmenter's output size (the stored masks' size, or the network's fitted input size; the cameras are
@@ -24,20 +25,18 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
 import numpy as np
 
-from robotrack_data import __version__
 from robotrack_data.atomic import check_output
 from robotrack_data.errors import RtdError
 from robotrack_data.geometry import TransformError, check_transform
 from robotrack_data.masks import probabilities
 from robotrack_data.progress import ProgressFn
 from robotrack_data.robot import RobotModel
-from robotrack_data.score.poses import DIAGNOSTICS, poses_table, write_track
 from robotrack_data.sequence import Sequence
 from robotrack_data.tables import column_matrices, read_table
 from robotrack_data.transform_json import TransformFileError, read_transform_json
@@ -45,7 +44,8 @@ from tracking.config import bias_at_render_width
 from tracking.occluders import Occluder
 from tracking.pipeline import FrameTiming, intra_op_threads, run_pipeline, thread_plan
 from tracking.pipeline import Mode as PipelineMode
-from tracking.quality import QualitySummary, quality_thresholds, summarise_quality
+from tracking.quality import QualitySummary
+from tracking.record import TrackRecord, write_record
 from tracking.segment import Segmenter, sequence_frames
 from tracking.segment.precomputed import PrecomputedSegmenter
 from tracking.tracker import StereoTracker, TrackerConfig
@@ -221,30 +221,22 @@ def track_sequence(
             tracker = StereoTracker(robot, rig, T_init, config, occluders=occluders)
         except ValueError as err:
             raise TrackError(str(err)) from err
-        diagnostics: dict[str, list] = {k: [None] * n for k in DIAGNOSTICS}
-        poses = np.empty((n, 4, 4))
-        results: list = [None] * n
-        held = 0
-        done = 0
+        record = TrackRecord()
 
         def optimise(frame, segs):
             return tracker.step(segs[0], segs[1], q[frame.frame_index])
 
         def on_frame(frame, r, timing: FrameTiming) -> None:
-            nonlocal held, done
-            i = frame.frame_index
-            poses[i] = r.T_cam_base
-            results[i] = r
-            for key in DIAGNOSTICS:
-                if hasattr(r, key):
-                    diagnostics[key][i] = getattr(r, key)
-            diagnostics["decode_ms"][i] = timing.decode_ms
-            diagnostics["segment_ms"][i] = timing.segment_ms
-            diagnostics["latency_ms"][i] = timing.latency_ms
-            held += r.held
-            done += 1
+            record.add(
+                frame.frame_index,
+                frame.stamp_ns,
+                r,
+                decode_ms=timing.decode_ms,
+                segment_ms=timing.segment_ms,
+                latency_ms=timing.latency_ms,
+            )
             if progress is not None:
-                progress(done, n)
+                progress(len(record), n)
 
         # the decoder keeps to the thread budget (FFmpeg's default is a thread per core): in a pipelined run each
         # view's decoder gets one thread, as it shares the segment stage's share
@@ -264,57 +256,42 @@ def track_sequence(
                 on_frame=on_frame,
             )
         loop_s = time.perf_counter() - t_loop
-        if done != n:
-            raise TrackError(f"the pipeline delivered {done} of {n} frames")
-        diagnostics["loss"] = [None if not np.isfinite(v) else v for v in diagnostics["loss"]]
-        table = poses_table(np.arange(n), seq.stamps_ns, poses, diagnostics)
-        quality = summarise_quality(range(n), results)
-        seconds = time.perf_counter() - t0
-
-        def mean(key: str) -> float:
-            return float(np.mean(diagnostics[key]))
-
-        meta = {
-            "format": "rtd-track",
-            "tracker": "rtd stereo differentiable rendering",
-            "rtd_version": __version__,
-            "sequence": str(seq.path),
-            "reverse": reverse,
-            "resolution": resolution,
-            "render_size": list(size),
-            "masks": segmenter.describe().get("path") if not segmenter.needs_images else None,
-            "segmenter": segmenter.describe(),
-            "pipeline": {
+        if len(record) != n:
+            raise TrackError(f"the pipeline delivered {len(record)} of {n} frames")
+        fps = n / loop_s if loop_s > 0 else float("nan")
+        meta = record.meta(
+            config=config,
+            robot=robot,
+            rig=rig,
+            segmenter=segmenter,
+            T_init=T_init,
+            occluders=occluders,
+            reverse=reverse,
+            resolution=resolution,
+            pipeline={
                 "mode": mode,
                 "queue_depth": queue_depth,
                 "thread_budget": budget,
                 "intra_op_threads": intra,
                 "decoder_threads": decode_threads,
                 "decode_thread": plan.decode_thread,
-                "frames_per_s": n / loop_s if loop_s > 0 else None,
-                "decode_ms_mean": mean("decode_ms"),
-                "segment_ms_mean": mean("segment_ms"),
-                "optimise_ms_mean": mean("ms"),
-                "latency_ms_mean": mean("latency_ms"),
+                "frames_per_s": fps if loop_s > 0 else None,
             },
-            "config": asdict(config),
-            "robot": robot.describe(),
-            "occluders": [occ.describe() for occ in occluders],
-            "T_cam_base_init": np.asarray(T_init).tolist(),
-            "init": init_source,
-            "frames": n,
-            "held_frames": held,
-            "quality": {**quality_thresholds(config), **quality.to_dict()},
-            "edge_bias_px_final": results[order[-1]].edge_bias_px if n else None,
-            "seconds": seconds,
-        }
-        out = write_track(seq.path / "tracks" / name, table, meta, force=force)
+            seconds=time.perf_counter() - t0,
+            extra={
+                "sequence": str(seq.path),
+                "masks": segmenter.describe().get("path") if not segmenter.needs_images else None,
+                "init": init_source,
+            },
+        )
+        out = write_record(seq.path / "tracks" / name, record, meta, force=force)
         regimes: dict[str, int] = {}
-        for reg in diagnostics["regime"]:
-            regimes[reg] = regimes.get(reg, 0) + 1
-        fps = n / loop_s if loop_s > 0 else float("nan")
+        for r in record.results:
+            regimes[r.regime] = regimes.get(r.regime, 0) + 1
         bias = meta["edge_bias_px_final"]
-        return TrackRunResult(out, n, seconds, regimes, held, mode, fps, meta["pipeline"], quality, bias or 0.0)
+        return TrackRunResult(
+            out, n, meta["seconds"], regimes, record.held, mode, fps, meta["pipeline"], record.quality(), bias or 0.0
+        )
     finally:
         if owned:
             segmenter.close()
