@@ -12,11 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from robotrack_data.errors import RtdError
-
-
-class CameraError(RtdError):
-    """Inconsistent camera parameters."""
+from robotrack_data.errors import CameraError
 
 
 @dataclass(frozen=True)

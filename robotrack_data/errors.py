@@ -33,3 +33,19 @@ class OutputExistsError(RtdError):
 class OutputError(RtdError):
     """An output cannot be created, written or committed (a read-only or full disk, no permission, a name
     too long for the file system)."""
+
+
+class CameraError(RtdError):
+    """Inconsistent camera parameters."""
+
+
+class MaskError(RtdError):
+    """Missing, unreadable or inconsistent segmentation masks."""
+
+
+class SequenceError(RtdError):
+    """A sequence folder that is missing files or inconsistent."""
+
+
+class TransformFileError(RtdError):
+    """A transform JSON that cannot be read or holds no valid rigid transform under its key."""

@@ -20,12 +20,8 @@ from typing import Protocol
 import cv2
 import numpy as np
 
-from robotrack_data.errors import RtdError
+from robotrack_data.errors import MaskError
 from robotrack_data.sequence import VIEWS
-
-
-class MaskError(RtdError):
-    """Missing, unreadable or inconsistent segmentation masks."""
 
 
 class MaskSource(Protocol):

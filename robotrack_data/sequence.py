@@ -25,14 +25,10 @@ import numpy as np
 import pyarrow as pa
 
 from robotrack_data.camera import PinholeCamera, StereoRig
-from robotrack_data.errors import RtdError
+from robotrack_data.errors import SequenceError
 from robotrack_data.frames import StereoFrame
 from robotrack_data.progress import VIEWS
 from robotrack_data.tables import column_matrices, column_vectors, read_table
-
-
-class SequenceError(RtdError):
-    """A sequence folder that is missing files or inconsistent."""
 
 
 def spread_by_frame(

@@ -13,12 +13,8 @@ from typing import Any
 import numpy as np
 
 from robotrack_data.atomic import check_output, write_json_atomic
-from robotrack_data.errors import RtdError
+from robotrack_data.errors import TransformFileError
 from robotrack_data.geometry import TransformError, check_transform
-
-
-class TransformFileError(RtdError):
-    """A transform JSON that cannot be read or holds no valid rigid transform under its key."""
 
 
 def read_transform_json(path: str | os.PathLike[str], key: str, *, atol: float = 1e-6) -> np.ndarray:

@@ -84,7 +84,7 @@ def view_contour(
     tukey_c: float,
     bias_px: float,
     scale_px: float,
-):
+) -> tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Tversky loss and the contour Gauss–Newton system of one view (see the module docstring).
 
     Arguments as :func:`tracking._view_loss.view_loss`, plus ``pivot`` ``(3,)`` (the view's camera frame, the

@@ -51,7 +51,8 @@ def _exp(xi: np.ndarray) -> np.ndarray:
 @numba.njit(cache=True)
 def pose(xi: np.ndarray, P: np.ndarray, S: np.ndarray) -> np.ndarray:
     """``P exp(hat(xi)) S`` (4, 4) for a twist ``xi`` (6,) and ``P``, ``S`` (4, 4)."""
-    return P @ _exp(xi) @ S
+    T: np.ndarray = P @ _exp(xi) @ S  # annotated: numpy's stubs type ndarray @ ndarray as Any
+    return T
 
 
 @numba.njit(cache=True)

@@ -147,7 +147,7 @@ def _silhouette_loss(
     alpha: float,
     beta: float,
     eps: float,
-):
+) -> tuple[float, float, float, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Coverage, boundary blending and the Tversky loss of one window render ``fid2`` (modified: occluder
     pixels become -2). Returns ``(loss, denom, tp, mask, pix, ia, ib, dt, ok, state)``: the loss, its
     denominator and true positives, the blended ``(h * w,)`` mask, the blended pairs of

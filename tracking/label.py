@@ -38,7 +38,7 @@ import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, cast
+from typing import TYPE_CHECKING, Any, cast
 
 import cv2
 import numpy as np
@@ -52,6 +52,9 @@ from robotrack_data.robot import RobotModel
 from robotrack_data.sequence import VIEWS, Sequence
 from robotrack_data.tables import write_table
 from robotrack_data.tables.schema import arrow_type
+
+if TYPE_CHECKING:  # for annotations only: _scene imports tracking.occluders where it needs it
+    from tracking.occluders import Occluder
 
 __all__ = [
     "DEFAULT_MIN_IOU",
@@ -87,7 +90,7 @@ class LabelResult:
 
 
 def render_labels(
-    robot: RobotModel, q: np.ndarray, T_view_base: np.ndarray, camera: Any, occluders: tuple = ()
+    robot: RobotModel, q: np.ndarray, T_view_base: np.ndarray, camera: Any, occluders: tuple[Occluder, ...] = ()
 ) -> np.ndarray:
     """``(H, W)`` bool: where the robot at joints ``q`` is the visible surface in ``camera`` (pinhole), with
     ``occluders`` (:class:`tracking.occluders.Occluder`) hiding it. ``T_view_base`` maps base points into the
@@ -95,7 +98,7 @@ def render_labels(
     return _visible(_scene(robot, q, occluders), T_view_base, camera)
 
 
-def _scene(robot: RobotModel, q: np.ndarray, occluders: tuple) -> tuple[np.ndarray, np.ndarray, int]:
+def _scene(robot: RobotModel, q: np.ndarray, occluders: tuple[Occluder, ...]) -> tuple[np.ndarray, np.ndarray, int]:
     """The robot at joints ``q`` and the occluders, posed in the base frame: ``(vertices, faces, robot faces)``
     (the robot's faces first). Posed once per frame, rendered into each view by :func:`_visible`."""
     if occluders:
@@ -217,7 +220,7 @@ def write_labels(
     masks: str | os.PathLike[str] | None = None,
     min_iou: float = DEFAULT_MIN_IOU,
     ignore_px: int = 0,
-    occluders: tuple = (),
+    occluders: tuple[Occluder, ...] = (),
     force: bool = False,
     progress: ProgressFn | None = None,
 ) -> LabelResult:

@@ -61,6 +61,8 @@ __all__ = ["LiveRunResult", "track_live"]
 _END = object()
 _BUFFER = 4096  # messages kept while the topics are not known yet
 _POLL_S = 0.05  # how often a wait for the next pair looks whether the run was halted
+#: a queued stereo pair: ``(frame_index, left, right, arrival_ns)``
+_Pair = tuple[int, PendingImage, PendingImage, int]
 
 
 @dataclass(frozen=True)
@@ -92,7 +94,7 @@ class _PairQueue:
     """The sink of the live :class:`BagPass`: numbers each complete stereo pair (its ``frame_index``, as
     ``rtd ingest`` numbers them) and queues it with ``arrival_ns``, when the message completing it was read."""
 
-    def __init__(self, pairs: queue.Queue) -> None:
+    def __init__(self, pairs: queue.Queue[Any]) -> None:  # pairs (_Pair), then _END
         self.pairs = pairs
         self.n = 0
         self.arrival_ns = 0  # set by the reader before it hands over each message
@@ -106,7 +108,12 @@ class _Reader:
     """The reader thread's work: messages -> :class:`BagPass` (calibration, joints, tf_static, stereo pairs)."""
 
     def __init__(
-        self, follower: McapFollower, shared: _Shared, pairs: queue.Queue, overrides: dict, tolerance_ns: int
+        self,
+        follower: McapFollower,
+        shared: _Shared,
+        pairs: queue.Queue[Any],
+        overrides: dict[str, str | None],
+        tolerance_ns: int,
     ) -> None:
         from rosbags.typesys import Stores, get_typestore
 
@@ -175,14 +182,19 @@ class _LiveFrames:
     is set, so that the thread it runs in can be joined."""
 
     def __init__(
-        self, pairs: queue.Queue, shared: _Shared, segmenter: Segmenter, max_lag: int | None, halt: threading.Event
+        self,
+        pairs: queue.Queue[Any],
+        shared: _Shared,
+        segmenter: Segmenter,
+        max_lag: int | None,
+        halt: threading.Event,
     ) -> None:
         self.pairs, self.shared, self.segmenter, self.max_lag, self.halt = pairs, shared, segmenter, max_lag, halt
         self.skipped = 0
         self.taken: dict[int, tuple[int, float]] = {}
-        self._head: tuple | None = None
+        self._head: _Pair | None = None
 
-    def _next(self) -> tuple | None:
+    def _next(self) -> _Pair | None:
         """The next pair to track, or ``None`` when the recording has ended or the run is halted."""
         item = None
         while item is None:
@@ -201,9 +213,9 @@ class _LiveFrames:
         if item is _END:
             self.pairs.put(_END)  # for any later call
             return None
-        return item
+        return cast(_Pair, item)  # not _END: a pair
 
-    def first(self) -> tuple | None:
+    def first(self) -> _Pair | None:
         """Wait for the first pair (the calibration and the joints come with it); ``None``: there is none."""
         self._head = self._next()
         return self._head
@@ -335,7 +347,7 @@ def track_live(
     stop = stop or threading.Event()
     follower = McapFollower(bag, idle_timeout_s=idle_timeout_s, stop=stop)
     shared = _Shared()
-    pairs: queue.Queue = queue.Queue()
+    pairs: queue.Queue[Any] = queue.Queue()
     reader = _Reader(follower, shared, pairs, dict(topics or {}), round(sync_tolerance_ms * 1e6))
     thread = threading.Thread(target=reader.run, name="rtd-follow", daemon=True)
     thread.start()

@@ -16,8 +16,10 @@ from __future__ import annotations
 
 import atexit
 import threading
+from collections.abc import Callable, Mapping
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from typing import Any, TypeVar, cast
 
 import numba
 import numpy as np
@@ -31,6 +33,7 @@ from tracking.silhouette import _NEAR, ROI_MARGIN_PX, FaceTopology, Roi
 
 __all__ = ["ContourSystem", "StereoObjective", "ViewRender"]
 
+_R = TypeVar("_R")
 
 _pool: ThreadPoolExecutor | None = None
 _pool_lock = threading.Lock()
@@ -63,7 +66,7 @@ class ViewRender:
     @property
     def occluded(self) -> np.ndarray:
         """``(h, w)`` bool, True where an occluder is the visible surface."""
-        return self.face_id == -2
+        return cast(np.ndarray, self.face_id == -2)
 
 
 @dataclass(frozen=True, eq=False)
@@ -175,7 +178,7 @@ class StereoObjective:
         T = np.asarray(T_cam_base, dtype=np.float64)
         return {"left": np.ascontiguousarray(T[:3, :]), "right": np.ascontiguousarray((self._T_right_left @ T)[:3, :])}
 
-    def _both_views(self, fn, args: dict[str, tuple]) -> tuple:
+    def _both_views(self, fn: Callable[..., _R], args: Mapping[str, tuple[Any, ...]]) -> tuple[_R, _R]:
         """``fn(*args[view])`` for the left and the right view: concurrently when numba has two threads (the
         kernels release the GIL), else one after the other."""
         if self._threads() >= 2:
@@ -184,14 +187,23 @@ class StereoObjective:
             return left, future.result()
         return fn(*args["left"]), fn(*args["right"])
 
-    def _one(self, view: str, M: np.ndarray, seg: np.ndarray, seg_sum: float, want_grad: bool):
+    def _one(
+        self, view: str, M: np.ndarray, seg: np.ndarray, seg_sum: float, want_grad: bool
+    ) -> tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         args = self._scene_args(view, seg, seg_sum)
         assert self._verts is not None  # checked by _scene_args
         return view_loss(self._verts, M, self._K[view], *args, bool(want_grad), _NEAR, ROI_MARGIN_PX)
 
     def _one_contour(
-        self, view: str, M: np.ndarray, seg: np.ndarray, seg_sum: float, pivot: np.ndarray, search_px: int, options
-    ):
+        self,
+        view: str,
+        M: np.ndarray,
+        seg: np.ndarray,
+        seg_sum: float,
+        pivot: np.ndarray,
+        search_px: int,
+        options: tuple[float, float, float, dict[str, float]],
+    ) -> tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         args = self._scene_args(view, seg, seg_sum)
         assert self._verts is not None  # checked by _scene_args
         min_scale, tukey_c, bias, scales = options

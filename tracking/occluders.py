@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 import trimesh
@@ -64,7 +65,7 @@ class Occluder:
     def vertices_link(self) -> np.ndarray:
         """``(V, 3)`` vertices in the link frame."""
         R, t = self.T_link_o[:3, :3], self.T_link_o[:3, 3]
-        return np.asarray(self.vertices, dtype=np.float64) @ R.T + t
+        return cast(np.ndarray, np.asarray(self.vertices, dtype=np.float64) @ R.T + t)
 
     def describe(self) -> dict[str, object]:
         return {

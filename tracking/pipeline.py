@@ -31,7 +31,7 @@ import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any, Literal, cast
 
 from robotrack_data.frames import StereoFrame
 
@@ -49,6 +49,10 @@ class FrameTiming:
     segment_ms: float
     optimise_ms: float
     latency_ms: float
+
+
+#: ``on_frame(frame, result, timing)`` of :func:`run_pipeline`
+_Emit = Callable[[StereoFrame, Any, FrameTiming], None]
 
 
 @dataclass(frozen=True)
@@ -113,7 +117,7 @@ def intra_op_threads(n: int) -> Iterator[None]:
         numba.set_num_threads(old_numba)
 
 
-def _put(q: queue.Queue, item: Any, stop: threading.Event) -> bool:
+def _put(q: queue.Queue[Any], item: Any, stop: threading.Event) -> bool:
     while not stop.is_set():
         try:
             q.put(item, timeout=_POLL_S)
@@ -123,7 +127,7 @@ def _put(q: queue.Queue, item: Any, stop: threading.Event) -> bool:
     return False
 
 
-def _get(q: queue.Queue, stop: threading.Event) -> Any:
+def _get(q: queue.Queue[Any], stop: threading.Event) -> Any:
     while not stop.is_set():
         try:
             return q.get(timeout=_POLL_S)
@@ -146,7 +150,7 @@ def _decoder(frames: Iterator[StereoFrame]) -> Callable[[], Any]:
     return source
 
 
-def _decode_worker(frames: Iterator[StereoFrame], out: queue.Queue, stop: threading.Event) -> None:
+def _decode_worker(frames: Iterator[StereoFrame], out: queue.Queue[Any], stop: threading.Event) -> None:
     source = _decoder(frames)
     try:
         while not stop.is_set():
@@ -162,7 +166,7 @@ def _decode_worker(frames: Iterator[StereoFrame], out: queue.Queue, stop: thread
 
 
 def _segment_worker(
-    segment: Callable[[StereoFrame], Segs], source: Callable[[], Any], out: queue.Queue, stop: threading.Event
+    segment: Callable[[StereoFrame], Segs], source: Callable[[], Any], out: queue.Queue[Any], stop: threading.Event
 ) -> None:
     try:
         while True:
@@ -221,14 +225,14 @@ def run_pipeline(
     if mode == "cuda-streams" and (submit is None or finish is None):
         raise ValueError("cuda-streams needs submit and finish")
 
-    decoded: queue.Queue = queue.Queue(maxsize=depth)
+    decoded: queue.Queue[Any] = queue.Queue(maxsize=depth)
     workers = []
     if mode == "cuda-streams" or decode_thread:
         workers.append(
             threading.Thread(target=_decode_worker, args=(frames, decoded, stop), name="rtd-decode", daemon=True)
         )
     if mode == "threads":
-        segmented: queue.Queue = queue.Queue(maxsize=depth)
+        segmented: queue.Queue[Any] = queue.Queue(maxsize=depth)
         source = (lambda: _get(decoded, stop)) if decode_thread else _decoder(frames)
         workers.append(
             threading.Thread(
@@ -241,7 +245,14 @@ def run_pipeline(
         if mode == "threads":
             _consume_threads(segmented, optimise, emit, stop)
         else:
-            _consume_streams(decoded, submit, finish, optimise, emit, stop)
+            _consume_streams(
+                decoded,
+                cast(Callable[[StereoFrame], Any], submit),  # cuda-streams: submit and finish not None (checked above)
+                cast(Callable[[Any], Segs], finish),
+                optimise,
+                emit,
+                stop,
+            )
     finally:
         stop.set()
         for w in workers:
@@ -255,7 +266,13 @@ def _close(frames: Iterator[StereoFrame]) -> None:
         close()
 
 
-def _run_sequential(frames, segment, optimise, emit, stop: threading.Event) -> None:
+def _run_sequential(
+    frames: Iterator[StereoFrame],
+    segment: Callable[[StereoFrame], Segs],
+    optimise: Callable[[StereoFrame, Segs], Any],
+    emit: _Emit,
+    stop: threading.Event,
+) -> None:
     while not stop.is_set():
         t0 = time.perf_counter()
         try:
@@ -270,14 +287,16 @@ def _run_sequential(frames, segment, optimise, emit, stop: threading.Event) -> N
         emit(frame, result, FrameTiming(1000 * (t1 - t0), 1000 * (t2 - t1), 1000 * (t3 - t2), 1000 * (t3 - t0)))
 
 
-def _next_item(q: queue.Queue, stop: threading.Event) -> Any:
+def _next_item(q: queue.Queue[Any], stop: threading.Event) -> Any:
     item = _get(q, stop)
     if isinstance(item, _Failed):
         raise item.error
     return item
 
 
-def _consume_threads(segmented: queue.Queue, optimise, emit, stop: threading.Event) -> None:
+def _consume_threads(
+    segmented: queue.Queue[Any], optimise: Callable[[StereoFrame, Segs], Any], emit: _Emit, stop: threading.Event
+) -> None:
     while True:
         item = _next_item(segmented, stop)
         if item is _END or item is None:
@@ -289,7 +308,14 @@ def _consume_threads(segmented: queue.Queue, optimise, emit, stop: threading.Eve
         emit(frame, result, FrameTiming(decode_ms, segment_ms, 1000 * (t2 - t1), 1000 * (t2 - t0)))
 
 
-def _consume_streams(decoded: queue.Queue, submit, finish, optimise, emit, stop: threading.Event) -> None:
+def _consume_streams(
+    decoded: queue.Queue[Any],
+    submit: Callable[[StereoFrame], Any],
+    finish: Callable[[Any], Segs],
+    optimise: Callable[[StereoFrame, Segs], Any],
+    emit: _Emit,
+    stop: threading.Event,
+) -> None:
     """Ping-pong: wait for segmentation N, launch N+1 (other stream), optimise N while N+1 runs."""
     item = _next_item(decoded, stop)
     if item is _END or item is None:

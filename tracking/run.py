@@ -27,12 +27,13 @@ import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal, cast
 
 import numpy as np
 
 from robotrack_data.atomic import check_output
 from robotrack_data.errors import RtdError
+from robotrack_data.frames import StereoFrame
 from robotrack_data.geometry import TransformError, check_transform
 from robotrack_data.masks import probabilities
 from robotrack_data.progress import ProgressFn
@@ -48,7 +49,7 @@ from tracking.quality import QualitySummary
 from tracking.record import TrackRecord, write_record
 from tracking.segment import Segmenter, sequence_frames
 from tracking.segment.precomputed import PrecomputedSegmenter
-from tracking.tracker import StereoTracker, TrackerConfig
+from tracking.tracker import FrameResult, StereoTracker, TrackerConfig
 
 Resolution = Literal["full", "low"]
 
@@ -80,7 +81,7 @@ class TrackRunResult:
     held: int
     pipeline: str = "sequential"
     loop_fps: float = float("nan")  # frames per second of the decode/segment/optimise loop alone
-    stages: dict = field(default_factory=dict)  # meta.json's "pipeline": mode, threads, mean stage times
+    stages: dict[str, Any] = field(default_factory=dict)  # meta.json's "pipeline": mode, threads, mean stage times
     quality: QualitySummary | None = None  # the per-frame quality flags: counts, empty segmentations, lost frames
     edge_bias_px: float = 0.0  # the edge-bias estimate at the run's last frame
 
@@ -95,7 +96,7 @@ def read_init(path: str | Path, *, reverse: bool = False) -> np.ndarray:
     path = Path(path)
     if path.suffix == ".parquet":
         T_all = column_matrices(read_table(path, "truth"), "T_cam_base")
-        return T_all[-1 if reverse else 0]
+        return cast(np.ndarray, T_all[-1 if reverse else 0])
     if path.suffix not in (".npy", ".csv"):
         try:
             return read_transform_json(path, "T_cam_base")
@@ -223,10 +224,10 @@ def track_sequence(
             raise TrackError(str(err)) from err
         record = TrackRecord()
 
-        def optimise(frame, segs):
+        def optimise(frame: StereoFrame, segs: tuple[np.ndarray, np.ndarray]) -> FrameResult:
             return tracker.step(segs[0], segs[1], q[frame.frame_index])
 
-        def on_frame(frame, r, timing: FrameTiming) -> None:
+        def on_frame(frame: StereoFrame, r: FrameResult, timing: FrameTiming) -> None:
             record.add(
                 frame.frame_index,
                 frame.stamp_ns,

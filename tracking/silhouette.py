@@ -17,7 +17,7 @@ centres at integer ``(u, v)``; ``K = [[fx, s, cx], [0, fy, cy], [0, 0, 1]]``, no
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -155,7 +155,7 @@ def supersampled_coverage(
     Ks[0, 2] += 0.5 * (s - 1)
     Ks[1, 2] += 0.5 * (s - 1)
     fid = coverage(verts_cam, faces, Ks, width * s, height * s)
-    return (fid >= 0).reshape(height, s, width, s).mean(axis=(1, 3))
+    return cast(np.ndarray, (fid >= 0).reshape(height, s, width, s).mean(axis=(1, 3)))
 
 
 class _Antialias(torch.autograd.Function):
@@ -192,7 +192,8 @@ def antialias(uv: Tensor, face_id: np.ndarray, faces: np.ndarray, nbr: np.ndarra
     ``faces`` ``(F, 3)`` int64; ``nbr`` ``(F, 3)`` is ``neighbours(faces).nbr``; ``usable`` ``(V,)`` bool, True for
     vertices at or beyond the near plane. Differentiable in ``uv``.
     """
-    return _Antialias.apply(uv, face_id, faces, nbr, usable)
+    # torch leaves Function.apply unannotated (its result is the Tensor that forward returns)
+    return cast(Tensor, _Antialias.apply(uv, face_id, faces, nbr, usable))  # type: ignore[no-untyped-call]
 
 
 @dataclass(frozen=True, eq=False)

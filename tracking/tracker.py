@@ -58,8 +58,8 @@ from robotrack_data.camera import StereoRig
 from robotrack_data.progress import VIEWS
 from robotrack_data.robot import RobotModel
 from tracking._twist import pose, twist_gradient
-from tracking.config import TrackerConfig
-from tracking.edge_bias import MAX_BIAS_PX, EdgeBias, edge_residual, shift_edges
+from tracking.config import TrackerConfig as TrackerConfig  # re-exported: callers import it from here
+from tracking.edge_bias import MAX_BIAS_PX, EdgeBias, EdgeResidual, edge_residual, shift_edges
 from tracking.image_shift import rotate_to_shift, silhouette_shift
 from tracking.losses import tversky_loss
 from tracking.motion import ANGLE_DEG, ROI_PAD_PX, MotionCues, classify, dilated_roi, hyperparameters, motion_cues
@@ -232,7 +232,7 @@ class StereoTracker:
         T_cam_base: torch.Tensor,
         segs: dict[str, np.ndarray] | None = None,
         seg_sums: dict[str, float] | None = None,
-    ):
+    ) -> tuple[dict[str, tuple[torch.Tensor, Roi | None]], torch.Tensor]:
         """Silhouettes of both views (inside each view's ROI) and, with ``segs``, the stereo loss, through torch
         autograd (differentiable in ``T_cam_base``).
 
@@ -317,7 +317,14 @@ class StereoTracker:
         P[:3, 3] = self.T_ref[:3, :3] @ self._centre_base + self.T_ref[:3, 3]
         return P
 
-    def _choose_start(self, segs, sums, stats, present: list[str], use_contour: bool):
+    def _choose_start(
+        self,
+        segs: dict[str, np.ndarray],
+        sums: dict[str, float],
+        stats: dict[str, tuple[float, int]],
+        present: list[str],
+        use_contour: bool,
+    ) -> tuple[float, str, np.ndarray, ContourSystem | np.ndarray, dict[str, ViewRender], ViewRender, float | None]:
         """The frame's start (see the module docstring, step 3): ``(loss, kind, T, system or gradient, renders,
         the previous pose's left render, the start's worst-view IoU)``."""
         cfg = self.config
@@ -354,7 +361,15 @@ class StereoTracker:
             return False
         return self._lagging or self._iou_prev - iou_start > max(3.0 * self._iou_noise, _NOISE_FLOOR)
 
-    def _shift_start(self, T: np.ndarray, left: ViewRender, segs, sums, stats, present):
+    def _shift_start(
+        self,
+        T: np.ndarray,
+        left: ViewRender,
+        segs: dict[str, np.ndarray],
+        sums: dict[str, float],
+        stats: dict[str, tuple[float, int]],
+        present: list[str],
+    ) -> tuple[float, str, np.ndarray, ContourSystem, dict[str, ViewRender], float] | None:
         """The image-shift start (:mod:`tracking.image_shift`) from ``T`` and its left render, evaluated as the
         other starts are; None when there is no usable shift."""
         margin = max(16, round(_SHIFT_MARGIN_PX * self.rig.left.width / 960))
@@ -377,7 +392,12 @@ class StereoTracker:
         return "rotation" if self._mask_cues(segs["left"], stale_left).angle_change_deg > ANGLE_DEG else "translation"
 
     def _contour_system(
-        self, T: np.ndarray, segs, sums, bias_px: float = 0.0, scale_px: dict[str, float] | None = None
+        self,
+        T: np.ndarray,
+        segs: dict[str, np.ndarray],
+        sums: dict[str, float],
+        bias_px: float = 0.0,
+        scale_px: dict[str, float] | None = None,
     ) -> ContourSystem:
         centre = T[:3, :3] @ self._centre_base + T[:3, 3]
         return self.objective.contour(
@@ -385,7 +405,7 @@ class StereoTracker:
         )
 
     def _contour_align(
-        self, T: np.ndarray, system: ContourSystem, segs, sums, t0: float
+        self, T: np.ndarray, system: ContourSystem, segs: dict[str, np.ndarray], sums: dict[str, float], t0: float
     ) -> tuple[np.ndarray, float, ContourSystem, int]:
         """Levenberg–Marquardt on the contour distances from ``T`` (whose system is ``system``), jointly over the
         pose and ``β``, the edge bias left in the masks after the sequence's estimate was taken out (with the
@@ -463,7 +483,9 @@ class StereoTracker:
             keep_px=self.config.thin_keep_px,
         )
 
-    def _lost(self, segs: dict[str, np.ndarray], stats, t0: float, empty: tuple[str, ...]) -> FrameResult:
+    def _lost(
+        self, segs: dict[str, np.ndarray], stats: dict[str, tuple[float, int]], t0: float, empty: tuple[str, ...]
+    ) -> FrameResult:
         """Nothing to track: hold the pose, forget the velocity, make the next frame look for motion."""
         value, _, views = self.objective(self.T_ref, segs, {v: stats[v][0] for v in VIEWS}, want_grad=False)
         ious = {v: self._hard_iou(views[v], segs[v], stats[v][1]) for v in VIEWS}
@@ -514,7 +536,7 @@ class StereoTracker:
         if cfg.mode != "adaptive":
             self._set_hyper(cfg.mode)
         elif cfg.regime_cue == "fit":
-            self._set_hyper(self._fit_regime(iou_start, segs, stale_left))
+            self._set_hyper(self._fit_regime(cast(float, iou_start), segs, stale_left))  # regime_cue "fit": not None
         else:
             self._choose_hyper(segs["left"], stale_left)
 
@@ -522,8 +544,11 @@ class StereoTracker:
         contour_steps = 0
         beta = 0.0
         if use_contour and math.isfinite(value):
-            self.T_ref, beta, system, contour_steps = self._contour_align(self.T_ref, extra, segs, sums, t0)
-            grad_T = None
+            # use_contour: the start's extra is its contour system
+            self.T_ref, beta, system, contour_steps = self._contour_align(
+                self.T_ref, cast(ContourSystem, extra), segs, sums, t0
+            )
+            grad_T: np.ndarray | ContourSystem | None = None
             if abs(beta) > 0.02:  # the bias left in the masks: taken out before the Tversky steps and the flags
                 total = float(np.clip(self.edge_bias.px + beta, -MAX_BIAS_PX, MAX_BIAS_PX))
                 segs = {v: self._prepare(v, raw[v], total) for v in VIEWS}
@@ -536,13 +561,15 @@ class StereoTracker:
                 value, views = system.loss, system.renders
         else:
             grad_T = extra
-        best, k, lr_used, ran_out = self._adam_steps(value, views, grad_T, segs, sums, t0)
+        # grad_T is the gradient wherever a step reads it: None with cap 0 and a contour system only at a start
+        # whose loss is not finite (no step runs)
+        best, k, lr_used, ran_out = self._adam_steps(value, views, cast(np.ndarray, grad_T), segs, sums, t0)
         held = best is None or not np.isfinite(best[1]).all()
         if held:  # hold the previous pose, forget the increment
             T_best, value = T_last, math.nan
             views = self.objective(T_last, segs, sums, want_grad=False)[2]
         else:
-            value, T_best, views = best
+            value, T_best, views = cast(tuple[float, np.ndarray, dict[str, ViewRender]], best)  # not held: not None
         self._T_prev = T_last
         self.T_ref = T_best.copy()  # continue from the best iterate
         self.xi[...] = 0.0
@@ -573,7 +600,15 @@ class StereoTracker:
             empty_views=empty,
         )
 
-    def _adam_steps(self, value: float, views, grad_T, segs, sums, t0: float):
+    def _adam_steps(
+        self,
+        value: float,
+        views: dict[str, ViewRender],
+        grad_T: np.ndarray,
+        segs: dict[str, np.ndarray],
+        sums: dict[str, float],
+        t0: float,
+    ) -> tuple[tuple[float, np.ndarray, dict[str, ViewRender]] | None, int, float, bool]:
         """The frame's AdamW steps from :attr:`T_ref` (loss ``value``, renders ``views``, gradient ``grad_T``):
         ``(best (loss, T, renders) or None, steps, the learning rate at the end, whether the steps ran out
         while the loss still fell)``."""
@@ -637,7 +672,7 @@ class StereoTracker:
         self._lagging = quality != "converged"
         return quality
 
-    def _residual(self, render: ViewRender, seg: np.ndarray):
+    def _residual(self, render: ViewRender, seg: np.ndarray) -> EdgeResidual | None:
         """The edge residual of the (compensated) segmentation against a view's render, occluders left out."""
         s = crop(seg, render.roi)
         occluded = render.occluded

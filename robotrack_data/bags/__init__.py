@@ -1,9 +1,8 @@
 """ROS bag access: opening bags, finding topics, decoding images."""
 
+from robotrack_data.bags.errors import BagError, BagReadError
 from robotrack_data.bags.images import decode_image, image_size
 from robotrack_data.bags.reader import (
-    BagError,
-    BagReadError,
     TopicInfo,
     bag_bytes,
     bag_fingerprint,

@@ -23,6 +23,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
+from robotrack_data.bags.errors import BagError
 from robotrack_data.bags.mcap_records import (
     DamagedRecordError,
     McapChannels,
@@ -31,7 +32,6 @@ from robotrack_data.bags.mcap_records import (
     read_magic,
     top_records,
 )
-from robotrack_data.bags.reader import BagError
 
 __all__ = ["LiveMessage", "McapFollower"]
 

@@ -13,7 +13,7 @@ from typing import Any, cast
 import cv2
 import numpy as np
 
-from robotrack_data.bags.reader import BagError
+from robotrack_data.bags.errors import BagError
 
 RAW_ENCODINGS = ("bgra8", "bgr8", "rgba8", "rgb8", "mono8", "mono16")
 IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")

@@ -18,7 +18,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any, Protocol
 
-from robotrack_data.bags.reader import BagError
+from robotrack_data.bags.errors import DamagedRecordError, RecordError, TruncatedRecordError
 
 __all__ = [
     "MAGIC",
@@ -39,26 +39,6 @@ _MESSAGE = 0x05
 
 class _Stream(Protocol):
     def read(self, n: int, /) -> bytes: ...
-
-
-class RecordError(BagError):
-    """A record of an MCAP stream (at byte ``offset``) that cannot be read; ``reason`` says why."""
-
-    def __init__(self, offset: int, reason: str) -> None:
-        super().__init__(offset, reason)
-        self.offset = offset
-        self.reason = reason
-
-    def __str__(self) -> str:
-        return self.reason
-
-
-class TruncatedRecordError(RecordError):
-    """The stream ends inside a record (at ``offset``, where the cut record begins)."""
-
-
-class DamagedRecordError(RecordError):
-    """A record (at ``offset``) whose content cannot be parsed."""
 
 
 @dataclass(frozen=True)

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from robotrack_data.bags.reader import BagError
+from robotrack_data.bags.errors import BagError
 from robotrack_data.bags.recover import FileRecovery, FileScan, Key, Segment
 
 __all__ = ["scan_sqlite"]

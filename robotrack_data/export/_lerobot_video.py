@@ -22,11 +22,7 @@ from typing import cast
 
 import av
 
-from robotrack_data.errors import RtdError
-
-
-class RemuxError(RtdError):
-    """A video that cannot be remuxed into a LeRobot video file as it is."""
+from robotrack_data.export.errors import RemuxError
 
 
 @dataclass(frozen=True)

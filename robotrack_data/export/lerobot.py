@@ -55,9 +55,9 @@ import pyarrow.parquet as pq
 from robotrack_data import __version__
 from robotrack_data.atomic import atomic_dir, check_output
 from robotrack_data.camera import PinholeCamera
-from robotrack_data.errors import RtdError
 from robotrack_data.export import _lerobot_stats as lstats
 from robotrack_data.export._lerobot_video import Segment, StreamKey, VideoFile, probe
+from robotrack_data.export.errors import LeRobotExportError
 from robotrack_data.progress import ProgressFn
 from robotrack_data.score import read_track
 from robotrack_data.sequence import VIEWS, Sequence
@@ -73,10 +73,6 @@ IMAGE_KEYS = {view: f"observation.images.{view}" for view in VIEWS}
 MATRIX_NAMES = [f"m{r}{c}" for r in range(4) for c in range(4)]
 _MB = 1024 * 1024
 _IDENTITY16 = np.eye(4).reshape(16)
-
-
-class LeRobotExportError(RtdError):
-    """A dataset that cannot be exported as a LeRobot dataset as asked."""
 
 
 @dataclass(frozen=True)

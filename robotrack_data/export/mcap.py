@@ -54,6 +54,7 @@ from robotrack_data import __version__
 from robotrack_data.atomic import atomic_path, check_output, remove_stale_partials
 from robotrack_data.errors import RtdError
 from robotrack_data.export import _mcap_messages as msgs
+from robotrack_data.export.errors import McapExportError
 from robotrack_data.geometry import invert
 from robotrack_data.progress import ProgressFn
 from robotrack_data.robot import RobotModel
@@ -94,10 +95,6 @@ TOPICS: dict[str, str] = {
 }
 _LATCHED = ("/tf_static", "/robot_description", "/robot_meshes")
 _OVERLAY_TOPICS = ("/left/overlay/compressed", "/right/overlay/compressed")
-
-
-class McapExportError(RtdError):
-    """A sequence or track that cannot be exported as MCAP."""
 
 
 @dataclass(frozen=True)

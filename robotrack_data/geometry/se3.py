@@ -25,7 +25,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -134,7 +134,7 @@ def translation_distance(T_a: ArrayLike, T_b: ArrayLike) -> Array:
     """Euclidean distance (m) between the translations of ``T_a`` and ``T_b`` (..., 4, 4) -> (...)."""
     T_a = _as_f64(T_a, "T_a", (4, 4))
     T_b = _as_f64(T_b, "T_b", (4, 4))
-    return np.linalg.norm(T_a[..., :3, 3] - T_b[..., :3, 3], axis=-1)
+    return cast(Array, np.linalg.norm(T_a[..., :3, 3] - T_b[..., :3, 3], axis=-1))
 
 
 # --------------------------------------------------------------------------------------------
@@ -165,7 +165,7 @@ def is_rotation(R: ArrayLike, atol: float = DEFAULT_ATOL) -> NDArray[np.bool_]:
     finite = np.all(np.isfinite(R), axis=(-1, -2))
     R_clean = np.where(finite[..., None, None], R, np.eye(3))
     err = np.abs(np.swapaxes(R_clean, -1, -2) @ R_clean - np.eye(3)).max(axis=(-1, -2))
-    return finite & (err <= atol) & (np.linalg.det(R_clean) > 0.0)
+    return cast(NDArray[np.bool_], finite & (err <= atol) & (np.linalg.det(R_clean) > 0.0))
 
 
 def _first_index(bad: NDArray[np.bool_]) -> str:
@@ -254,7 +254,7 @@ def matrix_to_quat(R: ArrayLike) -> Array:
     s = np.sqrt(np.max(d, axis=-1))
     q = np.take_along_axis(_quat_candidates(R, s), case[..., None, None], axis=-2)[..., 0, :]
     q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    return np.where(q[..., 3:] < 0, -q, q)
+    return cast(Array, np.where(q[..., 3:] < 0, -q, q))
 
 
 def axis_angle_to_matrix(rotvec: ArrayLike) -> Array:
@@ -265,7 +265,7 @@ def axis_angle_to_matrix(rotvec: ArrayLike) -> Array:
     w = _as_f64(rotvec, "rotvec", (3,))
     a, b, _ = _series.so3_coeffs(np.sum(w * w, axis=-1), np)
     K = hat(w)
-    return _eye3() + a[..., None, None] * K + b[..., None, None] * (K @ K)
+    return cast(Array, _eye3() + a[..., None, None] * K + b[..., None, None] * (K @ K))
 
 
 def matrix_to_axis_angle(R: ArrayLike) -> Array:
@@ -276,14 +276,14 @@ def matrix_to_axis_angle(R: ArrayLike) -> Array:
     """
     q = matrix_to_quat(R)
     v = q[..., :3]
-    return _series.quat_to_rotvec_factor(np.sum(v * v, axis=-1), q[..., 3], np)[..., None] * v
+    return cast(Array, _series.quat_to_rotvec_factor(np.sum(v * v, axis=-1), q[..., 3], np)[..., None] * v)
 
 
 def _normalize(v: Array, what: str) -> Array:
     norm = np.linalg.norm(v, axis=-1, keepdims=True)
     if np.any(norm < _DEGENERATE_NORM):
         raise TransformError(f"r6 has a degenerate {what} (zero length or parallel columns)")
-    return v / norm
+    return cast(Array, v / norm)
 
 
 def rot6d_to_matrix(r6: ArrayLike) -> Array:
@@ -316,7 +316,7 @@ def rotation_angle_rad(R_a: ArrayLike, R_b: ArrayLike) -> Array:
     R = np.swapaxes(R_a, -1, -2) @ R_b
     sin2 = np.linalg.norm(vee(R - np.swapaxes(R, -1, -2)), axis=-1)
     cos2 = R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2] - 1.0
-    return np.arctan2(sin2, cos2)
+    return cast(Array, np.arctan2(sin2, cos2))
 
 
 def rotation_angle_deg(R_a: ArrayLike, R_b: ArrayLike) -> Array:

@@ -26,7 +26,7 @@ without host synchronisation; there is no ``Transform`` class.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, cast
 
 import torch
 
@@ -49,18 +49,20 @@ def _fmt_tail(tail: tuple[int, ...]) -> str:
 
 def _as_tensor(x: Any, name: str, tail: tuple[int, ...]) -> Tensor:
     """``x`` as a floating tensor whose trailing dimensions are ``tail``; raise otherwise."""
-    if not isinstance(x, torch.Tensor):
+    if isinstance(x, torch.Tensor):
+        t = x
+    else:
         try:
-            x = torch.as_tensor(x)
+            t = torch.as_tensor(x)
         except (TypeError, ValueError, RuntimeError) as exc:
             raise TransformError(
                 f"{name} must be a numeric tensor of shape {_fmt_tail(tail)}, got {type(x).__name__}"
             ) from exc
-    if not x.is_floating_point():
-        x = x.to(torch.get_default_dtype())
-    if x.ndim < len(tail) or tuple(x.shape[x.ndim - len(tail) :]) != tail:
-        raise TransformError(f"{name} must have shape {_fmt_tail(tail)}, got shape {tuple(x.shape)}")
-    return x
+    if not t.is_floating_point():
+        t = t.to(torch.get_default_dtype())
+    if t.ndim < len(tail) or tuple(t.shape[t.ndim - len(tail) :]) != tail:
+        raise TransformError(f"{name} must have shape {_fmt_tail(tail)}, got shape {tuple(t.shape)}")
+    return t
 
 
 def _eye3(like: Tensor) -> Tensor:
@@ -102,7 +104,7 @@ def make_T(R: Tensor, t: Tensor) -> Tensor:
     R = _as_tensor(R, "R", (3, 3))
     t = _as_tensor(t, "t", (3,))
     dtype = torch.promote_types(R.dtype, t.dtype)
-    batch = torch.broadcast_shapes(R.shape[:-2], t.shape[:-1])
+    batch = torch.broadcast_shapes(R.shape[:-2], t.shape[:-1])  # type: ignore[no-untyped-call]  # torch leaves it unannotated
     R = R.to(dtype).expand(*batch, 3, 3)
     t = t.to(dtype).expand(*batch, 3)
     top = torch.cat([R, t[..., None]], dim=-1)
@@ -174,7 +176,7 @@ def is_rotation(R: Tensor, atol: float | None = None) -> Tensor:
     R_clean = torch.where(finite[..., None, None], R, _eye3(R))
     err = (R_clean.transpose(-1, -2) @ R_clean - _eye3(R)).abs().amax(dim=(-1, -2))
     det = torch.linalg.det(R_clean.to(torch.promote_types(R.dtype, torch.float32)))
-    return finite & (err <= atol) & (det > 0)
+    return cast(Tensor, finite & (err <= atol) & (det > 0))
 
 
 def _first_index(bad: Tensor) -> str:
@@ -253,7 +255,7 @@ def matrix_to_quat(R: Tensor) -> Tensor:
     cands = _quat_candidates(R, torch.sqrt(d_max))
     index = case[..., None, None].expand(*case.shape, 1, 4)
     q = _normalize(torch.gather(cands, -2, index)[..., 0, :])
-    return torch.where(q[..., 3:] < 0, -q, q)
+    return cast(Tensor, torch.where(q[..., 3:] < 0, -q, q))
 
 
 def axis_angle_to_matrix(rotvec: Tensor) -> Tensor:
@@ -261,14 +263,14 @@ def axis_angle_to_matrix(rotvec: Tensor) -> Tensor:
     w = _as_tensor(rotvec, "rotvec", (3,))
     a, b, _ = _series.so3_coeffs(torch.sum(w * w, dim=-1), torch)
     K = hat(w)
-    return _eye3(w) + a[..., None, None] * K + b[..., None, None] * (K @ K)
+    return cast(Tensor, _eye3(w) + a[..., None, None] * K + b[..., None, None] * (K @ K))
 
 
 def matrix_to_axis_angle(R: Tensor) -> Tensor:
     """Rotation vector (..., 3), angle in ``[0, pi]``, from ``R`` (..., 3, 3), via the quaternion."""
     q = matrix_to_quat(R)
     v = q[..., :3]
-    return _series.quat_to_rotvec_factor(torch.sum(v * v, dim=-1), q[..., 3], torch)[..., None] * v
+    return cast(Tensor, _series.quat_to_rotvec_factor(torch.sum(v * v, dim=-1), q[..., 3], torch)[..., None] * v)
 
 
 def rot6d_to_matrix(r6: Tensor) -> Tensor:

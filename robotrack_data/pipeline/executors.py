@@ -64,7 +64,7 @@ def run_command(
     log: str,
     *,
     keep_fds: Sequence[int] = (),
-    live: set[subprocess.Popen] | None = None,
+    live: set[subprocess.Popen[bytes]] | None = None,
 ) -> CommandResult:
     """Run one stage command to completion in its own process group, supervised (see the module docstring);
     stdout and stderr go to ``log``.
@@ -105,7 +105,7 @@ def run_command(
     return CommandResult(returncode, time.perf_counter() - t0)
 
 
-def stop_groups(procs: Sequence[subprocess.Popen], grace_s: float = STOP_GRACE_S) -> None:
+def stop_groups(procs: Sequence[subprocess.Popen[bytes]], grace_s: float = STOP_GRACE_S) -> None:
     """End the process groups of ``procs``: SIGINT (a stage removes its temporaries and says "interrupted"),
     then SIGKILL for those still running after ``grace_s``."""
     for sig in (signal.SIGINT, signal.SIGKILL):
@@ -151,7 +151,7 @@ class LocalExecutor:
             raise PipelineError(f"--jobs must be at least 1, got {jobs}")
         self.parallel = jobs
         self.keep_fds: tuple[int, ...] = ()  # descriptors every stage inherits (the runner's dataset lock)
-        self._live: set[subprocess.Popen] = set()
+        self._live: set[subprocess.Popen[bytes]] = set()
 
     def validate(self, instances: Sequence[StageInstance]) -> None:
         pass  # resources are requests for Ray; locally a stage that wants a GPU looks for one itself

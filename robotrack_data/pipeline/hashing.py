@@ -13,6 +13,7 @@ import os
 import threading
 from collections.abc import Iterator, Mapping
 from pathlib import Path
+from typing import Any
 
 from robotrack_data.atomic import PARTIAL_SUFFIX
 
@@ -39,7 +40,7 @@ def walk_files(folder: Path) -> Iterator[Path]:
 class HashCache:
     """Thread-safe memo of file hashes keyed by path, valid while (size, mtime_ns) are unchanged."""
 
-    def __init__(self, entries: Mapping[str, list] | None = None) -> None:
+    def __init__(self, entries: Mapping[str, list[Any]] | None = None) -> None:
         self._entries: dict[str, tuple[int, int, str]] = {
             k: (int(v[0]), int(v[1]), str(v[2])) for k, v in (entries or {}).items()
         }
@@ -72,7 +73,7 @@ class HashCache:
             listing.update(f"{rel}\0{self.file(f, f'{key}/{rel}')}\n".encode())
         return "dir:" + listing.hexdigest()
 
-    def to_json(self, keep: set[str] | None = None) -> dict[str, list]:
+    def to_json(self, keep: set[str] | None = None) -> dict[str, list[Any]]:
         """The entries (only those at or under a path in ``keep``, when given) as JSON lists."""
         with self._lock:
             items = sorted(self._entries.items())

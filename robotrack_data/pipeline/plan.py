@@ -76,7 +76,9 @@ def _norm(path: str) -> str:
     return PurePosixPath(p).as_posix()
 
 
-def find_sources(pipeline: Pipeline, data: Path, sources: Path | None = None) -> tuple[list[SourceSequence], list]:
+def find_sources(
+    pipeline: Pipeline, data: Path, sources: Path | None = None
+) -> tuple[list[SourceSequence], list[tuple[str, str]]]:
     """The pipeline's sequences: sub-folders of the sources folder (``--sources`` overrides it) or its list."""
     src = pipeline.sources
     skipped: list[tuple[str, str]] = []
@@ -104,7 +106,9 @@ def find_sources(pipeline: Pipeline, data: Path, sources: Path | None = None) ->
     return found, skipped
 
 
-def _axis_values(pipeline: Pipeline, axis: str, sequences: Sequence[SourceSequence], data: Path) -> list[dict]:
+def _axis_values(
+    pipeline: Pipeline, axis: str, sequences: Sequence[SourceSequence], data: Path
+) -> list[dict[str, Any]]:
     """The template bindings of every value of ``axis``."""
     if axis == SEQUENCE:
         out = []

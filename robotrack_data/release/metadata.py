@@ -491,7 +491,8 @@ def citation_cff(info: ReleaseInfo) -> str:
     }
     if info.url:
         doc["url"] = info.url
-    return yaml.safe_dump(doc, sort_keys=False, allow_unicode=True)
+    text: str = yaml.safe_dump(doc, sort_keys=False, allow_unicode=True)
+    return text
 
 
 def citation_text(info: ReleaseInfo) -> str:

@@ -18,6 +18,7 @@ import shutil
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from robotrack_data.errors import RtdError
 from robotrack_data.pipeline.hashing import sha256_file, walk_files
@@ -144,7 +145,7 @@ def verify_release(release: str | Path, *, progress: ProgressFn | None = None) -
 
 
 def _check_resources(
-    release: Path, resources: list[dict], sums: dict[str, str], good: set[str], report: VerifyReport
+    release: Path, resources: list[dict[str, Any]], sums: dict[str, str], good: set[str], report: VerifyReport
 ) -> dict[str, Path]:
     """Every datapackage resource: present, its bytes and sha256 as listed; tables against their schemas."""
     from robotrack_data.tables import read_table
@@ -175,7 +176,7 @@ def _check_resources(
     return located
 
 
-def _check_archive(release: Path, archive: str, resource: dict, target: Path, report: VerifyReport) -> bool:
+def _check_archive(release: Path, archive: str, resource: dict[str, Any], target: Path, report: VerifyReport) -> bool:
     """Extract one archive safely into ``target``; check each member against ``rtd:members``."""
     try:
         extracted = safe_extract(release / archive, target)

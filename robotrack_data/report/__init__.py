@@ -5,7 +5,7 @@
 * :mod:`~robotrack_data.report.html` — a static HTML report of a dataset's scores (tables, plots, overlays).
 """
 
-from robotrack_data.report.exceptions import ReportError
+from robotrack_data.report.errors import ReportError
 from robotrack_data.report.html import ReportResult, RunEntry, build_report, read_frame_errors, run_regimes
 from robotrack_data.report.overlay import (
     OUTLINE_BGR,

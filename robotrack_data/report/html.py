@@ -40,7 +40,7 @@ from robotrack_data import __version__
 from robotrack_data.atomic import atomic_dir
 from robotrack_data.errors import RtdError
 from robotrack_data.progress import VIEWS, ProgressFn
-from robotrack_data.report.exceptions import ReportError
+from robotrack_data.report.errors import ReportError
 from robotrack_data.robot import RobotModel
 from robotrack_data.score.errors import FrameErrors
 

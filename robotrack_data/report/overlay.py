@@ -34,7 +34,7 @@ from robotrack_data.atomic import atomic_path, check_output, write_json_atomic
 from robotrack_data.camera import PinholeCamera
 from robotrack_data.errors import RtdError
 from robotrack_data.progress import VIEWS, ProgressFn
-from robotrack_data.report.exceptions import ReportError
+from robotrack_data.report.errors import ReportError
 from robotrack_data.robot import PosedMesh, RobotModel
 from robotrack_data.sequence import Sequence
 

@@ -1,4 +1,4 @@
-"""The error type of the scoring stage."""
+"""The error type of the scoring stage (here, not in ``errors.py``: that module computes the per-frame pose errors)."""
 
 from __future__ import annotations
 

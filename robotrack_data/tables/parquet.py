@@ -168,7 +168,7 @@ def column_vectors(table: pa.Table, name: str) -> np.ndarray:
     if not pa.types.is_fixed_size_list(arr.type):
         raise SchemaError(f"column {name!r} is {arr.type}, not a fixed-size list")
     size = arr.type.list_size
-    values = pc.list_flatten(arr).to_numpy(zero_copy_only=False)
+    values: np.ndarray = pc.list_flatten(arr).to_numpy(zero_copy_only=False)
     return values.reshape(len(arr), size).copy()
 
 

@@ -39,6 +39,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import cast
 
 import numpy as np
 
@@ -187,7 +188,7 @@ class _Problem:
 
     def pivot(self, T: np.ndarray) -> np.ndarray:
         """The robots' centre in the left camera frame at ``T`` (3,)."""
-        return T[:3, :3] @ self.centre_base + T[:3, 3]
+        return cast(np.ndarray, T[:3, :3] @ self.centre_base + T[:3, 3])
 
     def systems(self, T: np.ndarray, beta_px: float) -> list[ContourSystem]:
         """Every frame's contour system at ``T`` with ``beta_px`` of bias left in the current masks."""

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from typing import cast
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -59,7 +60,7 @@ def candidate_rotations(offsets: bool = True, offset_deg: float = 20.0) -> np.nd
     also composed with a turn of ``offset_deg`` about x, y and z (240 in all)."""
     base = Rotation.create_group("I").as_matrix()
     if not offsets:
-        return base
+        return cast(np.ndarray, base)  # scipy is untyped
     turns = [np.eye(3)] + [axis_angle_to_matrix(np.deg2rad(offset_deg) * e) for e in np.eye(3)]
     return np.concatenate([base @ t for t in turns])
 

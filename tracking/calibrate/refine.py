@@ -30,7 +30,7 @@ and view, at the start and at the end.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -41,7 +41,7 @@ from robotrack_data.geometry import se3_torch
 from robotrack_data.progress import VIEWS, ProgressFn
 from tracking.calibrate.errors import CalibrationError
 from tracking.losses import distance_loss, distance_weights, soft_dice_loss, tversky_loss
-from tracking.silhouette import FaceTopology, crop, mesh_roi, neighbours, render_occluded_silhouette
+from tracking.silhouette import FaceTopology, Roi, crop, mesh_roi, neighbours, render_occluded_silhouette
 
 __all__ = ["DepthTerm", "RefineFrame", "RefineOptions", "RefineResult", "refine"]
 
@@ -166,7 +166,7 @@ class _Scene:
         self.topology = topology
         self.n_silhouette_faces = len(topology.faces) if n_silhouette_faces is None else int(n_silhouette_faces)
 
-    def render(self, T: torch.Tensor):
+    def render(self, T: torch.Tensor) -> Iterator[tuple[int, str, torch.Tensor, Roi | None, np.ndarray]]:
         """Yield ``(frame, view, mask, roi, occluded)`` for every frame and view (``occluded``: where an
         occluder is the visible surface, left out of the loss)."""
         R, t = T[:3, :3], T[:3, 3]
@@ -243,7 +243,7 @@ def _stage(
         if k == iterations or not math.isfinite(value) or opt.param_groups[0]["lr"] < opts.min_lr:
             break
         opt.zero_grad(set_to_none=True)
-        loss.backward()
+        loss.backward()  # type: ignore[no-untyped-call]  # torch leaves Tensor.backward unannotated
         if xi.grad is None or not bool(torch.isfinite(xi.grad).all()):
             break
         torch.nn.utils.clip_grad_norm_([xi], opts.grad_clip)

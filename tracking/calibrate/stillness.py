@@ -35,6 +35,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
+from typing import Any
 
 import cv2
 import numpy as np
@@ -128,8 +129,8 @@ class Stillness:
     def still(self) -> bool:
         return not self.errors
 
-    def to_dict(self) -> dict:
-        def motion(m: MaskMotion | None) -> dict | None:
+    def to_dict(self) -> dict[str, Any]:
+        def motion(m: MaskMotion | None) -> dict[str, Any] | None:
             if m is None:
                 return None
             return {

@@ -94,7 +94,7 @@ def _background(shape: tuple[int, int], rng: np.random.Generator) -> np.ndarray:
             axes = (int(rng.integers(5, W // 3 + 6)), int(rng.integers(5, H // 3 + 6)))
             cv2.ellipse(img, c, axes, float(rng.uniform(0, 180)), 0, 360, rng.uniform(0, 1, 3).tolist(), -1)
     img = img + rng.normal(0, rng.uniform(0, 0.05), (H, W, 3))
-    return np.clip(img, 0, 1).astype(np.float32)
+    return cast(np.ndarray, np.clip(img, 0, 1).astype(np.float32))
 
 
 def _occluders(img: np.ndarray, label: np.ndarray, rng: np.random.Generator) -> None:

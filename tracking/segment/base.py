@@ -18,7 +18,7 @@ from __future__ import annotations
 import hashlib
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, Protocol, cast, runtime_checkable
 
 import numpy as np
 
@@ -151,7 +151,7 @@ def index_frame(frame_index: int, stamp_ns: int = 0) -> StereoFrame:
 
 def to_uint8(prob: np.ndarray) -> np.ndarray:
     """Probabilities in [0, 1] (any float dtype) -> uint8 0..255, rounded to nearest."""
-    return np.clip(np.rint(np.asarray(prob, dtype=np.float32) * 255.0), 0, 255).astype(np.uint8)
+    return cast(np.ndarray, np.clip(np.rint(np.asarray(prob, dtype=np.float32) * 255.0), 0, 255).astype(np.uint8))
 
 
 _BUILTINS_LOADED = False

@@ -56,7 +56,9 @@ class _Up(nn.Module):
 
     def forward(self, x: torch.Tensor, skip: torch.Tensor) -> torch.Tensor:
         x = nnf.interpolate(x, size=skip.shape[-2:], mode="bilinear", align_corners=False)
-        return self.conv(nnf.relu(x + self.skip(skip)))
+        # annotated locals, not typing.cast (TorchScript compiles forward): nn.Module calls are typed as Any
+        out: torch.Tensor = self.conv(nnf.relu(x + self.skip(skip)))
+        return out
 
 
 class RtdSegNet(nn.Module):
@@ -87,4 +89,5 @@ class RtdSegNet(nn.Module):
         s32 = self.enc32(s16)
         y = self.head(s32) * torch.sigmoid(self.gate(nnf.adaptive_avg_pool2d(s32, 1)))
         y = self.up4(self.up8(self.up16(y, s16), s8), s4)
-        return self.classifier(y)
+        logits: torch.Tensor = self.classifier(y)  # annotated: nn.Module calls are typed as Any
+        return logits

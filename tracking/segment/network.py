@@ -47,9 +47,10 @@ from __future__ import annotations
 
 import os
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol, cast
 
 import cv2
 import numpy as np
@@ -153,7 +154,7 @@ def _probabilities(out: np.ndarray, settings: NetworkSettings, where: str) -> np
                 return out[:, 1]
             z = out - out.max(axis=1, keepdims=True)
             e = np.exp(z)
-            return e[:, 1] / e.sum(axis=1)
+            return cast(np.ndarray, e[:, 1] / e.sum(axis=1))
         out = out[:, 0]
     elif not (out.ndim == 3 and out.shape[0] == 2):
         raise SegmentError(
@@ -161,8 +162,8 @@ def _probabilities(out: np.ndarray, settings: NetworkSettings, where: str) -> np
             "for a (left, right) batch"
         )
     if settings.output == "probabilities":
-        return np.clip(out, 0.0, 1.0)
-    return 1.0 / (1.0 + np.exp(-np.clip(out, -80.0, 80.0)))
+        return cast(np.ndarray, np.clip(out, 0.0, 1.0))
+    return cast(np.ndarray, 1.0 / (1.0 + np.exp(-np.clip(out, -80.0, 80.0))))
 
 
 def postprocess(
@@ -187,6 +188,18 @@ def postprocess(
     return views[0], views[1]
 
 
+#: ``finish(output) -> (left, right)``: :func:`postprocess` of one batch's network output
+_Finish = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
+
+
+class _Pending(Protocol):
+    """A segmentation under way (what :meth:`TorchScriptSegmenter.submit` returns)."""
+
+    def result(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(left, right)``, once the segmentation is done (waits for it)."""
+        ...
+
+
 class _Done:
     """An already computed result (CPU back ends)."""
 
@@ -202,7 +215,7 @@ class _Done:
 
 
 class _CudaPending:
-    def __init__(self, event: Any, host_out: Any, finish: Any) -> None:
+    def __init__(self, event: Any, host_out: Any, finish: _Finish) -> None:
         self.event, self.host_out, self.finish = event, host_out, finish
 
     def result(self) -> tuple[np.ndarray, np.ndarray]:
@@ -222,11 +235,12 @@ class _CudaPingPong:
         self.torch = torch
         dtype = torch.float16 if fp16 else torch.float32
         self.model = model
-        self.streams = [torch.cuda.Stream(device=device), torch.cuda.Stream(device=device)]
+        # torch leaves the constructors of torch.cuda.Stream and Event unannotated
+        self.streams = [torch.cuda.Stream(device=device), torch.cuda.Stream(device=device)]  # type: ignore[no-untyped-call]
         self.static_in = [torch.zeros(shape, dtype=dtype, device=device) for _ in range(2)]
         self.host_in = [torch.zeros(shape, dtype=torch.float32).pin_memory() for _ in range(2)]
-        self.uploaded = [torch.cuda.Event() for _ in range(2)]
-        self.done = [torch.cuda.Event() for _ in range(2)]
+        self.uploaded = [torch.cuda.Event() for _ in range(2)]  # type: ignore[no-untyped-call]
+        self.done = [torch.cuda.Event() for _ in range(2)]  # type: ignore[no-untyped-call]
         self.slot = 0
 
         def forward(x: Any) -> Any:
@@ -234,7 +248,7 @@ class _CudaPingPong:
 
         self.forward = forward
         with torch.no_grad():
-            side = torch.cuda.Stream(device=device)
+            side = torch.cuda.Stream(device=device)  # type: ignore[no-untyped-call]  # unannotated in torch
             side.wait_stream(torch.cuda.current_stream(device))
             with torch.cuda.stream(side):  # warm-up (cuDNN autotuning, lazy init) before any capture
                 for _ in range(3):
@@ -254,7 +268,7 @@ class _CudaPingPong:
                 torch.cuda.synchronize(device)
         self.host_out = [torch.zeros(out_shape, dtype=torch.float32).pin_memory() for _ in range(2)]
 
-    def submit(self, batch: np.ndarray, finish: Any) -> _CudaPending:
+    def submit(self, batch: np.ndarray, finish: _Finish) -> _CudaPending:
         torch = self.torch
         k = self.slot
         self.slot ^= 1
@@ -323,7 +337,8 @@ class TorchScriptSegmenter:
             raise SegmentError("fp16 and cuda_graph need device=cuda (CPU inference runs in float32)")
         self.sha256 = sha256_file(self.path)
         try:
-            model = torch.jit.load(str(self.path), map_location=self.device)
+            # torch leaves torch.jit.load unannotated
+            model = torch.jit.load(str(self.path), map_location=self.device)  # type: ignore[no-untyped-call]
         except Exception as err:  # torch raises RuntimeError, ValueError, pickle errors ... for bad files
             raise SegmentError(f"{self.path}: not a loadable TorchScript model ({type(err).__name__}: {err})") from err
         model.eval()
@@ -357,10 +372,10 @@ class TorchScriptSegmenter:
     def output_size(self, image_size: tuple[int, int]) -> tuple[int, int]:
         return self.settings.fit(image_size)
 
-    def _finish(self, image_size: tuple[int, int]):
+    def _finish(self, image_size: tuple[int, int]) -> _Finish:
         return lambda out: postprocess(out, self.settings, image_size, str(self.path))
 
-    def submit(self, frame: StereoFrame) -> Any:
+    def submit(self, frame: StereoFrame) -> _Pending:
         """Start segmenting ``frame``; ``.result()`` gives ``(left, right)`` (asynchronous on CUDA)."""
         import torch
 
@@ -469,7 +484,9 @@ class OnnxSegmenter:
 
     def _run(self, batch: np.ndarray) -> np.ndarray:
         try:
-            return self.session.run(None, {self.input_name: batch.astype(self.input_dtype, copy=False)})[0]
+            return cast(
+                np.ndarray, self.session.run(None, {self.input_name: batch.astype(self.input_dtype, copy=False)})[0]
+            )
         except Exception as err:
             raise SegmentError(f"{self.path}: inference failed ({type(err).__name__}: {err})") from err
 

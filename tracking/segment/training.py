@@ -196,7 +196,7 @@ def _loss(torch: Any, logits: Any, labels: Any) -> Any:
     return bce + dice
 
 
-def _batch(torch: Any, data: _Data, idx: np.ndarray, config: TrainConfig, epoch: int, device: Any) -> tuple:
+def _batch(torch: Any, data: _Data, idx: np.ndarray, config: TrainConfig, epoch: int, device: Any) -> tuple[Any, Any]:
     images, labels = [], []
     for i in idx.tolist():
         rng = np.random.default_rng([config.seed, epoch, i])
