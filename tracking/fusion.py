@@ -20,16 +20,12 @@ from typing import Any
 import numpy as np
 
 from robotrack_data import __version__
-from robotrack_data.errors import RtdError
 from robotrack_data.score.poses import DIAGNOSTICS, Track, poses_table, read_track, write_track
+from tracking.errors import FusionError
 
 __all__ = ["FusionError", "FusionResult", "choose_direction", "fuse_sequence_tracks", "fuse_tracks"]
 
 _RANK = {"converged": 0, "lagging": 1, "lost": 2}
-
-
-class FusionError(RtdError):
-    """Tracks that cannot be fused (other sequences, the same direction, no diagnostics)."""
 
 
 @dataclass(frozen=True)

@@ -46,12 +46,12 @@ import pyarrow as pa
 
 from robotrack_data import __version__
 from robotrack_data.atomic import atomic_dir, check_output
-from robotrack_data.errors import RtdError
 from robotrack_data.progress import ProgressFn
 from robotrack_data.robot import RobotModel
 from robotrack_data.sequence import VIEWS, Sequence
 from robotrack_data.tables import write_table
 from robotrack_data.tables.schema import arrow_type
+from tracking.errors import LabelError
 
 if TYPE_CHECKING:  # for annotations only: _scene imports tracking.occluders where it needs it
     from tracking.occluders import Occluder
@@ -70,10 +70,6 @@ DEFAULT_MIN_IOU = 0.85
 MASK_THRESHOLD = 0.5
 BACKGROUND, ROBOT, IGNORE = 0, 1, 255
 REASONS = ("no_pose", "lagging", "lost", "unflagged", "low_iou")
-
-
-class LabelError(RtdError):
-    """Bad input to ``rtd label``: the pose source, masks, cameras, parameters."""
 
 
 @dataclass(frozen=True)

@@ -47,11 +47,12 @@ from robotrack_data.ingest.stage import BagPass, IngestOptions
 from robotrack_data.ingest.sync import PendingImage
 from robotrack_data.robot import RobotModel
 from tracking.config import bias_at_render_width
+from tracking.errors import TrackError
 from tracking.occluders import Occluder
 from tracking.pipeline import FrameTiming, intra_op_threads, run_pipeline, thread_plan
 from tracking.quality import QualitySummary
 from tracking.record import TrackRecord, write_record
-from tracking.run import TrackError, checked_probabilities
+from tracking.run import checked_probabilities
 from tracking.segment import Segmenter
 from tracking.segment.base import index_frame
 from tracking.tracker import StereoTracker, TrackerConfig

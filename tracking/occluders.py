@@ -20,17 +20,13 @@ from typing import cast
 import numpy as np
 import trimesh
 
-from robotrack_data.errors import RtdError
 from robotrack_data.geometry import TransformError, check_transform
 from robotrack_data.robot import RobotModel
 from robotrack_data.transform_json import TransformFileError, read_transform_json
 from tracking.config import DEFAULT_PLATE_SIZE_M, DEFAULT_PLATE_THICKNESS_M
+from tracking.errors import OccluderError
 
 __all__ = ["Occluder", "OccluderError", "posed_with_occluders", "read_tag_plate", "tag_plate"]
-
-
-class OccluderError(RtdError):
-    """A bad occluder description."""
 
 
 @dataclass(frozen=True, eq=False)

@@ -32,7 +32,6 @@ from typing import Any, Literal, cast
 import numpy as np
 
 from robotrack_data.atomic import check_output
-from robotrack_data.errors import RtdError
 from robotrack_data.frames import StereoFrame
 from robotrack_data.geometry import TransformError, check_transform
 from robotrack_data.masks import probabilities
@@ -42,6 +41,7 @@ from robotrack_data.sequence import Sequence
 from robotrack_data.tables import column_matrices, read_table
 from robotrack_data.transform_json import TransformFileError, read_transform_json
 from tracking.config import bias_at_render_width
+from tracking.errors import TrackError
 from tracking.occluders import Occluder
 from tracking.pipeline import FrameTiming, intra_op_threads, run_pipeline, thread_plan
 from tracking.pipeline import Mode as PipelineMode
@@ -52,10 +52,6 @@ from tracking.segment.precomputed import PrecomputedSegmenter
 from tracking.tracker import FrameResult, StereoTracker, TrackerConfig
 
 Resolution = Literal["full", "low"]
-
-
-class TrackError(RtdError):
-    """Bad input to the tracker (masks, initial pose, cameras)."""
 
 
 def checked_probabilities(

@@ -51,7 +51,8 @@ from tracking.calibrate.icp import (
 from tracking.calibrate.refine import DepthTerm, RefineFrame, RefineOptions, RefineResult, refine
 from tracking.calibrate.stillness import Stillness, StillOptions, check_stillness
 from tracking.edge_bias import shift_edges
-from tracking.occluders import Occluder, OccluderError, posed_with_occluders
+from tracking.errors import OccluderError
+from tracking.occluders import Occluder, posed_with_occluders
 from tracking.silhouette import closed_outward, neighbours
 
 __all__ = [

@@ -8,7 +8,6 @@ sequence's ``masks/{left,right}.mp4`` + ``meta.json`` (``rtd segment``).
 
 from tracking.segment.base import (
     Segmenter,
-    SegmentError,
     available_segmenters,
     index_frame,
     make_segmenter,
@@ -16,6 +15,7 @@ from tracking.segment.base import (
     parse_spec,
     register_segmenter,
 )
+from tracking.segment.errors import SegmentError
 from tracking.segment.write import SegmentRunResult, segment_sequence, sequence_frames
 
 __all__ = [

@@ -22,12 +22,8 @@ from typing import Any, Protocol, cast, runtime_checkable
 
 import numpy as np
 
-from robotrack_data.errors import RtdError
 from robotrack_data.frames import StereoFrame
-
-
-class SegmentError(RtdError):
-    """A bad segmenter spec or option, an unloadable model, or a model whose output does not fit."""
+from tracking.segment.errors import SegmentError
 
 
 @runtime_checkable

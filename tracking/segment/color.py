@@ -34,7 +34,8 @@ import cv2
 import numpy as np
 
 from robotrack_data.frames import StereoFrame
-from tracking.segment.base import SegmentError, as_float, register_segmenter, unknown_options
+from tracking.segment.base import as_float, register_segmenter, unknown_options
+from tracking.segment.errors import SegmentError
 
 REFERENCE_WIDTH = 640
 

@@ -57,7 +57,6 @@ import numpy as np
 
 from robotrack_data.frames import StereoFrame
 from tracking.segment.base import (
-    SegmentError,
     as_bool,
     as_float,
     register_segmenter,
@@ -65,6 +64,7 @@ from tracking.segment.base import (
     to_uint8,
     unknown_options,
 )
+from tracking.segment.errors import SegmentError
 
 ASPECTS = ("stretch", "pad")
 NORMALISATIONS = ("unit", "imagenet", "none")

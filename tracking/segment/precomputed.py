@@ -9,7 +9,8 @@ import numpy as np
 
 from robotrack_data.frames import StereoFrame
 from robotrack_data.masks import MaskError, MaskSource, open_masks
-from tracking.segment.base import SegmentError, register_segmenter, unknown_options
+from tracking.segment.base import register_segmenter, unknown_options
+from tracking.segment.errors import SegmentError
 
 
 class PrecomputedSegmenter:

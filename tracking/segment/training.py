@@ -33,9 +33,9 @@ from typing import Any
 import cv2
 import numpy as np
 
-from robotrack_data.errors import RtdError
 from robotrack_data.progress import ProgressFn
 from tracking.segment.augment import Augmentation, augment
+from tracking.segment.errors import TrainError
 from tracking.segment.net import ARCHITECTURE, STRIDE, WIDTHS
 
 __all__ = ["EpochStats", "TrainConfig", "TrainError", "TrainResult", "train_segmenter"]
@@ -44,10 +44,6 @@ CHECKPOINT_FORMAT = "rtd-segmenter-checkpoint"
 CHECKPOINT_VERSION = 1
 WARMUP = 0.03  # share of the steps with a linear warm-up
 FINAL_LR = 0.05  # the cosine ends at this share of lr
-
-
-class TrainError(RtdError):
-    """Bad input to ``rtd train-segmenter``: data, settings, a checkpoint that does not fit."""
 
 
 @dataclass(frozen=True)

@@ -23,7 +23,8 @@ from robotrack_data.frames import StereoFrame
 from robotrack_data.progress import ProgressFn
 from robotrack_data.sequence import Sequence
 from robotrack_data.video import EncoderSettings, VideoReader, VideoWriter
-from tracking.segment.base import Segmenter, SegmentError, index_frame
+from tracking.segment.base import Segmenter, index_frame
+from tracking.segment.errors import SegmentError
 
 MASKS_DIR = "masks"
 
