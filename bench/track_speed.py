@@ -2,7 +2,7 @@
 
 :func:`view_phases` times the parts of :func:`tracking._view_loss.view_loss` one by one from Python, on the
 same inputs and in the same order as the fused call: the library's own kernels where the fused call uses one
-(``project_view``, ``_setup_triangles``, ``_raster_band``, ``_count_pairs`` / ``_fill_pairs``,
+(``project_view``, ``setup_triangles``, ``raster_band``, ``_count_pairs`` / ``_fill_pairs``,
 ``antialias_forward``), and, for the loops written inline in ``render_window`` / ``_silhouette_loss`` /
 ``view_loss``, copies of those loops here (the production kernels are not changed). Each phase is warmed up
 and its median over many repeats is taken; their sum is reported beside the median of the fused call, and the
@@ -24,7 +24,7 @@ from typing import Any
 import numba
 import numpy as np
 
-from robotrack_data.render.raster import _raster_band, _setup_triangles
+from robotrack_data.render.kernels import raster_band, setup_triangles
 from robotrack_data.robot import RobotModel
 from robotrack_data.robot.model import LinkMesh
 from tracking._edges import _count_pairs, _fill_pairs, antialias_forward
@@ -34,8 +34,8 @@ from tracking.silhouette import _NEAR, ROI_MARGIN_PX
 PHASES = (
     ("project", "pose and project the vertices (project_view)"),
     ("window", "ROI and the window's pixel coordinates"),
-    ("triangle_setup", "cull, clip, project, orient, bound (_setup_triangles)"),
-    ("rasterise", "z-buffer allocation and rasterising (_raster_band)"),
+    ("triangle_setup", "cull, clip, project, orient, bound (setup_triangles)"),
+    ("rasterise", "z-buffer allocation and rasterising (raster_band)"),
     ("coverage_sums", "hard coverage, |M| and |M S|"),
     ("boundary_pairs", "boundary pairs (_count_pairs, _fill_pairs)"),
     ("antialias", "boundary crossings and blending (antialias_forward)"),
@@ -69,7 +69,7 @@ def _raster_phase(txy, tbox, tface, tbary, n_tri, w, h):
     depth = np.full((h, w), np.inf, dtype=np.float32)
     fid2 = np.full((h, w), -1, dtype=np.int32)
     no_bary = np.zeros((1, 1, 3), dtype=np.float32)
-    _raster_band(txy, tbox, tface, tbary, n_tri, 0, 1, False, depth, fid2, no_bary)
+    raster_band(txy, tbox, tface, tbary, n_tri, 0, 1, False, depth, fid2, no_bary)
     return fid2
 
 
@@ -196,7 +196,7 @@ def view_phases(objective: Any, M: np.ndarray, seg: np.ndarray, reps: int = 100)
     u0, v0, w, h = _window_phase(cam, uv_full, uv, K, width, height, _NEAR, ROI_MARGIN_PX)
     fx, skew, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
     setup_args = (cam, uv, faces, fx, skew, cx - u0, fy, cy - v0, _NEAR, w, h, cull, False)
-    txy, tbox, tface, tbary, n_tri = _setup_triangles(*setup_args)
+    txy, tbox, tface, tbary, n_tri = setup_triangles(*setup_args)
     fid2 = _raster_phase(txy, tbox, tface, tbary, n_tri, w, h)
     mask0, m_sum, tp, s_hidden = _coverage_phase(fid2, u0, v0, n_sil, seg)
     fid = fid2.reshape(-1)
@@ -215,7 +215,7 @@ def view_phases(objective: Any, M: np.ndarray, seg: np.ndarray, reps: int = 100)
     calls = {
         "project": lambda: project_view(verts, M, K, _NEAR),
         "window": lambda: _window_phase(cam, uv_full, uv, K, width, height, _NEAR, ROI_MARGIN_PX),
-        "triangle_setup": lambda: _setup_triangles(*setup_args),
+        "triangle_setup": lambda: setup_triangles(*setup_args),
         "rasterise": lambda: _raster_phase(txy, tbox, tface, tbary, n_tri, w, h),
         "coverage_sums": lambda: _coverage_phase(fid2, u0, v0, n_sil, seg),
         "boundary_pairs": lambda: _pairs_phase(fid2),

@@ -19,7 +19,7 @@ import math
 import numba
 import numpy as np
 
-from robotrack_data.render.raster import _raster_band, _setup_triangles
+from robotrack_data.render.kernels import raster_band, setup_triangles
 from tracking._edges import _count_pairs, _fill_pairs, antialias_forward
 
 __all__ = ["seg_stats", "view_loss"]
@@ -115,10 +115,10 @@ def render_window(
     fid2 = np.full((h, w), -1, dtype=np.int32)
     no_bary = np.zeros((1, 1, 3), dtype=np.float32)
     if faces.shape[0]:
-        txy, tbox, tface, tbary, n_tri = _setup_triangles(
+        txy, tbox, tface, tbary, n_tri = setup_triangles(
             cam, uv, faces, fx, skew, cxr, fy, cyr, near, w, h, cull, False
         )
-        _raster_band(txy, tbox, tface, tbary, n_tri, 0, 1, False, depth, fid2, no_bary)
+        raster_band(txy, tbox, tface, tbary, n_tri, 0, 1, False, depth, fid2, no_bary)
     return u0, v0, w, h, fid2
 
 
