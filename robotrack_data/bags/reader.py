@@ -10,10 +10,10 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import os
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 from robotrack_data.bags.errors import BagError, BagReadError
 
@@ -108,8 +108,26 @@ def _cause(err: BaseException) -> str:
     return text if text and name in ("AnyReaderError", "ReaderError", "BagError") else f"{name}: {text}".rstrip(": ")
 
 
+class BagReader(Protocol):
+    """What rtd's stages read from an open bag: rosbags' ``AnyReader`` (:func:`open_bag`) and the recovering
+    reader (:func:`robotrack_data.bags.recover.open_recovered`) alike. Times are int64 nanoseconds."""
+
+    @property
+    def connections(self) -> Sequence[Any]: ...  # each with .topic, .msgtype, .msgcount (rosbags' Connection)
+
+    @property
+    def start_time(self) -> int: ...
+
+    @property
+    def duration(self) -> int: ...
+
+    def messages(self, connections: Any = ...) -> Iterator[tuple[Any, int, bytes]]: ...
+
+    def deserialize(self, rawdata: bytes, msgtype: str, /) -> Any: ...
+
+
 @contextlib.contextmanager
-def open_bag(path: str | os.PathLike[str], *, hint: str = "") -> Iterator[object]:
+def open_bag(path: str | os.PathLike[str], *, hint: str = "") -> Iterator[BagReader]:
     """Open a bag with ``AnyReader``; errors become one-line :class:`BagError` messages (a reader's failure on
     the bag's bytes a :class:`BagReadError`, with ``hint`` at its end where the bag can be recovered)."""
     from rosbags.highlevel import AnyReader
@@ -133,7 +151,7 @@ def open_bag(path: str | os.PathLike[str], *, hint: str = "") -> Iterator[object
 
 
 def read_messages(
-    reader: Any, path: Path, connections: Iterable[Any] = (), *, hint: str = ""
+    reader: BagReader, path: Path, connections: Iterable[Any] = (), *, hint: str = ""
 ) -> Iterator[tuple[Any, int, bytes]]:
     """``reader.messages(connections=…)``, where an error the reader raises partway (a chunk whose CRC fails,
     a damaged record, a malformed sqlite3 page) becomes a one-line :class:`BagReadError` that says how far it
@@ -164,7 +182,7 @@ def read_messages(
 def list_topics(path: str | os.PathLike[str]) -> list[TopicInfo]:
     """Topics of a bag with their message types and counts, sorted by topic."""
     with open_bag(path) as reader:
-        return topic_infos(reader.connections)  # type: ignore[attr-defined]
+        return topic_infos(reader.connections)
 
 
 def topic_infos(connections: Iterable[Any]) -> list[TopicInfo]:

@@ -18,7 +18,7 @@ import contextlib
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -39,7 +39,7 @@ from robotrack_data.bags import (
     storage_files,
     topic_infos,
 )
-from robotrack_data.bags.recover import open_recovered
+from robotrack_data.bags.recover import RecoveredBag, open_recovered
 from robotrack_data.bags.topics import TopicSelection
 from robotrack_data.ingest.calibration import (
     CameraCalibration,
@@ -179,12 +179,21 @@ class _SequenceWriter:
         return len(self.rows["frame_index"])
 
 
+class PairSink(Protocol):
+    """Where :class:`BagPass` sends each complete stereo pair: the sequence writer of ``rtd ingest``, the
+    tracker's queue of ``rtd track --follow``."""
+
+    def add(self, left: PendingImage, right: PendingImage, left_type: str, right_type: str) -> None: ...
+
+
 class BagPass:
     """Everything collected in the one pass over a bag's messages (``rtd ingest``; ``rtd track --follow``
     while the bag is being recorded): the camera_infos (the first of each), joint states, tf, and the stereo
     pairs, which go to ``sink.add(left, right, left_type, right_type)`` as they become complete."""
 
-    def __init__(self, topics: TopicSelection, options: IngestOptions, sink: Any, depth: Any = None) -> None:
+    def __init__(
+        self, topics: TopicSelection, options: IngestOptions, sink: PairSink, depth: DepthRecorder | None = None
+    ) -> None:
         self.topics = topics
         self.depth = depth  # a DepthRecorder of topics.depth, or None
         self.pairer = StereoPairer(options.sync_tolerance_ns)
@@ -242,12 +251,15 @@ class BagPass:
                 self.static_edges.append((tr.header.frame_id, tr.child_frame_id, T))
 
     def finish(self, bag: Path, options: IngestOptions) -> tuple[StereoCalibration, list[str]]:
-        """Close the videos, check what the bag lacked, and combine the calibration. Returns warnings."""
+        """Close the videos, check what the bag lacked, and combine the calibration (``rtd ingest``: the sink
+        is its sequence writer). Returns warnings."""
+        sink = self.sink
+        assert isinstance(sink, _SequenceWriter), "BagPass.finish ends an ingest (its sink: the sequence writer)"
         self.pairer.finish()
-        self.sink.close()
+        sink.close()
         unmatched = self.pairer.unmatched
         tolerance_ms = options.sync_tolerance_ns / 1e6
-        if self.sink.n_frames == 0:
+        if sink.n_frames == 0:
             raise BagError(
                 f"{bag}: no stereo pairs within the sync tolerance of {tolerance_ms:g} ms ({unmatched['left']} "
                 f"left and {unmatched['right']} right images unmatched); check --sync-tolerance and the topics"
@@ -261,7 +273,8 @@ class BagPass:
                 warnings.append(f"{side} camera_info changed {self.cam_info_changes[side]} times; the first is used")
         calibration = stereo_calibration(self.cam_info["left"], self.cam_info["right"], self.static_edges)
         warnings.extend(calibration.warnings)
-        size = self.sink.size
+        size = sink.size
+        assert size is not None  # set by the first pair written (n_frames > 0 above)
         if size != (calibration.left.width, calibration.left.height):
             raise BagError(
                 f"{bag}: images are {size[0]}x{size[1]} but camera_info says "
@@ -309,7 +322,7 @@ def ingest_bag(
     opened = open_recovered(bag) if options.recover else open_bag(bag, hint=RECOVER_HINT)
     # the output first: recovery's first pass reads the whole bag
     with atomic_dir(out_dir, force=force) as tmp, opened as reader, contextlib.ExitStack() as stack:
-        connections = list(reader.connections)  # type: ignore[attr-defined]
+        connections = list(reader.connections)
         infos = topic_infos(connections)
         topics = discover_topics(
             infos,
@@ -320,7 +333,7 @@ def ingest_bag(
             joints=options.joints,
         )
         left_topic = next(i for i in infos if i.topic == topics.left)
-        fps = _nominal_fps(left_topic, int(reader.duration), options)  # type: ignore[attr-defined]
+        fps = _nominal_fps(left_topic, int(reader.duration), options)
         sink = _SequenceWriter(tmp, fps, options.encoder, stack)
         depth = None
         if options.keep_depth:
@@ -331,10 +344,10 @@ def ingest_bag(
         state = BagPass(topics, options, sink, depth)
         done_left = 0
         selected = [c for c in connections if c.topic in state.wanted]
-        recovery = reader.report if options.recover else None  # type: ignore[attr-defined]
+        recovery = reader.report if isinstance(reader, RecoveredBag) else None  # options.recover
         for conn, receive_ns, raw in read_messages(reader, bag, selected, hint=RECOVER_HINT):
             try:
-                msg = reader.deserialize(raw, conn.msgtype)  # type: ignore[attr-defined]
+                msg = reader.deserialize(raw, conn.msgtype)
             except Exception as err:  # rosbags raises plain exceptions on corrupt CDR
                 if recovery is not None:  # a damaged message in a chunk without a CRC: dropped, counted
                     recovery.messages_undecodable += 1
@@ -385,8 +398,8 @@ def ingest_bag(
                 "name": bag_name(bag),
                 "bytes": bag_bytes(bag),
                 "fingerprint": bag_fingerprint(bag),
-                "start_ns": int(reader.start_time),  # type: ignore[attr-defined]
-                "duration_ns": int(reader.duration),  # type: ignore[attr-defined]
+                "start_ns": int(reader.start_time),
+                "duration_ns": int(reader.duration),
                 "message_counts": {i.topic: i.count for i in infos},
                 "message_types": {i.topic: i.msgtype for i in infos},
             },

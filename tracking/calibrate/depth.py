@@ -51,11 +51,11 @@ def read_depth_frames(
     best: dict[int, tuple[int, Any]] = {}
     try:
         with open_bag(Path(bag)) as reader:
-            conns = [c for c in reader.connections if c.topic == topic]  # type: ignore[attr-defined]
+            conns = [c for c in reader.connections if c.topic == topic]
             if not conns:
                 raise CalibrationError(f"{bag}: no depth topic {topic}")
             for conn, _, raw in read_messages(reader, Path(bag), conns):  # a damaged bag: one line
-                msg = reader.deserialize(raw, conn.msgtype)  # type: ignore[attr-defined]
+                msg = reader.deserialize(raw, conn.msgtype)
                 stamp = header_stamp_ns(msg)
                 k = int(np.argmin(np.abs(wanted - stamp)))
                 dt = abs(int(wanted[k]) - stamp)
