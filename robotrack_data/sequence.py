@@ -26,6 +26,7 @@ import pyarrow as pa
 
 from robotrack_data.camera import PinholeCamera, StereoRig
 from robotrack_data.errors import SequenceError
+from robotrack_data.formats import SEQUENCE_FORMAT, SEQUENCE_FORMAT_VERSION, check_format_version
 from robotrack_data.frames import StereoFrame
 from robotrack_data.progress import VIEWS
 from robotrack_data.tables import column_matrices, column_vectors, read_table
@@ -86,8 +87,9 @@ class Sequence:
             meta = json.loads((path / "meta.json").read_text())
         except json.JSONDecodeError as err:
             raise SequenceError(f"{path / 'meta.json'}: not valid JSON ({err})") from err
-        if meta.get("format") != "rtd-sequence":
+        if not isinstance(meta, dict) or meta.get("format") != SEQUENCE_FORMAT:
             raise SequenceError(f"{path}: meta.json does not describe an rtd sequence")
+        check_format_version(meta, SEQUENCE_FORMAT_VERSION, str(path / "meta.json"), SequenceError)
         return cls(path, meta)
 
     @property

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from robotrack_data import __version__
+from robotrack_data.formats import TRACK_FORMAT
 from robotrack_data.score.poses import DIAGNOSTICS, Track, poses_table, read_track, write_track
 from tracking.errors import FusionError
 
@@ -91,7 +92,7 @@ def fuse_sequence_tracks(
     table = poses_table(runs["forward"].frame_index, runs["forward"].stamp_ns, T, diagnostics)
     n_forward = fused_from.count("forward")
     meta = {
-        "format": "rtd-track",
+        "format": TRACK_FORMAT,
         "tracker": "rtd fuse: per frame the better of a forward and a reverse track",
         "rtd_version": __version__,
         "reverse": False,

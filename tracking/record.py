@@ -23,6 +23,7 @@ import pyarrow as pa
 
 from robotrack_data import __version__
 from robotrack_data.camera import StereoRig
+from robotrack_data.formats import TRACK_FORMAT
 from robotrack_data.robot import RobotModel
 from robotrack_data.score.poses import DIAGNOSTICS, poses_table, write_track
 from tracking.config import TrackerConfig
@@ -120,7 +121,7 @@ class TrackRecord:
         and ``extra`` (what only this kind of run knows)."""
         n = len(self)
         meta: dict[str, Any] = {
-            "format": "rtd-track",
+            "format": TRACK_FORMAT,
             "tracker": "rtd stereo differentiable rendering",
             "rtd_version": __version__,
             "reverse": reverse,

@@ -32,6 +32,7 @@ from typing import Any, Literal, cast
 import numpy as np
 
 from robotrack_data.atomic import check_output
+from robotrack_data.formats import CALIBRATION_FORMAT, CALIBRATION_FORMAT_VERSION, check_format_version
 from robotrack_data.frames import StereoFrame
 from robotrack_data.geometry import TransformError, check_transform
 from robotrack_data.masks import probabilities
@@ -117,7 +118,7 @@ def init_provenance(path: str | Path) -> dict[str, str]:
         kind = "truth"
     elif path.suffix == ".json":
         try:
-            kind = "calibration" if json.loads(path.read_text()).get("format") == "rtd-calibration" else "file"
+            kind = "calibration" if json.loads(path.read_text()).get("format") == CALIBRATION_FORMAT else "file"
         except (OSError, ValueError, AttributeError):
             kind = "file"
     return {"kind": kind, "source": str(path)}
@@ -136,6 +137,8 @@ def read_edge_bias(path: str | Path) -> tuple[float, int | None] | None:
         resolution = (doc.get("edge_bias") or {}).get("resolution")
     except (OSError, ValueError, AttributeError):
         return None
+    if doc.get("format") == CALIBRATION_FORMAT:
+        check_format_version(doc, CALIBRATION_FORMAT_VERSION, str(path), TrackError)
     if not (isinstance(value, (int, float)) and np.isfinite(value)):
         return None
     width = int(resolution[0]) if isinstance(resolution, list) and resolution and resolution[0] > 0 else None

@@ -7,6 +7,7 @@ from pathlib import Path
 import click
 
 from robotrack_data.cli.common import progress_bar, reports_errors, robot_options, robot_spec
+from robotrack_data.formats import CALIBRATION_FORMAT
 
 
 @click.command()
@@ -120,7 +121,7 @@ def _calibrated_frames(path: Path) -> str | None:
 
     try:
         doc = json.loads(path.read_text())
-        frames = doc.get("frames") if doc.get("format") == "rtd-calibration" else None
+        frames = doc.get("frames") if doc.get("format") == CALIBRATION_FORMAT else None
     except (OSError, ValueError, AttributeError):
         return None
     if isinstance(frames, list) and frames and all(isinstance(i, int) and i >= 0 for i in frames):

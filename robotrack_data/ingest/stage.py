@@ -41,6 +41,7 @@ from robotrack_data.bags import (
 )
 from robotrack_data.bags.recover import RecoveredBag, open_recovered
 from robotrack_data.bags.topics import TopicSelection
+from robotrack_data.formats import SEQUENCE_FORMAT, SEQUENCE_FORMAT_VERSION
 from robotrack_data.ingest.calibration import (
     CameraCalibration,
     StereoCalibration,
@@ -54,9 +55,7 @@ from robotrack_data.progress import ProgressFn
 from robotrack_data.tables import write_table
 from robotrack_data.video import BackgroundWriter, EncoderSettings, VideoWriter
 
-SEQUENCE_FORMAT = "rtd-sequence"
 # 1.1.0 added ``recovery`` (null unless the bag was read with --recover)
-SEQUENCE_FORMAT_VERSION = "1.1.0"
 #: how a user gets past a damaged bag, at the end of a reader's error (rtd ingest)
 RECOVER_HINT = "pass --recover to ingest what can still be read"
 

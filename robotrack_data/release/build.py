@@ -32,6 +32,7 @@ import pyarrow.parquet as pq
 
 from robotrack_data import __version__
 from robotrack_data.atomic import atomic_dir
+from robotrack_data.formats import SEQUENCE_FORMAT
 from robotrack_data.pipeline.hashing import sha256_file, walk_files
 from robotrack_data.progress import ProgressFn
 from robotrack_data.release.archive import write_archive
@@ -103,7 +104,7 @@ def _sequence_stats(folder: Path) -> SequenceStats:
         meta = json.loads((folder / "meta.json").read_text())
     except (OSError, json.JSONDecodeError) as err:
         raise ReleaseError(f"{folder}: not an rtd sequence (meta.json: {err})") from err
-    if meta.get("format") != "rtd-sequence":
+    if meta.get("format") != SEQUENCE_FORMAT:
         raise ReleaseError(f"{folder}: meta.json does not describe an rtd sequence")
     frames = meta.get("frames", {})
     ref_valid = None

@@ -30,6 +30,7 @@ import numpy as np
 
 from robotrack_data import __version__
 from robotrack_data.camera import StereoRig
+from robotrack_data.formats import CALIBRATION_FORMAT, CALIBRATION_FORMAT_VERSION
 from robotrack_data.masks import MaskError, open_masks
 from robotrack_data.progress import StepProgressFn
 from robotrack_data.robot import RobotModel
@@ -66,8 +67,6 @@ __all__ = [
 ]
 
 DepthSource = Literal["auto", "topic", "stereo"]
-CALIBRATION_FORMAT = "rtd-calibration"
-CALIBRATION_FORMAT_VERSION = 1
 
 
 @dataclass(frozen=True)

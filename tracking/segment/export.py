@@ -19,12 +19,13 @@ from typing import Any
 
 from robotrack_data import __version__
 from robotrack_data.atomic import atomic_path
+from robotrack_data.formats import MODEL_FORMAT_VERSION, check_format_version
+from tracking.segment.errors import SegmentError
 from tracking.segment.net import ARCHITECTURE, OUTPUT_STRIDE
 
 __all__ = ["MODEL_FORMAT", "export_model", "read_model_json", "sidecar_path"]
 
 MODEL_FORMAT = "rtd-segmenter"
-MODEL_FORMAT_VERSION = "1.0.0"
 
 
 def sidecar_path(model: str | os.PathLike[str]) -> Path:
@@ -43,6 +44,7 @@ def read_model_json(model: str | os.PathLike[str]) -> dict[str, Any] | None:
         return None
     if not isinstance(meta, dict) or meta.get("format") != MODEL_FORMAT:
         return None
+    check_format_version(meta, MODEL_FORMAT_VERSION, str(path), SegmentError)
     return meta
 
 
