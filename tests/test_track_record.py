@@ -54,6 +54,7 @@ def test_a_reverse_run_is_written_by_frame_index_and_non_finite_losses_are_null(
         segmenter=ColorSegmenter(),
         T_init=np.eye(4),
         occluders=(),
+        quality=record.quality(),
         reverse=True,
         resolution="full",
         pipeline={"mode": "sequential"},

@@ -429,6 +429,7 @@ def track_live(
     }
     assert tracker is not None
     seconds = time.perf_counter() - t0
+    quality = record.quality()
     meta = record.meta(
         config=config,
         robot=robot,
@@ -436,6 +437,7 @@ def track_live(
         segmenter=segmenter,
         T_init=T_init,
         occluders=occluders,
+        quality=quality,
         reverse=False,
         resolution=resolution,
         pipeline={
@@ -472,5 +474,5 @@ def track_live(
         held=record.held,
         interrupted=interrupted,
         latency_ms=stats,
-        quality=record.quality(),
+        quality=quality,
     )

@@ -95,11 +95,12 @@ class TrackRecord:
 
     def stage_means(self) -> dict[str, float]:
         """Mean stage times (ms) of the frames: decode, segment, optimise and latency."""
-        ms = [r.ms for r in self.results]
-        means = {f"{k}_mean": _mean(self.timing[k]) for k in ("decode_ms", "segment_ms")}
-        means["optimise_ms_mean"] = _mean(ms)
-        means["latency_ms_mean"] = _mean(self.timing["latency_ms"])
-        return means
+        return {
+            "decode_ms_mean": _mean(self.timing["decode_ms"]),
+            "segment_ms_mean": _mean(self.timing["segment_ms"]),
+            "optimise_ms_mean": _mean([r.ms for r in self.results]),
+            "latency_ms_mean": _mean(self.timing["latency_ms"]),
+        }
 
     def meta(
         self,
@@ -110,6 +111,7 @@ class TrackRecord:
         segmenter: Segmenter,
         T_init: np.ndarray,
         occluders: tuple[Occluder, ...],
+        quality: QualitySummary,
         reverse: bool,
         resolution: str,
         pipeline: dict[str, Any],
@@ -117,9 +119,11 @@ class TrackRecord:
         extra: dict[str, Any] | None = None,
     ) -> dict[str, Any]:
         """The run's ``meta.json``: every parameter, the cameras it rendered, where it started, the quality
-        thresholds and counts, the pipeline and its mean stage times (``pipeline`` adds the mode and threads),
-        and ``extra`` (what only this kind of run knows)."""
+        thresholds and counts (``quality``: :meth:`quality`, which the caller also returns), the pipeline and its
+        mean stage times (``pipeline`` adds the mode and threads), and ``extra`` (what only this kind of run
+        knows)."""
         n = len(self)
+        last = self.results[-1] if n else None  # the last frame tracked: its edge-bias estimate is the final one
         meta: dict[str, Any] = {
             "format": TRACK_FORMAT,
             "tracker": "rtd stereo differentiable rendering",
@@ -136,10 +140,8 @@ class TrackRecord:
             "T_right_left": np.asarray(rig.T_right_left).tolist(),
             "frames": n,
             "held_frames": self.held,
-            "quality": {**quality_thresholds(config), **self.quality().to_dict()},
-            "edge_bias_px_final": self.results[-1].edge_bias_px
-            if n
-            else None,  # the estimate at the last frame tracked
+            "quality": {**quality_thresholds(config), **quality.to_dict()},
+            "edge_bias_px_final": last.edge_bias_px if last is not None else None,
             "seconds": seconds,
         }
         meta.update(extra or {})

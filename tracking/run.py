@@ -259,6 +259,7 @@ def track_sequence(
         if len(record) != n:
             raise TrackError(f"the pipeline delivered {len(record)} of {n} frames")
         fps = n / loop_s if loop_s > 0 else float("nan")
+        quality = record.quality()
         meta = record.meta(
             config=config,
             robot=robot,
@@ -266,6 +267,7 @@ def track_sequence(
             segmenter=segmenter,
             T_init=T_init,
             occluders=occluders,
+            quality=quality,
             reverse=reverse,
             resolution=resolution,
             pipeline={
@@ -290,7 +292,7 @@ def track_sequence(
             regimes[r.regime] = regimes.get(r.regime, 0) + 1
         bias = meta["edge_bias_px_final"]
         return TrackRunResult(
-            out, n, meta["seconds"], regimes, record.held, mode, fps, meta["pipeline"], record.quality(), bias or 0.0
+            out, n, meta["seconds"], regimes, record.held, mode, fps, meta["pipeline"], quality, bias or 0.0
         )
     finally:
         if owned:
