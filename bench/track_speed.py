@@ -1,12 +1,11 @@
 """Phases of one view of the tracker's compiled objective, meshes of more triangles, and the speed plot.
 
 :func:`view_phases` times the parts of :func:`tracking._view_loss.view_loss` one by one from Python, on the
-same inputs and in the same order as the fused call: the library's own kernels where the fused call uses one
-(``project_view``, ``setup_triangles``, ``raster_band``, ``_count_pairs`` / ``_fill_pairs``,
-``antialias_forward``), and, for the loops written inline in ``render_window`` / ``_silhouette_loss`` /
-``view_loss``, copies of those loops here (the production kernels are not changed). Each phase is warmed up
-and its median over many repeats is taken; their sum is reported beside the median of the fused call, and the
-copies' loss and gradient are checked against the fused call's.
+same inputs and in the same order as the fused call, each the library's own kernel (``project_view``,
+``window_coordinates``, ``setup_triangles``, ``rasterise_window``, ``hard_coverage``, ``window_pairs``,
+``antialias_forward``, ``tversky_sums``, ``pose_gradient``). Each phase is warmed up and its median over many
+repeats is taken; their sum is reported beside the median of the fused call, and the phases' loss and gradient
+are checked against the fused call's.
 
 :func:`subdivided` builds a model with more triangles and the same surface (midpoint subdivision of whole link
 meshes: the silhouette is unchanged).
@@ -21,144 +20,35 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-import numba
 import numpy as np
 
-from robotrack_data.render.kernels import raster_band, setup_triangles
+from robotrack_data.render.kernels import setup_triangles
 from robotrack_data.robot import RobotModel
 from robotrack_data.robot.model import LinkMesh
-from tracking._edges import _count_pairs, _fill_pairs, antialias_forward
-from tracking._view_loss import _chain_uv, _roi, project_view, view_loss
+from tracking._edges import antialias_forward
+from tracking._view_loss import (
+    hard_coverage,
+    pose_gradient,
+    project_view,
+    rasterise_window,
+    tversky_sums,
+    view_loss,
+    window_coordinates,
+    window_pairs,
+)
 from tracking.silhouette import _NEAR, ROI_MARGIN_PX
 
 PHASES = (
     ("project", "pose and project the vertices (project_view)"),
-    ("window", "ROI and the window's pixel coordinates"),
+    ("window", "ROI and the window's pixel coordinates (window_coordinates)"),
     ("triangle_setup", "cull, clip, project, orient, bound (setup_triangles)"),
-    ("rasterise", "z-buffer allocation and rasterising (raster_band)"),
-    ("coverage_sums", "hard coverage, |M| and |M S|"),
-    ("boundary_pairs", "boundary pairs (_count_pairs, _fill_pairs)"),
+    ("rasterise", "z-buffer allocation and rasterising (rasterise_window)"),
+    ("coverage_sums", "hard coverage, |M| and |M S| (hard_coverage)"),
+    ("boundary_pairs", "boundary pairs (window_pairs)"),
     ("antialias", "boundary crossings and blending (antialias_forward)"),
-    ("tversky", "clamping the blended pixels, the Tversky sums and loss"),
-    ("backward", "dL/dM through the boundary pairs and the projection"),
+    ("tversky", "clamping the blended pixels, the Tversky sums and loss (tversky_sums)"),
+    ("backward", "dL/dM through the boundary pairs and the projection (pose_gradient)"),
 )
-
-
-@numba.njit(cache=True, nogil=True)
-def _window_phase(cam, uv_full, uv, K, width, height, near, margin):
-    """``render_window`` up to the triangle setup: the ROI and the window's pixel coordinates (into ``uv``)."""
-    z_min = np.inf
-    for i in range(cam.shape[0]):
-        z_min = min(z_min, cam[i, 2])
-    u0, v0, w, h = _roi(uv_full, z_min, near, width, height, margin)
-    fx, skew, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
-    cxr = cx - u0
-    cyr = cy - v0
-    for i in range(cam.shape[0]):
-        zc = max(cam[i, 2], near)
-        xn = cam[i, 0] / zc
-        yn = cam[i, 1] / zc
-        uv[i, 0] = fx * xn + skew * yn + cxr
-        uv[i, 1] = fy * yn + cyr
-    return u0, v0, w, h
-
-
-@numba.njit(cache=True, nogil=True)
-def _raster_phase(txy, tbox, tface, tbary, n_tri, w, h):
-    """``render_window`` after the triangle setup: the buffers and the z-buffer."""
-    depth = np.full((h, w), np.inf, dtype=np.float32)
-    fid2 = np.full((h, w), -1, dtype=np.int32)
-    no_bary = np.zeros((1, 1, 3), dtype=np.float32)
-    raster_band(txy, tbox, tface, tbary, n_tri, 0, 1, False, depth, fid2, no_bary)
-    return fid2
-
-
-@numba.njit(cache=True, nogil=True)
-def _coverage_phase(fid2, u0, v0, n_silhouette_faces, seg):
-    """The first loop of ``_silhouette_loss``."""
-    h, w = fid2.shape
-    fid = fid2.reshape(-1)
-    mask = np.zeros(h * w)
-    m_sum = 0.0
-    tp = 0.0
-    s_hidden = 0.0
-    for v in range(h):
-        for u in range(w):
-            p = v * w + u
-            f = fid[p]
-            s = seg[v0 + v, u0 + u]
-            if f >= n_silhouette_faces:
-                fid[p] = -2
-                s_hidden += s
-            elif f >= 0:
-                mask[p] = 1.0
-                m_sum += 1.0
-                tp += s
-    return mask, m_sum, tp, s_hidden
-
-
-@numba.njit(cache=True, nogil=True)
-def _pairs_phase(fid2):
-    covered = fid2 >= 0
-    pairs = np.empty((_count_pairs(covered), 3), dtype=np.int64)
-    _fill_pairs(covered, pairs)
-    return pairs
-
-
-@numba.njit(cache=True, nogil=True)
-def _tversky_phase(mask, fid, w, u0, v0, pix, ok, seg, seg_sum, m_sum, tp, s_hidden, alpha, beta, eps):
-    """The clamping loop and the loss of ``_silhouette_loss``."""
-    state = np.zeros(mask.shape[0], dtype=np.int8)
-    for i in range(pix.shape[0]):
-        p = pix[i]
-        if not ok[i] or state[p] != 0:
-            continue
-        raw = mask[p]
-        value = min(max(raw, 0.0), 1.0)
-        state[p] = 1 if value == raw else 2
-        base = 1.0 if fid[p] >= 0 else 0.0
-        s = seg[v0 + p // w, u0 + p % w]
-        m_sum += value - base
-        tp += (value - base) * s
-        mask[p] = value
-    s_total = seg_sum - s_hidden
-    denom = tp + alpha * (m_sum - tp) + beta * (s_total - tp) + eps
-    return 1.0 - tp / denom, denom, tp, state
-
-
-@numba.njit(cache=True, nogil=True)
-def _backward_phase(verts_base, cam, K, w, u0, v0, seg, pix, ia, ib, dt, ok, state, denom, tp, alpha, beta):
-    """The gradient loop of ``view_loss``."""
-    fx, skew, fy = K[0, 0], K[0, 1], K[1, 1]
-    grad = np.zeros((3, 4))
-    dl_dtp = -1.0 / denom + tp * (1.0 - alpha - beta) / (denom * denom)
-    dl_dm = tp * alpha / (denom * denom)
-    for i in range(pix.shape[0]):
-        p = pix[i]
-        if not ok[i] or state[p] != 1:
-            continue
-        g = dl_dtp * seg[v0 + p // w, u0 + p % w] + dl_dm
-        if g == 0.0:
-            continue
-        for j in range(2):
-            a = ia[i] if j == 0 else ib[i]
-            gx, gy, gz = _chain_uv(
-                g * dt[i, 2 * j], g * dt[i, 2 * j + 1], cam[a, 0], cam[a, 1], cam[a, 2], fx, skew, fy
-            )
-            pa0, pa1, pa2 = verts_base[a, 0], verts_base[a, 1], verts_base[a, 2]
-            grad[0, 0] += gx * pa0
-            grad[0, 1] += gx * pa1
-            grad[0, 2] += gx * pa2
-            grad[0, 3] += gx
-            grad[1, 0] += gy * pa0
-            grad[1, 1] += gy * pa1
-            grad[1, 2] += gy * pa2
-            grad[1, 3] += gy
-            grad[2, 0] += gz * pa0
-            grad[2, 1] += gz * pa1
-            grad[2, 2] += gz * pa2
-            grad[2, 3] += gz
-    return grad
 
 
 def _interleaved_medians(calls: dict[str, Any], reps: int, rounds: int = 5) -> dict[str, float]:
@@ -193,38 +83,38 @@ def view_phases(objective: Any, M: np.ndarray, seg: np.ndarray, reps: int = 100)
     # one pass through the phases, keeping each one's output as the next one's input
     cam, uv_full, usable, _ = project_view(verts, M, K, _NEAR)
     uv = np.empty_like(uv_full)
-    u0, v0, w, h = _window_phase(cam, uv_full, uv, K, width, height, _NEAR, ROI_MARGIN_PX)
+    u0, v0, w, h = window_coordinates(cam, uv_full, uv, K, width, height, _NEAR, ROI_MARGIN_PX)
     fx, skew, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
     setup_args = (cam, uv, faces, fx, skew, cx - u0, fy, cy - v0, _NEAR, w, h, cull, False)
     txy, tbox, tface, tbary, n_tri = setup_triangles(*setup_args)
-    fid2 = _raster_phase(txy, tbox, tface, tbary, n_tri, w, h)
-    mask0, m_sum, tp, s_hidden = _coverage_phase(fid2, u0, v0, n_sil, seg)
+    fid2 = rasterise_window(txy, tbox, tface, tbary, n_tri, w, h)
+    mask0, m_sum, tp, s_hidden = hard_coverage(fid2, u0, v0, n_sil, seg)
     fid = fid2.reshape(-1)
-    pairs = _pairs_phase(fid2)
+    pairs = window_pairs(fid2)
     mask = mask0.copy()
     pix, ia, ib, dt, ok = antialias_forward(mask, fid, w, pairs, faces, nbr, uv, usable)
     blended = mask.copy()
-    loss, denom, tp1, state = _tversky_phase(
+    loss, denom, tp1, state = tversky_sums(
         mask, fid, w, u0, v0, pix, ok, seg, seg_sum, m_sum, tp, s_hidden, alpha, beta, eps
     )
-    grad = _backward_phase(verts, cam, K, w, u0, v0, seg, pix, ia, ib, dt, ok, state, denom, tp1, alpha, beta)
+    grad = pose_gradient(verts, cam, K, w, u0, v0, seg, pix, ia, ib, dt, ok, state, denom, tp1, alpha, beta)
     if not (math.isclose(loss, loss_ref, rel_tol=1e-12, abs_tol=1e-15) and np.allclose(grad, grad_ref, 1e-10, 1e-14)):
         raise AssertionError(f"phases disagree with view_loss: loss {loss} vs {loss_ref}")
 
     work = blended.copy()  # the Tversky phase clamps in place: time it on a copy made outside the timed call
     calls = {
         "project": lambda: project_view(verts, M, K, _NEAR),
-        "window": lambda: _window_phase(cam, uv_full, uv, K, width, height, _NEAR, ROI_MARGIN_PX),
+        "window": lambda: window_coordinates(cam, uv_full, uv, K, width, height, _NEAR, ROI_MARGIN_PX),
         "triangle_setup": lambda: setup_triangles(*setup_args),
-        "rasterise": lambda: _raster_phase(txy, tbox, tface, tbary, n_tri, w, h),
-        "coverage_sums": lambda: _coverage_phase(fid2, u0, v0, n_sil, seg),
-        "boundary_pairs": lambda: _pairs_phase(fid2),
+        "rasterise": lambda: rasterise_window(txy, tbox, tface, tbary, n_tri, w, h),
+        "coverage_sums": lambda: hard_coverage(fid2, u0, v0, n_sil, seg),
+        "boundary_pairs": lambda: window_pairs(fid2),
         # antialias_forward only adds to the image (no branch on it): repeats cost the same
         "antialias": lambda: antialias_forward(mask0, fid, w, pairs, faces, nbr, uv, usable),
-        "tversky": lambda: _tversky_phase(
+        "tversky": lambda: tversky_sums(
             work, fid, w, u0, v0, pix, ok, seg, seg_sum, m_sum, tp, s_hidden, alpha, beta, eps
         ),
-        "backward": lambda: _backward_phase(
+        "backward": lambda: pose_gradient(
             verts, cam, K, w, u0, v0, seg, pix, ia, ib, dt, ok, state, denom, tp1, alpha, beta
         ),
     }

@@ -85,6 +85,49 @@ def project_view(
 
 
 @numba.njit(cache=True, nogil=True)
+def window_coordinates(
+    cam: np.ndarray,
+    uv_full: np.ndarray,
+    uv: np.ndarray,
+    K: np.ndarray,
+    width: int,
+    height: int,
+    near: float,
+    margin: int,
+) -> tuple[int, int, int, int]:
+    """The robot's window ``(u0, v0, w, h)`` (:func:`_roi` of the full-image pixels ``uv_full`` ``(V, 2)``), and
+    into ``uv`` ``(V, 2)`` (which may be ``uv_full``) the window's pixel coordinates of the camera-frame
+    vertices ``cam`` ``(V, 3)``, as the window's intrinsics give them (z clamped to ``near``)."""
+    z_min = np.inf
+    for i in range(cam.shape[0]):
+        z_min = min(z_min, cam[i, 2])
+    u0, v0, w, h = _roi(uv_full, z_min, near, width, height, margin)
+    fx, skew, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
+    cxr = cx - u0
+    cyr = cy - v0
+    for i in range(cam.shape[0]):
+        zc = max(cam[i, 2], near)
+        xn = cam[i, 0] / zc
+        yn = cam[i, 1] / zc
+        uv[i, 0] = fx * xn + skew * yn + cxr
+        uv[i, 1] = fy * yn + cyr
+    return u0, v0, w, h
+
+
+@numba.njit(cache=True, nogil=True)
+def rasterise_window(
+    txy: np.ndarray, tbox: np.ndarray, tface: np.ndarray, tbary: np.ndarray, n_tri: int, w: int, h: int
+) -> np.ndarray:
+    """The z-buffered face ids ``(h, w)`` int32 (-1 empty) of the window's triangles from
+    :func:`robotrack_data.render.kernels.setup_triangles`."""
+    depth = np.full((h, w), np.inf, dtype=np.float32)
+    fid2 = np.full((h, w), -1, dtype=np.int32)
+    no_bary = np.zeros((1, 1, 3), dtype=np.float32)
+    raster_band(txy, tbox, tface, tbary, n_tri, 0, 1, False, depth, fid2, no_bary)
+    return fid2
+
+
+@numba.njit(cache=True, nogil=True)
 def render_window(
     cam: np.ndarray,
     uv: np.ndarray,
@@ -98,28 +141,14 @@ def render_window(
 ) -> tuple[int, int, int, int, np.ndarray]:
     """The robot's window ``(u0, v0, w, h)`` and its z-buffered face ids ``(h, w)`` int32 (-1 empty); ``uv`` is
     changed in place to the window's pixel coordinates."""
-    z_min = np.inf
-    for i in range(cam.shape[0]):
-        z_min = min(z_min, cam[i, 2])
-    u0, v0, w, h = _roi(uv, z_min, near, width, height, margin)
+    u0, v0, w, h = window_coordinates(cam, uv, uv, K, width, height, near, margin)
+    if faces.shape[0] == 0:
+        return u0, v0, w, h, np.full((h, w), -1, dtype=np.int32)
     fx, skew, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
-    cxr = cx - u0
-    cyr = cy - v0
-    for i in range(cam.shape[0]):  # the window's pixel coordinates, as the window's intrinsics give them
-        zc = max(cam[i, 2], near)
-        xn = cam[i, 0] / zc
-        yn = cam[i, 1] / zc
-        uv[i, 0] = fx * xn + skew * yn + cxr
-        uv[i, 1] = fy * yn + cyr
-    depth = np.full((h, w), np.inf, dtype=np.float32)
-    fid2 = np.full((h, w), -1, dtype=np.int32)
-    no_bary = np.zeros((1, 1, 3), dtype=np.float32)
-    if faces.shape[0]:
-        txy, tbox, tface, tbary, n_tri = setup_triangles(
-            cam, uv, faces, fx, skew, cxr, fy, cyr, near, w, h, cull, False
-        )
-        raster_band(txy, tbox, tface, tbary, n_tri, 0, 1, False, depth, fid2, no_bary)
-    return u0, v0, w, h, fid2
+    txy, tbox, tface, tbary, n_tri = setup_triangles(
+        cam, uv, faces, fx, skew, cx - u0, fy, cy - v0, near, w, h, cull, False
+    )
+    return u0, v0, w, h, rasterise_window(txy, tbox, tface, tbary, n_tri, w, h)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -130,6 +159,82 @@ def _chain_uv(
     pinhole projection ``u = (fx x + skew y) / z + cx``, ``v = fy y / z + cy``."""
     iz = 1.0 / z
     return gu * fx * iz, (gu * skew + gv * fy) * iz, -(gu * (fx * x + skew * y) + gv * fy * y) * iz * iz
+
+
+@numba.njit(cache=True, nogil=True)
+def hard_coverage(
+    fid2: np.ndarray, u0: int, v0: int, n_silhouette_faces: int, seg: np.ndarray
+) -> tuple[np.ndarray, float, float, float]:
+    """The hard coverage of a window render ``fid2`` ``(h, w)`` (modified: occluder pixels become -2): the
+    ``(h * w,)`` mask (1 where a silhouette face is visible), ``|M|``, ``|M S|`` and the segmentation that the
+    occluders hide (out of the loss)."""
+    h, w = fid2.shape
+    fid = fid2.reshape(-1)
+    mask = np.zeros(h * w)
+    m_sum = 0.0
+    tp = 0.0
+    s_hidden = 0.0
+    for v in range(h):
+        for u in range(w):
+            p = v * w + u
+            f = fid[p]
+            s = seg[v0 + v, u0 + u]
+            if f >= n_silhouette_faces:
+                fid[p] = -2
+                s_hidden += s
+            elif f >= 0:
+                mask[p] = 1.0
+                m_sum += 1.0
+                tp += s
+    return mask, m_sum, tp, s_hidden
+
+
+@numba.njit(cache=True, nogil=True)
+def window_pairs(fid2: np.ndarray) -> np.ndarray:
+    """The boundary pairs of the covered pixels of ``fid2`` in raster order (:func:`tracking._edges.boundary_pairs`)."""
+    covered = fid2 >= 0
+    pairs = np.empty((_count_pairs(covered), 3), dtype=np.int64)
+    _fill_pairs(covered, pairs)
+    return pairs
+
+
+@numba.njit(cache=True, nogil=True)
+def tversky_sums(
+    mask: np.ndarray,
+    fid: np.ndarray,
+    w: int,
+    u0: int,
+    v0: int,
+    pix: np.ndarray,
+    ok: np.ndarray,
+    seg: np.ndarray,
+    seg_sum: float,
+    m_sum: float,
+    tp: float,
+    s_hidden: float,
+    alpha: float,
+    beta: float,
+    eps: float,
+) -> tuple[float, float, float, np.ndarray]:
+    """The blended pixels ``pix`` of ``mask`` clamped to [0, 1] (once each, in place; a clamped pixel passes no
+    gradient), ``|M|`` and ``|M S|`` updated by them, and the Tversky loss. Returns ``(loss, denom, tp, state)``:
+    the loss, its denominator, the true positives and each pixel's state (0 untouched, 1 blended, 2 clamped)."""
+    state = np.zeros(mask.shape[0], dtype=np.int8)
+    for i in range(pix.shape[0]):
+        p = pix[i]
+        if not ok[i] or state[p] != 0:
+            continue
+        raw = mask[p]
+        value = min(max(raw, 0.0), 1.0)
+        state[p] = 1 if value == raw else 2
+        base = 1.0 if fid[p] >= 0 else 0.0
+        s = seg[v0 + p // w, u0 + p % w]
+        m_sum += value - base
+        tp += (value - base) * s
+        mask[p] = value
+    s_total = seg_sum - s_hidden
+    denom = tp + alpha * (m_sum - tp) + beta * (s_total - tp) + eps
+    return 1.0 - tp / denom, denom, tp, state
 
 
 @numba.njit(cache=True, nogil=True)
@@ -152,50 +257,70 @@ def _silhouette_loss(
     pixels become -2). Returns ``(loss, denom, tp, mask, pix, ia, ib, dt, ok, state)``: the loss, its
     denominator and true positives, the blended ``(h * w,)`` mask, the blended pairs of
     :func:`tracking._edges.antialias_forward` and each pixel's state (0 untouched, 1 blended, 2 clamped)."""
-    h, w = fid2.shape
+    w = fid2.shape[1]
+    mask, m_sum, tp, s_hidden = hard_coverage(fid2, u0, v0, n_silhouette_faces, seg)
     fid = fid2.reshape(-1)
-    # hard coverage: |M| and |M S| of the window; what an occluder hides is out of the loss
-    mask = np.zeros(h * w)
-    m_sum = 0.0
-    tp = 0.0
-    s_hidden = 0.0
-    for v in range(h):
-        for u in range(w):
-            p = v * w + u
-            f = fid[p]
-            s = seg[v0 + v, u0 + u]
-            if f >= n_silhouette_faces:
-                fid[p] = -2
-                s_hidden += s
-            elif f >= 0:
-                mask[p] = 1.0
-                m_sum += 1.0
-                tp += s
+    # boundary pairs in raster order, each blended by its crossing
+    pix, ia, ib, dt, ok = antialias_forward(mask, fid, w, window_pairs(fid2), faces, nbr, uv, usable)
+    loss, denom, tp, state = tversky_sums(
+        mask, fid, w, u0, v0, pix, ok, seg, seg_sum, m_sum, tp, s_hidden, alpha, beta, eps
+    )
+    return loss, denom, tp, mask, pix, ia, ib, dt, ok, state
 
-    # boundary pairs in raster order (tracking._edges.boundary_pairs), each blended by its crossing
-    covered = fid2 >= 0
-    pairs = np.empty((_count_pairs(covered), 3), dtype=np.int64)
-    _fill_pairs(covered, pairs)
-    pix, ia, ib, dt, ok = antialias_forward(mask, fid, w, pairs, faces, nbr, uv, usable)
 
-    # clamp the blended pixels to [0, 1] (once each); a clamped pixel passes no gradient
-    state = np.zeros(h * w, dtype=np.int8)
+@numba.njit(cache=True, nogil=True)
+def pose_gradient(
+    verts_base: np.ndarray,
+    cam: np.ndarray,
+    K: np.ndarray,
+    w: int,
+    u0: int,
+    v0: int,
+    seg: np.ndarray,
+    pix: np.ndarray,
+    ia: np.ndarray,
+    ib: np.ndarray,
+    dt: np.ndarray,
+    ok: np.ndarray,
+    state: np.ndarray,
+    denom: float,
+    tp: float,
+    alpha: float,
+    beta: float,
+) -> np.ndarray:
+    """``dL/dM`` ``(3, 4)`` of the Tversky loss ``L = 1 - tp / D``, ``D = (1 - a - b) tp + a |M| + b |S| + eps``,
+    through the blended (unclamped) boundary pixels of :func:`tversky_sums` and the pinhole projection of the
+    base-frame vertices ``verts_base`` ``(V, 3)`` (``cam``: posed into the view's camera)."""
+    fx, skew, fy = K[0, 0], K[0, 1], K[1, 1]
+    grad = np.zeros((3, 4))
+    dl_dtp = -1.0 / denom + tp * (1.0 - alpha - beta) / (denom * denom)
+    dl_dm = tp * alpha / (denom * denom)
     for i in range(pix.shape[0]):
         p = pix[i]
-        if not ok[i] or state[p] != 0:
+        if not ok[i] or state[p] != 1:
             continue
-        raw = mask[p]
-        value = min(max(raw, 0.0), 1.0)
-        state[p] = 1 if value == raw else 2
-        base = 1.0 if fid[p] >= 0 else 0.0
-        s = seg[v0 + p // w, u0 + p % w]
-        m_sum += value - base
-        tp += (value - base) * s
-        mask[p] = value
-
-    s_total = seg_sum - s_hidden
-    denom = tp + alpha * (m_sum - tp) + beta * (s_total - tp) + eps
-    return 1.0 - tp / denom, denom, tp, mask, pix, ia, ib, dt, ok, state
+        g = dl_dtp * seg[v0 + p // w, u0 + p % w] + dl_dm
+        if g == 0.0:
+            continue
+        for j in range(2):
+            a = ia[i] if j == 0 else ib[i]
+            gx, gy, gz = _chain_uv(
+                g * dt[i, 2 * j], g * dt[i, 2 * j + 1], cam[a, 0], cam[a, 1], cam[a, 2], fx, skew, fy
+            )
+            pa0, pa1, pa2 = verts_base[a, 0], verts_base[a, 1], verts_base[a, 2]
+            grad[0, 0] += gx * pa0
+            grad[0, 1] += gx * pa1
+            grad[0, 2] += gx * pa2
+            grad[0, 3] += gx
+            grad[1, 0] += gy * pa0
+            grad[1, 1] += gy * pa1
+            grad[1, 2] += gy * pa2
+            grad[1, 3] += gy
+            grad[2, 0] += gz * pa0
+            grad[2, 1] += gz * pa1
+            grad[2, 2] += gz * pa2
+            grad[2, 3] += gz
+    return grad
 
 
 @numba.njit(cache=True, nogil=True)
@@ -251,37 +376,9 @@ def view_loss(
     loss, denom, tp, mask, pix, ia, ib, dt, ok, state = _silhouette_loss(
         fid2, u0, v0, n_silhouette_faces, faces, nbr, uv, usable, seg, seg_sum, alpha, beta, eps
     )
-    fx, skew, fy = K[0, 0], K[0, 1], K[1, 1]
-    grad = np.zeros((3, 4))
-    n = pix.shape[0]
-    if want_grad and n:
-        # L = 1 - tp / D with D = (1 - a - b) tp + a |M| + b |S| + eps
-        dl_dtp = -1.0 / denom + tp * (1.0 - alpha - beta) / (denom * denom)
-        dl_dm = tp * alpha / (denom * denom)
-        for i in range(n):
-            p = pix[i]
-            if not ok[i] or state[p] != 1:
-                continue
-            g = dl_dtp * seg[v0 + p // w, u0 + p % w] + dl_dm
-            if g == 0.0:
-                continue
-            for j in range(2):
-                a = ia[i] if j == 0 else ib[i]
-                gx, gy, gz = _chain_uv(
-                    g * dt[i, 2 * j], g * dt[i, 2 * j + 1], cam[a, 0], cam[a, 1], cam[a, 2], fx, skew, fy
-                )
-                pa0, pa1, pa2 = verts_base[a, 0], verts_base[a, 1], verts_base[a, 2]
-                grad[0, 0] += gx * pa0
-                grad[0, 1] += gx * pa1
-                grad[0, 2] += gx * pa2
-                grad[0, 3] += gx
-                grad[1, 0] += gy * pa0
-                grad[1, 1] += gy * pa1
-                grad[1, 2] += gy * pa2
-                grad[1, 3] += gy
-                grad[2, 0] += gz * pa0
-                grad[2, 1] += gz * pa1
-                grad[2, 2] += gz * pa2
-                grad[2, 3] += gz
+    if want_grad and pix.shape[0]:
+        grad = pose_gradient(verts_base, cam, K, w, u0, v0, seg, pix, ia, ib, dt, ok, state, denom, tp, alpha, beta)
+    else:
+        grad = np.zeros((3, 4))
     roi = np.array([u0, v0, w, h], dtype=np.int64)
     return loss, grad, mask.reshape(h, w), fid2, roi
