@@ -9,9 +9,9 @@ from pathlib import Path
 import click
 
 from robotrack_data.cli.common import (
+    chain_robot_options,
     progress_bar,
     reports_errors,
-    robot_options,
     robot_spec,
     tag_plate_occluders,
     tag_plate_options,
@@ -54,8 +54,7 @@ _STEPS = {"depth": "depth", "global": "global start", "icp": "ICP", "refine": "r
     help="The source bag for --depth topic (default: the path in the sequence's meta.json).",
 )
 @click.option("--depth-topic", default=None, help="Depth topic (default: the one ingest discovered).")
-@robot_options
-@click.option("--ee-link", default=None, help="End link of the kinematic chain (default: the chain's end).")
+@chain_robot_options
 @click.option(
     "--refine/--no-refine",
     default=True,

@@ -119,15 +119,24 @@ def robot_options(func: F) -> F:
     return _with_options(func, _ROBOT_OPTIONS)
 
 
+def _robot_and_ee_link(func: F, ee_link_help: str) -> F:
+    """:func:`robot_options` and ``--ee-link`` (its help: what the link is on this command) on a command."""
+    return _with_options(func, [*_ROBOT_OPTIONS, click.option("--ee-link", default=None, help=ee_link_help)])
+
+
+def chain_robot_options(func: F) -> F:
+    """:func:`robot_options` and ``--ee-link``, the end of the kinematic chain to pose (default: its last link)."""
+    return _robot_and_ee_link(func, "End link of the kinematic chain (default: the chain's end).")
+
+
+def tag_mount_robot_options(func: F) -> F:
+    """:func:`robot_options` and ``--ee-link``, the link that the end-effector tag is mounted on."""
+    return _robot_and_ee_link(func, "End-effector link the tag is mounted on (default: chain end).")
+
+
 def track_robot_options(func: F) -> F:
     """:func:`robot_options` and ``--ee-link`` on a command that draws a track's robot (:func:`track_robot`)."""
-    options = [
-        *_ROBOT_OPTIONS,
-        click.option(
-            "--ee-link", default=None, help="End link of the kinematic chain (default: the track's, else the end)."
-        ),
-    ]
-    return _with_options(func, options)
+    return _robot_and_ee_link(func, "End link of the kinematic chain (default: the track's, else the end).")
 
 
 def robot_given(ctx: click.Context) -> bool:

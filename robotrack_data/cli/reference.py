@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from robotrack_data.cli.common import progress_bar, reports_errors, robot_options, robot_spec
+from robotrack_data.cli.common import progress_bar, reports_errors, robot_spec, tag_mount_robot_options
 from robotrack_data.formats import CALIBRATION_FORMAT
 
 
@@ -145,8 +145,7 @@ def _calibrated_frames(path: Path) -> str | None:
     help="Frames to use: indices and ranges (0-19,40) or 'all' (default: all for truth.parquet; the frames it "
     "was calibrated from for an rtd calibrate JSON; required with another static JSON).",
 )
-@robot_options
-@click.option("--ee-link", default=None, help="End-effector link the tag is mounted on (default: chain end).")
+@tag_mount_robot_options
 @click.option("--tag-size", default=0.06, show_default=True, help="Tag edge, metres (sets the corner residuals).")
 @click.option("--out", type=click.Path(path_type=Path, dir_okay=False), required=True, help="T_ee_tag JSON to write.")
 @click.option("--force", is_flag=True, help="Replace --out if it exists.")

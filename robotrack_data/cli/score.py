@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from robotrack_data.cli.common import reports_errors, robot_options, robot_spec
+from robotrack_data.cli.common import reports_errors, robot_spec, tag_mount_robot_options
 
 
 @click.command(name="import-poses")
@@ -101,8 +101,7 @@ def export_poses(seqdir: Path, run: str, fmt: str, out: Path, force: bool) -> No
     is_flag=True,
     help="Dataset mode: also each method's fused run RUN-fused (rtd fuse), as a method of its own.",
 )
-@robot_options
-@click.option("--ee-link", default=None, help="End-effector link the tag is mounted on (default: chain end).")
+@tag_mount_robot_options
 @click.option("--plots", is_flag=True, help="Also write PNG plots (positions, error CDF; dataset: violin, CDF).")
 @click.option(
     "--out",

@@ -8,9 +8,9 @@ from typing import Any, cast
 import click
 
 from robotrack_data.cli.common import (
+    chain_robot_options,
     progress_bar,
     reports_errors,
-    robot_options,
     robot_spec,
     tag_plate_occluders,
     tag_plate_options,
@@ -221,8 +221,7 @@ def tracker_config(
     "roboreg-style 4x4 .npy/.csv (T_cam_base), or a synthetic truth.parquet (its first frame; the last with "
     "--reverse).",
 )
-@robot_options
-@click.option("--ee-link", default=None, help="End link of the kinematic chain (default: the chain's end).")
+@chain_robot_options
 @tracker_options
 @click.option(
     "--mode",
