@@ -144,7 +144,7 @@ def check_output(path: str | os.PathLike[str], *, force: bool = False) -> Path:
                 "its file system allows"
             )
     if (final.exists() or final.is_symlink()) and not force:
-        raise OutputExistsError(f"{final} exists; pass --force to overwrite it")
+        raise OutputExistsError(f"{final} exists; pass `force=True` to overwrite it", param="force")
     probe = _partial_sibling(folder / final.name, directory=False)
     probe.unlink(missing_ok=True)
     return final
@@ -152,7 +152,9 @@ def check_output(path: str | os.PathLike[str], *, force: bool = False) -> Path:
 
 def _appeared(final: Path) -> OutputExistsError:
     return OutputExistsError(
-        f"{final} appeared while this stage ran (another writer?); it was not replaced; pass --force to overwrite it"
+        f"{final} appeared while this stage ran (another writer?); it was not replaced; pass `force=True` to "
+        "overwrite it",
+        param="force",
     )
 
 

@@ -14,7 +14,7 @@ import numpy as np
 
 from robotrack_data.atomic import check_output, write_json_atomic
 from robotrack_data.errors import TransformFileError
-from robotrack_data.geometry import TransformError, check_transform
+from robotrack_data.geometry import check_transform
 
 
 def read_transform_json(path: str | os.PathLike[str], key: str, *, atol: float = 1e-6) -> np.ndarray:
@@ -32,10 +32,7 @@ def read_transform_json(path: str | os.PathLike[str], key: str, *, atol: float =
         raise TransformFileError(f"{path}: {key} is not a numeric matrix ({err})") from err
     if T.shape != (4, 4):
         raise TransformFileError(f"{path}: {key} must be 4x4, got shape {T.shape}")
-    try:
-        return check_transform(T, f"{path}: {key}", atol=atol)
-    except TransformError as err:
-        raise TransformFileError(str(err)) from err
+    return check_transform(T, f"{path}: {key}", atol=atol, error=TransformFileError)
 
 
 def write_transform_json(

@@ -46,7 +46,8 @@ from tests.bagfactory import (
 FRAMES = 12
 SIZE = (320, 240)  # 230 kB an image: five chunks of about 1 MiB (rosbags' chunk size)
 RECOVER = IngestOptions(recover=True, encoder=EncoderSettings.lossless_rgb())
-HINT = "pass --recover to ingest what can still be read"
+HINT = "pass --recover to ingest what can still be read"  # as rtd ingest shows it
+LIBRARY_HINT = "pass `recover=True` to ingest what can still be read"  # as the library words it
 
 
 @pytest.fixture(scope="module")
@@ -361,7 +362,7 @@ def test_recover_refuses_ros1_bags_and_a_bag_with_nothing_left(tmp_path):
         ingest_bag(bag, tmp_path / "seq", IngestOptions(recover=True))
     with pytest.raises(BagReadError) as err:
         ingest_bag(bag, tmp_path / "seq")
-    assert err.value.recoverable and str(err.value).endswith(HINT)
+    assert err.value.recoverable and str(err.value).endswith(LIBRARY_HINT)
     assert not (tmp_path / "seq").exists()
 
 
@@ -376,7 +377,7 @@ def test_a_folder_with_a_cut_bag_in_parallel(tmp_path):
     _edit(mcap_file(cut), lambda d: d[:-1])
     folder = ingest_folder([cut, good], tmp_path / "ds", jobs=2)
     assert [r.out_dir.name for r in folder.results] == ["good"]
-    assert [(bag, message.endswith(HINT)) for bag, message in folder.failures] == [(cut, True)]
+    assert [(bag, message.endswith(LIBRARY_HINT)) for bag, message in folder.failures] == [(cut, True)]
     recovered = ingest_folder([cut, good], tmp_path / "ds2", IngestOptions(recover=True))
     assert not recovered.failures and [r.n_frames for r in recovered.results] == [3, 3]
     assert [r.recovery["complete"] for r in recovered.results] == [False, True]

@@ -304,7 +304,7 @@ def test_mesh_path_resolution(tmp_path: Path) -> None:
     np.testing.assert_allclose(l1.vertices.min(0), box.bounds[0], atol=1e-6)
     np.testing.assert_allclose(l2.vertices.max(0), 2 * box.bounds[1], atol=1e-6)  # scale applied
 
-    with pytest.raises(RobotModelError, match=r"--package-path my_pkg=DIR") as err:
+    with pytest.raises(RobotModelError, match=r"`package_paths` my_pkg=DIR") as err:
         load_robot(urdf)
     assert "l2" in str(err.value)
     with pytest.raises(RobotModelError, match="known: other"):

@@ -215,7 +215,7 @@ def test_segment_writes_bit_exact_mask_videos(synth_seq, tmp_path):
     assert meta["segmenter"]["model_sha256"] == hashlib.sha256(model.read_bytes()).hexdigest()
     assert meta["frames"] == 8 and meta["size"] == [256, 144] and meta["videos"]["left"]["settings"]["qp"] == 0
     assert meta["timings"]["segment_ms_mean"] > 0
-    with pytest.raises(OutputExistsError, match="--force"):
+    with pytest.raises(OutputExistsError, match="force=True"):
         segment_sequence(seq, seg, out=out)
 
 

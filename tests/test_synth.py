@@ -470,12 +470,12 @@ def test_cli_noise_knobs_and_masks_only(tmp_path):
     assert meta["motion_peaks"]["base_yaw_rate_dps"] == pytest.approx(40.0)
 
     for args, code, text in (
-        (["--temporal-coherence", "1.5"], 1, "temporal_coherence"),
-        (["--edge-bias", "5"], 1, "edge_bias_px"),
+        (["--temporal-coherence", "1.5"], 1, "--temporal-coherence must be in [0, 1]"),
+        (["--edge-bias", "5"], 1, "--edge-bias must be a range"),
         (["--mask-resolution", "8x8"], 1, "at least 16"),
         (["--mask-resolution", "4000x3000"], 1, "larger than the images"),
-        (["--fp-blobs", "-1"], 1, "fp_blobs"),
-        (["--peak-speed", "-1"], 1, "peak_speed_mps"),
+        (["--fp-blobs", "-1"], 1, "--fp-blobs must not be negative"),
+        (["--peak-speed", "-1"], 1, "--peak-speed out of range"),
         (["--edge-bias", "1:-1"], 1, "LO:HI"),
         (["--mask-resolution", "big"], 1, "WIDTHxHEIGHT"),
         (["--noise", "nope"], 1, "clean"),

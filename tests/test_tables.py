@@ -142,7 +142,7 @@ def test_atomic_dir_refuses_existing_and_replaces_with_force(tmp_path):
     out = tmp_path / "seq"
     with atomic_dir(out) as tmp:
         (tmp / "a.txt").write_text("1")
-    with pytest.raises(OutputExistsError, match="--force"), atomic_dir(out):
+    with pytest.raises(OutputExistsError, match="force=True"), atomic_dir(out):
         pass
     with pytest.raises(RuntimeError), atomic_dir(out, force=True) as tmp:
         (tmp / "b.txt").write_text("2")

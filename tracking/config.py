@@ -12,6 +12,8 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 from typing import Literal
 
+from tracking.errors import TrackConfigError
+
 Mode = Literal["adaptive", "fixed", "fixed-aggressive"]
 MODES = ("adaptive", "fixed", "fixed-aggressive")
 #: how a frame's start pose is chosen: the previous pose (the paper), or also a constant-velocity guess
@@ -23,6 +25,10 @@ QUALITIES = ("converged", "lagging", "lost")
 #: the plate of rtd synth's tag (9 cm square, 4 mm thick), the default of ``rtd track --tag-plate``
 DEFAULT_PLATE_SIZE_M = 0.09
 DEFAULT_PLATE_THICKNESS_M = 0.004
+
+
+def _bad(name: str, problem: str) -> TrackConfigError:
+    return TrackConfigError(f"`{name}` {problem}", param=name)
 
 
 @dataclass(frozen=True)
@@ -74,34 +80,42 @@ class TrackerConfig:
     def __post_init__(self) -> None:
         least = 0 if self.contour_iters > 0 else 1  # without the contour alignment a frame needs AdamW steps
         if self.iters != "auto" and (not isinstance(self.iters, int) or self.iters < least):
-            raise ValueError(f"iters must be 'auto' or at least {least}, got {self.iters!r}")
+            raise _bad("iters", f"must be 'auto' or at least {least}, got {self.iters!r}")
         if self.mode not in MODES:
-            raise ValueError(f"unknown mode {self.mode!r}; use adaptive, fixed or fixed-aggressive")
+            raise _bad("mode", f"{self.mode!r} is unknown; use adaptive, fixed or fixed-aggressive")
         if self.predict not in PREDICTIONS:
-            raise ValueError(f"unknown prediction {self.predict!r}; use one of {', '.join(PREDICTIONS)}")
+            raise _bad("predict", f"{self.predict!r} is unknown; use one of {', '.join(PREDICTIONS)}")
         if self.regime_cue not in REGIME_CUES:
-            raise ValueError(f"unknown regime cue {self.regime_cue!r}; use one of {', '.join(REGIME_CUES)}")
+            raise _bad("regime_cue", f"{self.regime_cue!r} is unknown; use one of {', '.join(REGIME_CUES)}")
         for name in ("alpha", "beta"):
             if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
+                raise _bad(name, f"must be in [0, 1], got {getattr(self, name)}")
         if not 1 <= self.min_iters <= self.max_iters:
-            raise ValueError(f"need 1 <= min_iters <= max_iters, got {self.min_iters}, {self.max_iters}")
-        if self.patience < 1 or not 0.0 <= self.tol < 1.0:
-            raise ValueError(f"patience must be at least 1 and tol in [0, 1), got {self.patience}, {self.tol}")
-        if not 0.0 < self.overshoot_decay <= 1.0:
-            raise ValueError(f"overshoot_decay must be in (0, 1], got {self.overshoot_decay}")
-        if self.budget_ms is not None and not self.budget_ms > 0:
-            raise ValueError(f"budget_ms must be positive, got {self.budget_ms}")
-        if not abs(self.edge_bias_px) <= 3.0:
-            raise ValueError(f"edge_bias_px must be within ±3 px, got {self.edge_bias_px}")
-        if self.contour_iters < 0 or self.search_px < 1:
-            raise ValueError(
-                f"contour_iters must be >= 0 and search_px >= 1, got {self.contour_iters}, {self.search_px}"
+            raise TrackConfigError(
+                f"need 1 <= `min_iters` <= `max_iters`, got {self.min_iters}, {self.max_iters}",
+                param=("min_iters", "max_iters"),
             )
-        if self.thin_radius_px < 0 or self.thin_keep_px < 0:
-            raise ValueError("thin_radius_px and thin_keep_px must not be negative")
-        if not 0.0 <= self.lost_iou < 1.0 or not 0.0 < self.lag_iou_drop < 1.0:
-            raise ValueError(f"bad quality thresholds lost_iou={self.lost_iou}, lag_iou_drop={self.lag_iou_drop}")
+        if self.patience < 1:
+            raise _bad("patience", f"must be at least 1, got {self.patience}")
+        if not 0.0 <= self.tol < 1.0:
+            raise _bad("tol", f"must be in [0, 1), got {self.tol}")
+        if not 0.0 < self.overshoot_decay <= 1.0:
+            raise _bad("overshoot_decay", f"must be in (0, 1], got {self.overshoot_decay}")
+        if self.budget_ms is not None and not self.budget_ms > 0:
+            raise _bad("budget_ms", f"must be positive, got {self.budget_ms}")
+        if not abs(self.edge_bias_px) <= 3.0:
+            raise _bad("edge_bias_px", f"must be within ±3 px, got {self.edge_bias_px}")
+        if self.contour_iters < 0:
+            raise _bad("contour_iters", f"must be at least 0, got {self.contour_iters}")
+        if self.search_px < 1:
+            raise _bad("search_px", f"must be at least 1, got {self.search_px}")
+        for name in ("thin_radius_px", "thin_keep_px"):
+            if getattr(self, name) < 0:
+                raise _bad(name, f"must not be negative, got {getattr(self, name)}")
+        if not 0.0 <= self.lost_iou < 1.0:
+            raise _bad("lost_iou", f"must be in [0, 1), got {self.lost_iou}")
+        if not 0.0 < self.lag_iou_drop < 1.0:
+            raise _bad("lag_iou_drop", f"must be in (0, 1), got {self.lag_iou_drop}")
 
     @property
     def cap(self) -> int:

@@ -11,6 +11,11 @@ class TrackError(RtdError):
     """Bad input to the tracker (masks, initial pose, cameras)."""
 
 
+class TrackConfigError(TrackError, ValueError):
+    """A bad tracker parameter (:class:`~tracking.config.TrackerConfig`, the thread count, an occluder on no
+    link of the robot), naming it (``param``); a :class:`ValueError` too, as these checks raised before."""
+
+
 class FusionError(RtdError):
     """Tracks that cannot be fused (other sequences, the same direction, no diagnostics)."""
 

@@ -191,12 +191,9 @@ def _poses(
         flags = [QUALITY_FLAGS[c] if c >= 0 else None for c in codes.tolist()]
         return T, valid, flags, f"track:{track}", sha256_file(track_dir / "poses.parquet"), track
     if isinstance(static, np.ndarray):
-        from robotrack_data.geometry import TransformError, check_transform
+        from robotrack_data.geometry import check_transform
 
-        try:
-            T0 = check_transform(np.asarray(static, np.float64), "T_cam_base_static")
-        except TransformError as err:
-            raise LabelError(str(err)) from err
+        T0 = check_transform(static, "T_cam_base_static", error=LabelError)
         source, sha, name = "static:(in memory)", None, "static"
     else:
         path = Path(cast(str | os.PathLike[str], static))  # the one pose source: track and synth are None

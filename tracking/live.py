@@ -333,16 +333,13 @@ def track_live(
     :func:`tracking.run.track_sequence`).
     """
     if max_lag is not None and max_lag < 0:
-        raise TrackError("max_lag must be at least 0")
+        raise TrackError(f"`max_lag` must be at least 0, got {max_lag}", param="max_lag")
     if resolution not in ("full", "low"):
-        raise TrackError(f"unknown resolution {resolution!r}; use full or low")
+        raise TrackError(f"`resolution` {resolution!r} is unknown; use full or low", param="resolution")
     if queue_depth < 1:
-        raise TrackError(f"queue_depth must be at least 1, got {queue_depth}")
+        raise TrackError(f"`queue_depth` must be at least 1, got {queue_depth}", param="queue_depth")
     check_output(Path(out_dir) / "tracks" / name, force=force)  # a run that cannot be written is not started
-    try:
-        plan = thread_plan(threads, pipelined=pipeline, light_segmenter=not segmenter.needs_images)
-    except ValueError as err:
-        raise TrackError(str(err)) from err
+    plan = thread_plan(threads, pipelined=pipeline, light_segmenter=not segmenter.needs_images)
     mode: Literal["threads", "sequential"] = "threads" if pipeline else "sequential"
     t0 = time.perf_counter()
     stop = stop or threading.Event()
@@ -391,10 +388,7 @@ def track_live(
                 rig = rig.scaled(*seg_size)
             size = (rig.left.width, rig.left.height)
             config = bias_at_render_width(config, edge_bias_width, size[0])
-            try:
-                tracker = StereoTracker(robot, rig, T_init, config, occluders=occluders)
-            except ValueError as err:
-                raise TrackError(str(err)) from err
+            tracker = StereoTracker(robot, rig, T_init, config, occluders=occluders)
             with intra_op_threads(plan.intra):
                 run_pipeline(
                     source.frames(),

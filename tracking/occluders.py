@@ -20,9 +20,9 @@ from typing import cast
 import numpy as np
 import trimesh
 
-from robotrack_data.geometry import TransformError, check_transform
+from robotrack_data.geometry import check_transform
 from robotrack_data.robot import RobotModel
-from robotrack_data.transform_json import TransformFileError, read_transform_json
+from robotrack_data.transform_json import read_transform_json
 from tracking.config import DEFAULT_PLATE_SIZE_M, DEFAULT_PLATE_THICKNESS_M
 from tracking.errors import OccluderError
 
@@ -48,10 +48,7 @@ class Occluder:
     faces: np.ndarray
 
     def __post_init__(self) -> None:
-        try:
-            check_transform(np.asarray(self.T_link_o, dtype=np.float64), f"occluder {self.name}: T_link_o")
-        except TransformError as err:
-            raise OccluderError(str(err)) from err
+        check_transform(self.T_link_o, f"occluder {self.name}: T_link_o", error=OccluderError)
         v, f = np.asarray(self.vertices), np.asarray(self.faces)
         if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3 or len(f) == 0:
             raise OccluderError(f"occluder {self.name}: vertices must be (V, 3) and faces (F, 3), F > 0")
@@ -101,10 +98,7 @@ def read_tag_plate(
     """The tag plate of an ``rtd ee-tag`` file (``{"T_ee_tag": 4x4, "ee_link": name, …}``); ``default_link``
     when the file names no link."""
     path = Path(path)
-    try:
-        T_ee_tag = read_transform_json(path, "T_ee_tag")
-    except TransformFileError as err:
-        raise OccluderError(str(err)) from err
+    T_ee_tag = read_transform_json(path, "T_ee_tag")  # TransformFileError: the file and what is wrong with it
     link = json.loads(path.read_text()).get("ee_link") or default_link
     if not isinstance(link, str):
         raise OccluderError(f"{path}: ee_link must be a link name, got {link!r}")

@@ -34,6 +34,7 @@ from dataclasses import dataclass
 from typing import Any, Literal, cast
 
 from robotrack_data.frames import StereoFrame
+from tracking.errors import TrackConfigError
 
 Mode = Literal["sequential", "threads", "cuda-streams"]
 Segs = Any
@@ -91,7 +92,7 @@ def thread_plan(threads: int | None, *, pipelined: bool, light_segmenter: bool) 
 
         threads = torch.get_num_threads()
     if threads < 1:
-        raise ValueError(f"threads must be at least 1, got {threads}")
+        raise TrackConfigError(f"`threads` must be at least 1, got {threads}", param="threads")
     intra = stage_threads(threads, light_segmenter=light_segmenter) if pipelined else threads
     return ThreadPlan(threads, intra, pipelined and threads > 2)
 

@@ -34,7 +34,7 @@ import numpy as np
 from robotrack_data.atomic import check_output
 from robotrack_data.formats import CALIBRATION_FORMAT, CALIBRATION_FORMAT_VERSION, check_format_version
 from robotrack_data.frames import StereoFrame
-from robotrack_data.geometry import TransformError, check_transform
+from robotrack_data.geometry import check_transform
 from robotrack_data.masks import probabilities
 from robotrack_data.progress import ProgressFn
 from robotrack_data.robot import RobotModel
@@ -97,16 +97,16 @@ def read_init(path: str | Path, *, reverse: bool = False) -> np.ndarray:
     if path.suffix not in (".npy", ".csv"):
         try:
             return read_transform_json(path, "T_cam_base")
-        except TransformFileError as err:
-            raise TrackError(str(err)) from err
+        except TransformFileError as err:  # what an initial pose may be, after what is wrong with this one
+            raise TrackError(
+                f"{err}; an initial pose is a JSON with T_cam_base (as rtd calibrate writes), a 4x4 .npy or .csv, "
+                "or a truth.parquet"
+            ) from err
     try:
         T = np.load(path) if path.suffix == ".npy" else np.loadtxt(path, delimiter=",")
     except (OSError, ValueError) as err:
         raise TrackError(f"{path}: cannot read an initial T_cam_base ({err})") from err
-    try:
-        return check_transform(np.asarray(T, dtype=np.float64), f"{path}: T_cam_base", atol=1e-6)
-    except TransformError as err:
-        raise TrackError(str(err)) from err
+    return check_transform(T, f"{path}: T_cam_base", atol=1e-6, error=TrackError)
 
 
 def init_provenance(path: str | Path) -> dict[str, str]:
@@ -199,28 +199,22 @@ def track_sequence(
         if resolution == "low":
             rig = rig.scaled(*seg_size)
         elif resolution != "full":
-            raise TrackError(f"unknown resolution {resolution!r}; use full or low")
+            raise TrackError(f"`resolution` {resolution!r} is unknown; use full or low", param="resolution")
         size = (rig.left.width, rig.left.height)
         q = seq.joint_positions_for(robot.joint_names)
         order = range(n - 1, -1, -1) if reverse else range(n)
         asynchronous = bool(getattr(segmenter, "asynchronous", False))
         mode: PipelineMode = "sequential" if not pipeline else ("cuda-streams" if asynchronous else "threads")
-        try:
-            plan = thread_plan(
-                threads, pipelined=mode != "sequential", light_segmenter=not segmenter.needs_images or asynchronous
-            )
-        except ValueError as err:
-            raise TrackError(str(err)) from err
+        plan = thread_plan(
+            threads, pipelined=mode != "sequential", light_segmenter=not segmenter.needs_images or asynchronous
+        )
         budget, intra = plan.budget, plan.intra
 
         def convert(pair: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
             return checked_probabilities(segmenter.spec, pair, seg_size, size)
 
         config = bias_at_render_width(config, edge_bias_width, size[0])
-        try:
-            tracker = StereoTracker(robot, rig, T_init, config, occluders=occluders)
-        except ValueError as err:
-            raise TrackError(str(err)) from err
+        tracker = StereoTracker(robot, rig, T_init, config, occluders=occluders)
         record = TrackRecord()
 
         def optimise(frame: StereoFrame, segs: tuple[np.ndarray, np.ndarray]) -> FrameResult:

@@ -60,6 +60,7 @@ from robotrack_data.robot import RobotModel
 from tracking._twist import pose, twist_gradient
 from tracking.config import TrackerConfig as TrackerConfig  # re-exported: callers import it from here
 from tracking.edge_bias import MAX_BIAS_PX, EdgeBias, EdgeResidual, edge_residual, shift_edges
+from tracking.errors import TrackConfigError
 from tracking.image_shift import rotate_to_shift, silhouette_shift
 from tracking.losses import tversky_loss
 from tracking.motion import ANGLE_DEG, ROI_PAD_PX, MotionCues, classify, dilated_roi, hyperparameters, motion_cues
@@ -166,7 +167,7 @@ class StereoTracker:
         self.occluders = tuple(occluders)
         for occ in self.occluders:
             if occ.link not in robot.links:
-                raise ValueError(f"occluder {occ.name!r} is on link {occ.link!r}, not a link of {robot.name}")
+                raise TrackConfigError(f"occluder {occ.name!r} is on link {occ.link!r}, not a link of {robot.name}")
         # back-face culling halves the rasterising and leaves the silhouette of closed, outward-wound meshes
         # unchanged: it is applied per mesh (link or occluder), to the faces of the closed ones
         parts = [(m.vertices, m.faces) for m in robot.meshes] + [(o.vertices, o.faces) for o in self.occluders]

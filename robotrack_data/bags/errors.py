@@ -3,6 +3,7 @@ on its bytes, and the records of a damaged MCAP stream."""
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Any
 
@@ -18,11 +19,14 @@ class BagReadError(BagError):
 
     ``path``: the bag; ``reason``: what the reader said; ``recoverable``: the bag is in a format
     :func:`robotrack_data.bags.recover.open_recovered` reads (ROS 2 MCAP or sqlite3). ``hint``, if given, ends
-    the message (``rtd ingest``: how to ingest what can still be read).
+    the message (``rtd ingest``: how to ingest what can still be read); the parameters it names in backticks
+    (`` `recover=True` ``) are the error's ``params``.
     """
 
     def __init__(self, path: Path, reason: str, *, recoverable: bool, hint: str = "") -> None:
-        super().__init__(f"{path}: {reason}" + (f"; {hint}" if hint and recoverable else ""))
+        shown = hint if hint and recoverable else ""
+        params = re.findall(r"`([A-Za-z_][\w.]*)(?:=[^`]*)?`", shown)
+        super().__init__(f"{path}: {reason}" + (f"; {shown}" if shown else ""), param=params)
         self.path = path
         self.reason = reason
         self.recoverable = recoverable

@@ -92,7 +92,7 @@ def _mcap_file(path: Path, idle_timeout_s: float, poll_s: float, stop: threading
                 raise BagError(f"{path} did not appear within {idle_timeout_s:g} s")
             time.sleep(poll_s)
         if path.suffix != ".mcap":
-            raise BagError(f"{path}: --follow reads MCAP bags (a .mcap file or a rosbag2 folder with one)")
+            raise BagError(f"{path}: following a recording reads MCAP bags (a .mcap file or a rosbag2 folder with one)")
         return path
     deadline = time.monotonic() + idle_timeout_s
     while True:
@@ -102,8 +102,8 @@ def _mcap_file(path: Path, idle_timeout_s: float, poll_s: float, stop: threading
                 return found[0]
             if list(path.glob("*.db3")):
                 raise BagError(
-                    f"{path} is a sqlite3 bag: --follow reads MCAP recordings (record with --storage mcap, or "
-                    "track the finished bag with rtd ingest + rtd track)"
+                    f"{path} is a sqlite3 bag: following a recording reads MCAP (record with ros2 bag record "
+                    "--storage mcap, or track the finished bag with rtd ingest + rtd track)"
                 )
         if time.monotonic() > deadline or (stop is not None and stop.is_set()):
             raise BagError(f"no .mcap file appeared in {path} within {idle_timeout_s:g} s")

@@ -81,7 +81,9 @@ def bag_bytes(path: Path) -> int:
 
 def not_a_bag(path: Path) -> BagError:
     """The error for a path that exists but is no ROS bag."""
-    folder = " (a folder of bags? give it with --out DATASET)" if path.is_dir() else ""
+    folder = (
+        " (a folder of bags? ingest it with ingest_folder: rtd ingest FOLDER --out DATASET)" if path.is_dir() else ""
+    )
     return BagError(f"{path}: not a ROS bag (expected a rosbag2 folder with metadata.yaml, .mcap or .bag){folder}")
 
 

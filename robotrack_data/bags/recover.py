@@ -313,7 +313,7 @@ def open_recovered(path: str | os.PathLike[str]) -> Iterator[RecoveredBag]:
         raise not_a_bag(path)
     files = storage_files(path)
     if not files:
-        raise BagError(f"{path}: --recover reads ROS 2 bags (MCAP or sqlite3), not ROS 1 bags")
+        raise BagError(f"{path}: recovery reads ROS 2 bags (MCAP or sqlite3), not ROS 1 bags")
     scans: list[FileScan] = []
     try:
         for file in files:

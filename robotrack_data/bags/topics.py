@@ -69,12 +69,12 @@ class TopicSelection:
         return asdict(self)
 
 
-def _require(topic: str, by_name: dict[str, TopicInfo], kinds: Sequence[str], what: str) -> TopicInfo:
+def _require(topic: str, by_name: dict[str, TopicInfo], kinds: Sequence[str], param: str) -> TopicInfo:
     info = by_name.get(topic)
     if info is None:
-        raise BagError(f"{what} topic {topic!r} is not in the bag (see rtd ingest --list)")
+        raise BagError(f"`{param}` topic {topic!r} is not in the bag (see rtd ingest --list)", param=param)
     if info.msgtype not in kinds:
-        raise BagError(f"{what} topic {topic!r} has type {info.msgtype}, expected {' or '.join(kinds)}")
+        raise BagError(f"`{param}` topic {topic!r} has type {info.msgtype}, expected {' or '.join(kinds)}", param=param)
     return info
 
 
@@ -97,12 +97,16 @@ def _pick_cameras(images: list[TopicInfo], left: str | None, right: str | None) 
     if left is None:
         if not sides["left"]:
             found = ", ".join(sorted(names)) or "none"
-            raise BagError(f"no left camera image topic found (image topics: {found}); stereo needs both, use --left")
+            raise BagError(
+                f"no left camera image topic found (image topics: {found}); stereo needs both, give `left`",
+                param="left",
+            )
         left = max(sides["left"], key=lambda i: (_score(i.topic, i.msgtype), i.topic)).topic
     if right is None:
         if not sides["right"]:
             raise BagError(
-                f"found only one camera ({left}); stereo tracking needs a right camera image topic too, use --right"
+                f"found only one camera ({left}); stereo tracking needs a right camera image topic too, give `right`",
+                param="right",
             )
         right = max(sides["right"], key=lambda i: (_score(i.topic, i.msgtype), i.topic)).topic
     return left, right
@@ -127,9 +131,9 @@ def discover_topics(
     """Choose the topics to ingest; explicit arguments override discovery (and are checked)."""
     by_name = {t.topic: t for t in topics}
     images = [t for t in topics if t.msgtype in IMAGE_TYPES and not any(k in t.topic.lower() for k in _NOT_CAMERA)]
-    for topic, what in ((left, "--left"), (right, "--right")):
+    for topic, param in ((left, "left"), (right, "right")):
         if topic is not None:
-            _require(topic, by_name, IMAGE_TYPES, what)
+            _require(topic, by_name, IMAGE_TYPES, param)
     if not images and left is None and right is None:
         found = ", ".join(f"{t.topic} ({t.msgtype})" for t in topics) or "no topics at all"
         raise BagError(f"no camera image topics in the bag ({found})")
@@ -138,20 +142,24 @@ def discover_topics(
         raise BagError(f"left and right camera are the same topic {left}")
 
     infos = [t for t in topics if t.msgtype == CAMERA_INFO]
-    for topic, what in ((left_info, "--camera-info-left"), (right_info, "--camera-info-right")):
+    for topic, param in ((left_info, "left_info"), (right_info, "right_info")):
         if topic is not None:
-            _require(topic, by_name, (CAMERA_INFO,), what)
+            _require(topic, by_name, (CAMERA_INFO,), param)
     left_info = left_info or _pick_info(left, infos, "left")
     right_info = right_info or _pick_info(right, [i for i in infos if i.topic != left_info], "right")
     if left_info is None:
-        raise BagError(f"no camera_info topic for the left camera {left}; calibration is required (--camera-info-left)")
+        raise BagError(
+            f"no camera_info topic for the left camera {left}; calibration is required (`left_info`)",
+            param="left_info",
+        )
     if right_info is None:
         raise BagError(
-            f"no camera_info topic for the right camera {right}; calibration is required (--camera-info-right)"
+            f"no camera_info topic for the right camera {right}; calibration is required (`right_info`)",
+            param="right_info",
         )
 
     if joints is not None:
-        _require(joints, by_name, (JOINT_STATE,), "--joints")
+        _require(joints, by_name, (JOINT_STATE,), "joints")
     else:
         candidates = [t for t in topics if t.msgtype == JOINT_STATE]
         if candidates:

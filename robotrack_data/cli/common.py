@@ -7,15 +7,98 @@ import sys
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import click
+
+if TYPE_CHECKING:
+    from robotrack_data.errors import RtdError
 
 F = TypeVar("F", bound=Callable[..., Any])
 
 
+#: library parameters whose option has another name (where no rule of :func:`_option` finds it; used only where
+#: the command has no option of the parameter's own name)
+_OPTION_NAMES = {
+    "left_info": "camera_info_left",
+    "right_info": "camera_info_right",
+    "methods": "tracks",
+    "spec": "frames_spec",
+    "frames": "frames_spec",
+    "check_still": "still_check",
+    "per_track": "episode_per_track",
+}
+#: the attribute of an error where :func:`options_named` keeps its renames
+_RENAMED = "_cli_option_names"
+#: unit suffixes of library parameter names (house style) that the flags leave to their help text
+_UNITS = ("_ns", "_ms", "_s", "_m", "_mps", "_dps", "_px", "_deg", "_rad", "_hz")
+
+
+def _option(ctx: click.Context, name: str) -> click.Option | None:
+    """The option of ``ctx``'s command for library parameter ``name``: the option of that ``.name``, else of
+    the name with ``.`` as ``_`` (``mask.resolution``: ``mask_resolution``), without its unit suffix
+    (``sync_tolerance_ns``: ``sync_tolerance``), its last part (``mask.fp_blobs``: ``fp_blobs``) or
+    :data:`_OPTION_NAMES`'s."""
+    options = {p.name: p for p in ctx.command.params if isinstance(p, click.Option)}
+    flat = name.replace(".", "_")
+    last = name.rpartition(".")[2]
+    candidates = [name, flat, last, _OPTION_NAMES.get(name, "")]
+    candidates += [c.removesuffix(u) for c in (flat, last) for u in _UNITS if c.endswith(u)]
+    return next((options[c] for c in candidates if c in options), None)
+
+
+def flag_of(ctx: click.Context | None, name: str, value: str | None = None) -> str | None:
+    """How the user of ``ctx``'s command gives library parameter ``name`` (with ``value`` as Python writes it,
+    e.g. ``"True"``): by its option's long flag (``--every``; ``--force`` for ``force=True``, ``--no-overlay``
+    for ``overlay=False``, ``--depth stereo`` for ``depth=stereo``); ``None`` where the command has no such
+    option."""
+    if ctx is None:
+        return None
+    if value in ("True", "False"):
+        negated = _option(ctx, f"no_{name}")  # `--no-x` alone: the library's x=False
+        if negated is not None and negated.is_flag and (value == "False") == bool(negated.flag_value):
+            return _longest(negated.opts)
+    opt = _option(ctx, name)
+    if opt is None:
+        return None
+    flag = _longest(opt.opts)
+    if value is None or flag is None:
+        return flag
+    if opt.is_flag and value in ("True", "False"):
+        return flag if (value == "True") == bool(opt.flag_value) else _longest(opt.secondary_opts)
+    return f"{flag} {value}"
+
+
+def _longest(flags: Sequence[str]) -> str | None:
+    return max(flags, key=len) if flags else None
+
+
+def error_message(err: RtdError, ctx: click.Context | None = None) -> str:
+    """``err``'s message for the command line: the library parameters it names (:meth:`RtdError.render`)
+    spelt as the flags of the command that runs (:func:`flag_of`, in the current click context by default);
+    a parameter the command has no option for keeps the library's spelling."""
+    ctx = ctx or click.get_current_context(silent=True)
+    renamed: dict[str, str] = getattr(err, _RENAMED, {})
+    return err.render(lambda name, value: flag_of(ctx, renamed.get(name, name), value))
+
+
+@contextmanager
+def options_named(**options: str) -> Iterator[None]:
+    """Errors of the library calls inside name parameter ``key`` as the command's option ``value``: for a call
+    whose parameter has the name of another option of the command (``rtd synth``'s mask noise: its
+    ``resolution`` is ``--mask-resolution``, not the image size ``--resolution``)."""
+    from robotrack_data.errors import RtdError
+
+    try:
+        yield
+    except RtdError as err:
+        setattr(err, _RENAMED, {**options, **getattr(err, _RENAMED, {})})  # the innermost rename wins
+        raise
+
+
 def reports_errors(func: F) -> F:
-    """Run a command; an :class:`RtdError` becomes ``error: <message>`` on stderr and exit code 1."""
+    """Run a command; an :class:`RtdError` becomes ``error: <message>`` on stderr (:func:`error_message`: the
+    parameters it names as the command's flags) and exit code 1."""
 
     @functools.wraps(func)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
@@ -24,7 +107,7 @@ def reports_errors(func: F) -> F:
         try:
             return func(*args, **kwargs)
         except RtdError as err:
-            click.echo(f"error: {err}", err=True)
+            click.echo(f"error: {error_message(err)}", err=True)
             sys.exit(1)
         except KeyboardInterrupt:
             click.echo("interrupted; no partial output was left behind", err=True)

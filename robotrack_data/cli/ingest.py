@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING
 
 import click
 
-from robotrack_data.cli.common import progress_bar, reports_errors, topic_options
+from robotrack_data.cli.common import error_message, progress_bar, reports_errors, topic_options
 
 if TYPE_CHECKING:
     from robotrack_data.ingest import IngestResult
@@ -24,7 +24,7 @@ def _print_topics(bag: Path) -> None:
     try:
         chosen = discover_topics(topics)
     except BagError as err:
-        click.echo(f"discovery: {err}")
+        click.echo(f"discovery: {error_message(err)}")
         return
     click.echo("discovered:")
     for key, value in chosen.to_dict().items():
@@ -142,7 +142,8 @@ def ingest(
             folder = ingest_folder(bags, out, options, jobs=jobs, force=force, progress=progress)
         for r in folder.results:
             _summary(r)
-        for bag, message in folder.failures:
+        for (bag, _), err in zip(folder.failures, folder.errors, strict=True):
+            message = error_message(err)
             where = "" if message.startswith(str(bag)) else f"{bag}: "  # most messages name their bag already
             click.echo(f"error: {where}{message}", err=True)
         click.echo(f"{len(folder.results)} of {len(bags)} bags ingested into {out / 'sequences'}")

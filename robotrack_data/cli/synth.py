@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING
 
 import click
 
-from robotrack_data.cli.common import progress_bar, reports_errors, robot_options, robot_spec
+from robotrack_data.cli.common import options_named, progress_bar, reports_errors, robot_options, robot_spec
 
 if TYPE_CHECKING:  # the --kind, --occlusion and --storage choices
     from robotrack_data.synth.bag import Storage
@@ -169,12 +169,11 @@ def synth(
     """
     from dataclasses import replace
 
-    from robotrack_data.errors import SynthError
     from robotrack_data.robot import parse_package_paths
     from robotrack_data.synth import MOTION_PRESETS, SynthConfig, mask_preset, synthesize
 
     width, height = resolution
-    try:
+    with options_named(name="noise", resolution="mask_resolution"):  # mask_preset's names
         mask = mask_preset(
             noise,
             (width, height),
@@ -195,8 +194,6 @@ def synth(
                 peak_speed_mps=peak_speed if peak_speed is not None else profile.peak_speed_mps,
                 peak_rate_dps=peak_rate if peak_rate is not None else profile.peak_rate_dps,
             )
-    except ValueError as err:
-        raise SynthError(str(err)) from err
     config = SynthConfig(
         frames=frames,
         width=width,

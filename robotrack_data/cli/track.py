@@ -155,10 +155,7 @@ def tracker_config(
     if overrides.get("edge_bias") is None and edge_bias_from_init is not None:
         overrides["edge_bias"] = edge_bias_from_init
     fields.update({names[k]: v for k, v in overrides.items() if v is not None})
-    try:
-        return replace(base, **fields)
-    except ValueError as err:
-        raise click.UsageError(str(err)) from err
+    return replace(base, **fields)  # a bad value: TrackConfigError, naming the parameter (shown as its flag)
 
 
 @click.command()

@@ -116,11 +116,11 @@ def _sequence_dirs(dataset: Path) -> list[Path]:
 def nominal_fps(stamps_ns: np.ndarray) -> int:
     """A sequence's nominal whole-number frame rate: ``round(1 / median frame interval)``."""
     if len(stamps_ns) < 2:
-        raise LeRobotExportError("a sequence of one frame has no frame rate; pass --fps")
+        raise LeRobotExportError("a sequence of one frame has no frame rate; give `fps`", param="fps")
     # numpy's stubs type np.diff of an int64 array as timedelta64; its median is a float64
     dt = float(cast(np.float64, np.median(np.diff(stamps_ns.astype(np.int64)))))
     if dt <= 0:
-        raise LeRobotExportError("frame stamps do not increase; cannot tell the frame rate (pass --fps)")
+        raise LeRobotExportError("frame stamps do not increase; cannot tell the frame rate (give `fps`)", param="fps")
     return max(1, round(1e9 / dt))
 
 
@@ -287,9 +287,11 @@ def export_lerobot(
     :class:`RtdError`) for what cannot be exported; ``out`` is written atomically (``force``: replace it)."""
     dataset, out = Path(dataset), Path(out)
     if fps is not None and (isinstance(fps, bool) or not isinstance(fps, int) or fps < 1):
-        raise LeRobotExportError(f"fps must be a positive whole number, got {fps!r}")
+        raise LeRobotExportError(f"`fps` must be a positive whole number, got {fps!r}", param="fps")
     if not per_track and len(tracks) > 1:
-        raise LeRobotExportError("one episode per sequence takes one track; pass --episode-per-track for several")
+        raise LeRobotExportError(
+            "one episode per sequence takes one track; pass `per_track=True` for several", param="per_track"
+        )
     check_output(out, force=force)
     if out.resolve().is_relative_to(dataset.resolve()):
         raise LeRobotExportError(f"{out}: write the export outside the dataset {dataset}")
@@ -310,7 +312,9 @@ def export_lerobot(
     rates = {s.seq.name: nominal_fps(s.seq.stamps_ns) for s in sources} if fps is None else {}
     if fps is None:
         if len(set(rates.values())) > 1:
-            raise LeRobotExportError(f"the sequences' nominal frame rates differ ({rates}); pass --fps to pick one")
+            raise LeRobotExportError(
+                f"the sequences' nominal frame rates differ ({rates}); give `fps` to pick one", param="fps"
+            )
         fps = next(iter(rates.values()))
     first = sources[0]
     for s in sources[1:]:

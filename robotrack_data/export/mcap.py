@@ -179,18 +179,15 @@ def write_mcap(
         raise McapExportError(f"{out}: the output must be a .mcap file")
     final = check_output(out, force=force)
     track_dir = seq.path / "tracks" / run
-    try:
-        track = read_track(track_dir)
-    except RtdError as err:
-        raise McapExportError(str(err)) from err
+    track = read_track(track_dir)  # its own errors (ScoreError) name the track's folder
     _check_frames(seq, robot)
     rig = seq.rig()
     cams = {"left": rig.left, "right": rig.right}
     if overlay:
         try:
             seq.pinhole_cameras(doing="overlays")
-        except RtdError as err:
-            raise McapExportError(f"{err}; pass --no-overlay") from err
+        except RtdError as err:  # what the overlays need, and how to export without them
+            raise McapExportError(f"{err}; pass `overlay=False`", param=("overlay", *err.params)) from err
     n = len(seq)
     poses = dict(zip(track.frame_index.tolist(), track.T_cam_base, strict=True))
     frames = list(range(0, n, every))

@@ -54,16 +54,14 @@ def _fmt_tail(tail: tuple[int, ...]) -> str:
     return "(..., " + ", ".join(str(d) for d in tail) + ")"
 
 
-def _as_f64(x: ArrayLike, name: str, tail: tuple[int, ...]) -> Array:
-    """``x`` as a float64 array whose trailing dimensions are ``tail``; raise otherwise."""
+def _as_f64(x: ArrayLike, name: str, tail: tuple[int, ...], error: type[RtdError] = TransformError) -> Array:
+    """``x`` as a float64 array whose trailing dimensions are ``tail``; raise ``error`` otherwise."""
     try:
         arr = np.asarray(x, dtype=np.float64)
     except (TypeError, ValueError) as exc:
-        raise TransformError(
-            f"{name} must be a numeric array of shape {_fmt_tail(tail)}, got {type(x).__name__}"
-        ) from exc
+        raise error(f"{name} must be a numeric array of shape {_fmt_tail(tail)}, got {type(x).__name__}") from exc
     if arr.ndim < len(tail) or arr.shape[arr.ndim - len(tail) :] != tail:
-        raise TransformError(f"{name} must have shape {_fmt_tail(tail)}, got shape {arr.shape}")
+        raise error(f"{name} must have shape {_fmt_tail(tail)}, got shape {arr.shape}")
     return arr
 
 
@@ -175,30 +173,31 @@ def _first_index(bad: NDArray[np.bool_]) -> str:
     return f" at index {tuple(int(i) for i in np.argwhere(bad)[0])}"
 
 
-def check_transform(T: ArrayLike, name: str = "T", atol: float = DEFAULT_ATOL) -> Array:
+def check_transform(
+    T: ArrayLike, name: str = "T", atol: float = DEFAULT_ATOL, *, error: type[RtdError] = TransformError
+) -> Array:
     """Validate a rigid transform ``T`` (..., 4, 4) and return it as float64.
 
-    Raises :class:`TransformError`, naming ``name`` and the shape, when ``T`` is not (..., 4, 4), has
-    non-finite entries, a bottom row other than ``[0, 0, 0, 1]`` (within ``atol``) or a rotation
-    block that is not orthonormal with det +1 (within ``atol``).
+    Raises ``error`` (:class:`TransformError`; a caller passes its own :class:`RtdError` subclass, the one
+    its callers expect), naming ``name`` and the shape, when ``T`` is not (..., 4, 4), has non-finite entries,
+    a bottom row other than ``[0, 0, 0, 1]`` (within ``atol``) or a rotation block that is not orthonormal with
+    det +1 (within ``atol``).
     """
-    arr = _as_f64(T, name, (4, 4))
+    arr = _as_f64(T, name, (4, 4), error)
     where = f"{name} (shape {arr.shape})"
     bad = ~np.all(np.isfinite(arr), axis=(-1, -2))
     if np.any(bad):
-        raise TransformError(f"{where} has non-finite entries{_first_index(bad)}")
+        raise error(f"{where} has non-finite entries{_first_index(bad)}")
     row_err = np.abs(arr[..., 3, :] - np.array([0.0, 0.0, 0.0, 1.0])).max(axis=-1)
     bad = row_err > atol
     if np.any(bad):
-        raise TransformError(
-            f"{where} has a bottom row != [0, 0, 0, 1] (max deviation {row_err.max():.3g}){_first_index(bad)}"
-        )
+        raise error(f"{where} has a bottom row != [0, 0, 0, 1] (max deviation {row_err.max():.3g}){_first_index(bad)}")
     bad = ~is_rotation(arr[..., :3, :3], atol=atol)
     if np.any(bad):
         R = arr[..., :3, :3]
         orth = np.abs(np.swapaxes(R, -1, -2) @ R - np.eye(3)).max()
         det = np.linalg.det(R)
-        raise TransformError(
+        raise error(
             f"{where} has a rotation block that is not orthonormal with det +1 "
             f"(max |R^T R - I| = {orth:.3g}, det in [{det.min():.6g}, {det.max():.6g}], atol {atol:g})"
             f"{_first_index(bad)}"

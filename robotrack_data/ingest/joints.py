@@ -33,7 +33,8 @@ class JointRecorder:
         elif names != self.names:
             raise BagError(
                 f"{self.topic}: joint names changed at message {k} (stamp {stamp} ns): "
-                f"{list(self.names)} -> {list(names)}; split the bag or choose another --joints topic"
+                f"{list(self.names)} -> {list(names)}; split the bag or choose another `joints` topic",
+                param="joints",
             )
         position = np.asarray(msg.position, dtype=np.float64)
         if position.shape != (len(names),):

@@ -57,7 +57,7 @@ from robotrack_data.video import BackgroundWriter, EncoderSettings, VideoWriter
 
 # 1.1.0 added ``recovery`` (null unless the bag was read with --recover)
 #: how a user gets past a damaged bag, at the end of a reader's error (rtd ingest)
-RECOVER_HINT = "pass --recover to ingest what can still be read"
+RECOVER_HINT = "pass `recover=True` to ingest what can still be read"
 
 
 @dataclass(frozen=True)
@@ -78,11 +78,13 @@ class IngestOptions:
 
     def __post_init__(self) -> None:
         if self.sync_tolerance_ns < 0:
-            raise BagError("--sync-tolerance must be non-negative")
+            raise BagError(
+                f"`sync_tolerance_ns` must be non-negative, got {self.sync_tolerance_ns}", param="sync_tolerance_ns"
+            )
         if self.every < 1:
-            raise BagError("--every must be at least 1")
+            raise BagError(f"`every` must be at least 1, got {self.every}", param="every")
         if self.fps is not None and self.fps <= 0:
-            raise BagError("--fps must be positive")
+            raise BagError(f"`fps` must be positive, got {self.fps}", param="fps")
 
 
 @dataclass(frozen=True)
@@ -261,7 +263,8 @@ class BagPass:
         if sink.n_frames == 0:
             raise BagError(
                 f"{bag}: no stereo pairs within the sync tolerance of {tolerance_ms:g} ms ({unmatched['left']} "
-                f"left and {unmatched['right']} right images unmatched); check --sync-tolerance and the topics"
+                f"left and {unmatched['right']} right images unmatched); check `sync_tolerance_ns` and the topics",
+                param="sync_tolerance_ns",
             )
         warnings: list[str] = []
         for side in ("left", "right"):
@@ -337,7 +340,10 @@ def ingest_bag(
         depth = None
         if options.keep_depth:
             if topics.depth is None:
-                raise BagError(f"{bag}: --keep-depth, but the bag has no depth topic (an Image topic named *depth*)")
+                raise BagError(
+                    f"{bag}: `keep_depth=True`, but the bag has no depth topic (an Image topic named *depth*)",
+                    param="keep_depth",
+                )
             depth = DepthRecorder(tmp / DEPTH_DIR, topics.depth)
             stack.callback(depth.abort)  # stops its encoder thread however the pass ends
         state = BagPass(topics, options, sink, depth)
@@ -456,6 +462,7 @@ def _ingest_job(args: tuple[Path, Path, IngestOptions, bool]) -> IngestResult:
 class FolderResult:
     results: tuple[IngestResult, ...]
     failures: tuple[tuple[Path, str], ...]
+    errors: tuple[BagError, ...] = ()  # the failures' errors, in their order (their params, for a front end)
 
 
 def ingest_folder(
@@ -484,12 +491,14 @@ def ingest_folder(
     jobs_args = [(b, root / n, options, force) for b, n in zip(bags, names, strict=True)]
     results: list[IngestResult] = []
     failures: list[tuple[Path, str]] = []
+    errors: list[BagError] = []
     if jobs <= 1:
         for k, args in enumerate(jobs_args):
             try:
                 results.append(_ingest_job(args))
             except BagError as err:
                 failures.append((args[0], str(err)))
+                errors.append(err)
             if progress is not None:
                 progress(k + 1, len(jobs_args))
     else:
@@ -500,7 +509,8 @@ def ingest_folder(
                     results.append(fut.result())
                 except BagError as err:
                     failures.append((futures[fut], str(err)))
+                    errors.append(err)
                 if progress is not None:
                     progress(k + 1, len(jobs_args))
     results.sort(key=lambda r: r.out_dir.name)
-    return FolderResult(tuple(results), tuple(failures))
+    return FolderResult(tuple(results), tuple(failures), tuple(errors))

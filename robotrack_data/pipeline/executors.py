@@ -148,7 +148,7 @@ class LocalExecutor:
 
     def __init__(self, jobs: int = 1) -> None:
         if jobs < 1:
-            raise PipelineError(f"--jobs must be at least 1, got {jobs}")
+            raise PipelineError(f"`jobs` must be at least 1, got {jobs}", param="jobs")
         self.parallel = jobs
         self.keep_fds: tuple[int, ...] = ()  # descriptors every stage inherits (the runner's dataset lock)
         self._live: set[subprocess.Popen[bytes]] = set()
@@ -187,7 +187,7 @@ class RayExecutor:
         try:
             import ray
         except ImportError as err:
-            raise PipelineError("--executor ray needs Ray: pip install 'rtd[ray]'") from err
+            raise PipelineError("the Ray executor needs Ray: pip install 'rtd[ray]'") from err
         self._ray = ray
         self._started = False
         if not ray.is_initialized():

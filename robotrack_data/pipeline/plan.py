@@ -87,7 +87,8 @@ def find_sources(
         if not root.is_dir():
             raise PipelineError(
                 f"{pipeline.path}: the sources folder {root} does not exist (sources.dir is relative to the "
-                "dataset folder; --sources DIR overrides it)"
+                "dataset folder; `sources` overrides it)",
+                param="sources",
             )
         candidates = [(p.name, p) for p in sorted(root.iterdir()) if p.is_dir() and not p.name.startswith(".")]
     else:

@@ -82,7 +82,7 @@ def plan_status(plan: Plan, *, force: bool = False) -> list[InstanceStatus]:
     for inst in plan.instances:
         ups = [u for u in inst.upstream if u in will_run]
         if force:
-            reason: str | None = "--force"
+            reason: str | None = "forced"
         elif ups:
             reason = f"after {ups[0]}" + (f" (+{len(ups) - 1})" if len(ups) > 1 else "")
         else:
@@ -143,7 +143,7 @@ def run_plan(
             missing = [p for p, h in inputs.items() if h is None]
             if missing:
                 return _Outcome("failed", f"input missing: {', '.join(missing)}")
-            reason = "--force" if force else None
+            reason = "forced" if force else None
             if reason is None:
                 outputs = _hashes(inst.outputs, data, lock.hashes)
                 entry = lock.stages.get(inst.id)

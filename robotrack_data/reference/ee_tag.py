@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 from scipy.optimize import least_squares
 
-from robotrack_data.geometry import TransformError, axis_angle_to_matrix, check_transform, invert, rotation_angle_deg
+from robotrack_data.geometry import axis_angle_to_matrix, check_transform, invert, rotation_angle_deg
 from robotrack_data.reference.errors import RefError
 from robotrack_data.reference.params import tag_object_points
 from robotrack_data.transform_json import TransformFileError, read_transform_json, write_transform_json
@@ -80,10 +80,7 @@ def _stack(name: str, T: Any, n: int | None) -> np.ndarray:
         raise RefError(f"{name} must have shape (N, 4, 4), got {arr.shape}")
     if n is not None and arr.shape[0] != n:
         raise RefError(f"{name} has {arr.shape[0]} poses, T_cam_tag has {n}")
-    try:
-        check_transform(arr, name, atol=1e-5)
-    except TransformError as err:
-        raise RefError(str(err)) from err
+    check_transform(arr, name, atol=1e-5, error=RefError)
     return arr
 
 
@@ -172,10 +169,7 @@ def write_T_ee_tag(
     force: bool = False,
 ) -> Path:
     """Write ``{"T_ee_tag": [[4 rows]], "residuals": fit.to_dict(), **extra}`` atomically."""
-    try:
-        T = check_transform(T_ee_tag, "T_ee_tag", atol=1e-6)
-    except TransformError as err:
-        raise RefError(str(err)) from err
+    T = check_transform(T_ee_tag, "T_ee_tag", atol=1e-6, error=RefError)
     doc: dict[str, Any] = dict(extra or {})
     if fit is not None:
         doc["residuals"] = fit.to_dict()
@@ -186,5 +180,5 @@ def read_T_ee_tag(path: str | os.PathLike[str]) -> np.ndarray:
     """``T_ee_tag`` ``(4, 4)`` from a JSON file written by :func:`write_T_ee_tag` (or any ``{"T_ee_tag": ...}``)."""
     try:
         return read_transform_json(path, "T_ee_tag")
-    except TransformFileError as err:
-        raise RefError(str(err)) from err
+    except TransformFileError as err:  # what the file should be, after what is wrong with it
+        raise RefError(f"{err}; a tag mount file is what rtd ee-tag writes") from err

@@ -17,7 +17,7 @@ from robotrack_data.reference.stage import read_reference
 from robotrack_data.robot import RobotModel
 from robotrack_data.sequence import Sequence
 from robotrack_data.tables import column_matrices, read_table
-from robotrack_data.transform_json import TransformFileError, read_transform_json
+from robotrack_data.transform_json import read_transform_json
 
 
 @dataclass(frozen=True)
@@ -59,10 +59,7 @@ def known_camera_poses(path: Path, frames: list[int]) -> np.ndarray:
         if missing:
             raise RefError(f"{path}: no truth for frames {missing[:5]}")
         return column_matrices(truth, "T_cam_base")[[index[i] for i in frames]]
-    try:
-        T = read_transform_json(path, "T_cam_base")
-    except TransformFileError as err:
-        raise RefError(str(err)) from err
+    T = read_transform_json(path, "T_cam_base")  # TransformFileError: the file and what is wrong with it
     return np.broadcast_to(T, (len(frames), 4, 4)).copy()
 
 

@@ -147,9 +147,9 @@ def make_release(
     """Write the release of ``dataset`` as version ``version`` into ``out`` (see the module docstring)."""
     dataset, out = Path(dataset), Path(out)
     if not _SEMVER.match(version):
-        raise ReleaseError(f"--version must be MAJOR.MINOR.PATCH (e.g. 1.0.0), got {version!r}")
+        raise ReleaseError(f"`version` must be MAJOR.MINOR.PATCH (e.g. 1.0.0), got {version!r}", param="version")
     if layout not in ("archive", "folders"):
-        raise ReleaseError(f"unknown layout {layout!r} (archive or folders)")
+        raise ReleaseError(f"unknown `layout` {layout!r} (archive or folders)", param="layout")
     root = dataset / "sequences"
     if not root.is_dir():
         raise ReleaseError(f"{dataset}: not a dataset (no sequences/ folder)")

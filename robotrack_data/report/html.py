@@ -495,7 +495,7 @@ def build_report(
         raise ReportError(f"views must be some of {', '.join(VIEWS)}, got {', '.join(views) or 'none'}")
     methods = [m for m in dict.fromkeys(methods) if m]
     if not methods:
-        raise ReportError("name at least one track (--tracks RUN_A,RUN_B)")
+        raise ReportError("name at least one track in `methods`", param="methods")
     from robotrack_data.atomic import check_output
 
     check_output(out, force=force)  # before the overlays are drawn

@@ -32,7 +32,6 @@ import numpy as np
 from robotrack_data import __version__
 from robotrack_data.atomic import atomic_path, check_output, write_json_atomic
 from robotrack_data.camera import PinholeCamera
-from robotrack_data.errors import RtdError
 from robotrack_data.progress import VIEWS, ProgressFn
 from robotrack_data.report.errors import ReportError
 from robotrack_data.robot import PosedMesh, RobotModel
@@ -254,11 +253,8 @@ def write_overlay(
     if isinstance(every, bool) or not isinstance(every, int) or every < 1:
         raise ReportError(f"every must be a positive integer, got {every!r}")
     track_dir = seq.path / "tracks" / run
-    try:
-        poses_sha256 = _poses_sha256(track_dir)
-        track = read_track(track_dir)
-    except RtdError as err:
-        raise ReportError(str(err)) from err
+    poses_sha256 = _poses_sha256(track_dir)  # the track's own errors (ScoreError) name its folder
+    track = read_track(track_dir)
     outputs = overlay_outputs(track_dir, views)
     for path in outputs:  # refused if one exists (unless force), or cannot be written: before any frame is drawn
         check_output(path, force=force)

@@ -38,12 +38,15 @@ def parse_package_paths(items: Iterable[str]) -> dict[str, Path]:
         name, sep, folder = str(item).partition("=")
         name, folder = name.strip(), folder.strip()
         if not sep or not name or not folder or "/" in name:
-            raise RobotModelError(f"bad --package-path {item!r}: expected NAME=DIR, e.g. lbr_description=/opt/ws/src")
+            raise RobotModelError(
+                f"bad `package_paths` entry {item!r}: expected NAME=DIR, e.g. lbr_description=/opt/ws/src",
+                param="package_paths",
+            )
         if name in out:
-            raise RobotModelError(f"--package-path {name!r} is given twice")
+            raise RobotModelError(f"`package_paths`: {name!r} is given twice", param="package_paths")
         path = Path(folder).expanduser()
         if not path.is_dir():
-            raise RobotModelError(f"--package-path {name}={folder}: {path} is not a directory")
+            raise RobotModelError(f"`package_paths` {name}={folder}: {path} is not a directory", param="package_paths")
         out[name] = path
     return out
 

@@ -307,7 +307,8 @@ def resolve_mesh_path(
             listed = f" (known: {', '.join(sorted(known))})" if known else ""
             raise RobotModelError(
                 f"link {link!r}: mesh {filename!r} refers to ROS package {name!r}, which is not known{listed}; "
-                f"pass --package-path {name}=DIR with the folder that holds that package's files"
+                f"give `package_paths` {name}=DIR, the folder that holds that package's files",
+                param="package_paths",
             )
         path = Path(known[name]) / inner
     elif filename.startswith("file://"):

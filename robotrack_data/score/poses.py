@@ -36,7 +36,7 @@ import numpy as np
 import pyarrow as pa
 
 from robotrack_data.atomic import atomic_dir
-from robotrack_data.geometry import TransformError, check_transform, matrix_to_quat, quat_to_matrix
+from robotrack_data.geometry import check_transform, matrix_to_quat, quat_to_matrix
 from robotrack_data.score.exceptions import ScoreError
 from robotrack_data.tables import build_table, column_matrices, read_table, write_table
 
@@ -95,10 +95,7 @@ class Track:
 
 def rigid(T: Any, name: str) -> np.ndarray:
     """``T`` (..., 4, 4) checked rigid within :data:`RIGID_ATOL` and projected onto SE(3) (SVD)."""
-    try:
-        arr = check_transform(np.asarray(T, dtype=np.float64), name, atol=RIGID_ATOL)
-    except (TransformError, ValueError, TypeError) as err:
-        raise ScoreError(str(err)) from err
+    arr = check_transform(T, name, atol=RIGID_ATOL, error=ScoreError)
     U, _, Vt = np.linalg.svd(arr[..., :3, :3])
     out = arr.copy()
     out[..., :3, :3] = U @ Vt
@@ -306,7 +303,7 @@ def import_poses(
     if fmt not in FORMATS:
         raise ScoreError(f"unknown pose format {fmt!r} (known: {', '.join(FORMATS)})")
     if invert and fmt != "roboreg":
-        raise ScoreError("--invert applies to --format roboreg only")
+        raise ScoreError("`invert=True` applies to `fmt=roboreg` only", param=("invert", "fmt"))
     if fmt == "foundationpose":
         return read_foundationpose(src, frame_index)
     if fmt == "tum":

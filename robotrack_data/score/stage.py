@@ -16,7 +16,6 @@ import numpy as np
 
 from robotrack_data import __version__
 from robotrack_data.atomic import atomic_dir, check_output, write_bytes_atomic
-from robotrack_data.errors import RtdError
 from robotrack_data.reference import read_reference, read_T_ee_tag
 from robotrack_data.robot import RobotModel
 from robotrack_data.score.errors import FrameErrors, batched_T_base_ee, frame_errors
@@ -33,7 +32,7 @@ from robotrack_data.score.poses import (
 from robotrack_data.score.summary import endpoint_error, position_stats, quality_stats, summary_markdown
 from robotrack_data.sequence import Sequence
 from robotrack_data.tables import column_matrices, read_table, write_table
-from robotrack_data.transform_json import TransformFileError, read_transform_json
+from robotrack_data.transform_json import read_transform_json
 
 
 def _frame_index(seq: Sequence) -> np.ndarray:
@@ -81,18 +80,8 @@ def export_track(seq: Sequence, run: str, fmt: str, out: str | os.PathLike[str],
 
 def read_static_ref(path: str | os.PathLike[str]) -> np.ndarray:
     """``T_cam_base`` (4, 4) from a static calibration JSON ``{"T_cam_base": 4x4}``."""
-    try:
-        T = read_transform_json(path, "T_cam_base", atol=RIGID_ATOL)
-    except TransformFileError as err:
-        raise ScoreError(str(err)) from err
+    T = read_transform_json(path, "T_cam_base", atol=RIGID_ATOL)  # TransformFileError: the file, what is wrong
     return rigid(T, f"{path}: T_cam_base")
-
-
-def _read_ee_tag(path: str | os.PathLike[str]) -> np.ndarray:
-    try:
-        return read_T_ee_tag(path)
-    except RtdError as err:
-        raise ScoreError(str(err)) from err
 
 
 @dataclass(frozen=True)
@@ -114,7 +103,7 @@ def score_track(
     ref_path = seq.path / "reference.parquet"
     if not ref_path.is_file():
         raise ScoreError(f"{ref_path} is missing: run `rtd reference {seq.path}` first")
-    T_ee_tag = _read_ee_tag(ee_tag)
+    T_ee_tag = read_T_ee_tag(ee_tag)
     track = read_track(seq.path / "tracks" / run)
     frame_index = _frame_index(seq)
     n = len(frame_index)

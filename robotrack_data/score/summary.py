@@ -188,7 +188,7 @@ def summary_markdown(summary: Mapping[str, Any]) -> str:
     lines += ["", "## Static endpoint error", ""]
     st = summary.get("static")
     if st is None:
-        lines.append("No static reference (give --static-ref or --truth).")
+        lines.append("No static reference (`static_ref` or `truth`: rtd score --static-ref FILE or --truth FILE).")
     else:
         lines.append(
             f"Frame {st['frame_index']} against {st['against']}: translation {st['trans_cm']:.2f} cm, "

@@ -46,24 +46,29 @@ class SynthConfig:
 
     def __post_init__(self) -> None:
         if self.frames < 8:
-            raise SynthError(f"--frames must be at least 8 (calibrate–move–calibrate), got {self.frames}")
+            raise SynthError(
+                f"`frames` must be at least 8 (calibrate–move–calibrate), got {self.frames}", param="frames"
+            )
         if self.width < 64 or self.height < 36:
             raise SynthError(f"resolution {self.width}x{self.height} is too small (at least 64x36)")
         if self.fps <= 0 or self.joint_rate_hz < self.fps:
-            raise SynthError("fps must be positive and the joint rate at least the frame rate")
+            raise SynthError(
+                "`fps` must be positive and `joint_rate_hz` at least the frame rate", param=("fps", "joint_rate_hz")
+            )
         if self.kind not in ("robot", "camera", "both"):
-            raise SynthError(f"unknown --kind {self.kind!r}; use robot, camera or both")
+            raise SynthError(f"unknown `kind` {self.kind!r}; use robot, camera or both", param="kind")
         if self.occlusion not in ("none", "mild", "severe"):
-            raise SynthError(f"unknown --occlusion {self.occlusion!r}; use none, mild or severe")
+            raise SynthError(f"unknown `occlusion` {self.occlusion!r}; use none, mild or severe", param="occlusion")
         if self.storage not in ("mcap", "sqlite3"):
-            raise SynthError(f"unknown --storage {self.storage!r}; use mcap or sqlite3")
+            raise SynthError(f"unknown `storage` {self.storage!r}; use mcap or sqlite3", param="storage")
         if self.seed < 0:
-            raise SynthError("seed must be non-negative")
+            raise SynthError(f"`seed` must be non-negative, got {self.seed}", param="seed")
         res = self.mask.resolution
         if res is not None and (res[0] > self.width or res[1] > self.height):
             raise SynthError(
-                f"--mask-resolution {res[0]}x{res[1]} is larger than the images ({self.width}x{self.height}): a "
-                "network's output is at most the image size"
+                f"`mask.resolution` {res[0]}x{res[1]} is larger than the images ({self.width}x{self.height}): a "
+                "network's output is at most the image size",
+                param="mask.resolution",
             )
 
     def to_dict(self) -> dict[str, Any]:

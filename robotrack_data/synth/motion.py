@@ -55,13 +55,13 @@ class MotionProfile:
 
     def __post_init__(self) -> None:
         if not 0.0 < self.fast_fraction < 1.0:
-            raise SynthError(f"fast_fraction must be in (0, 1), got {self.fast_fraction}")
+            raise SynthError(f"`fast_fraction` must be in (0, 1), got {self.fast_fraction}", param="fast_fraction")
         for name in ("peak_speed_mps", "peak_rate_dps"):
             value = getattr(self, name)
             if value is not None and not 0.0 <= value <= 10.0 * (1 if name == "peak_speed_mps" else 36):
-                raise SynthError(f"{name} out of range: {value}")
+                raise SynthError(f"`{name}` out of range: {value}", param=name)
         if not self.peak_max_s > 0.0:
-            raise SynthError(f"peak_max_s must be positive, got {self.peak_max_s}")
+            raise SynthError(f"`peak_max_s` must be positive, got {self.peak_max_s}", param="peak_max_s")
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)

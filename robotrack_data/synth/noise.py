@@ -53,6 +53,8 @@ import cv2
 import numpy as np
 from scipy.special import erfinv
 
+from robotrack_data.errors import SynthParameterError
+
 
 @dataclass(frozen=True)
 class SensorNoise:
@@ -91,15 +93,22 @@ class MaskNoise:
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.temporal_coherence <= 1.0:
-            raise ValueError(f"temporal_coherence must be in [0, 1], got {self.temporal_coherence}")
+            raise SynthParameterError(
+                f"`temporal_coherence` must be in [0, 1], got {self.temporal_coherence}", param="temporal_coherence"
+            )
         lo, hi = self.edge_bias_px
         if not (-3.0 <= lo <= hi <= 3.0):
-            raise ValueError(f"edge_bias_px must be a range lo <= hi within [-3, 3] px, got {self.edge_bias_px}")
+            raise SynthParameterError(
+                f"`edge_bias_px` must be a range lo <= hi within [-3, 3] px, got {self.edge_bias_px}",
+                param="edge_bias_px",
+            )
         if self.resolution is not None and (len(self.resolution) != 2 or min(self.resolution) < 16):
-            raise ValueError(f"resolution must be (W, H) of at least 16 px, got {self.resolution}")
+            raise SynthParameterError(
+                f"`resolution` must be (W, H) of at least 16 px, got {self.resolution}", param="resolution"
+            )
         for name in ("edge_jitter_px", "edge_softness_px", "fp_blobs", "holes", "prob_noise", "fp_structures"):
             if getattr(self, name) < 0:
-                raise ValueError(f"{name} must not be negative, got {getattr(self, name)}")
+                raise SynthParameterError(f"`{name}` must not be negative, got {getattr(self, name)}", param=name)
 
     def to_dict(self) -> dict[str, object]:
         return asdict(self)
@@ -359,7 +368,7 @@ def mask_preset(name: str, image_size: tuple[int, int], **overrides: Any) -> Mas
     """The preset ``name`` for images of ``image_size`` ``(W, H)``, with fields replaced by ``overrides``
     (``None`` values are ignored)."""
     if name not in MASK_PRESETS:
-        raise ValueError(f"unknown noise preset {name!r}; use {', '.join(MASK_PRESETS)}")
+        raise SynthParameterError(f"unknown noise preset `name` {name!r}; use {', '.join(MASK_PRESETS)}", param="name")
     base = MASK_PRESETS[name]
     if name == "hard":
         base = replace(base, resolution=(max(16, image_size[0] // 2), max(16, image_size[1] // 2)))

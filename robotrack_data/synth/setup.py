@@ -136,5 +136,6 @@ def choose_setup(
                 return CellSetup(cart_height_m=float(cart_h), q=q, plan=plan)
     raise SynthError(
         "could not find a camera placement and joint configuration with the tag facing the camera; "
-        "try another --seed or a larger --resolution"
+        "try another `seed` or larger images",
+        param="seed",
     )

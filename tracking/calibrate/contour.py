@@ -127,9 +127,11 @@ def parse_edge_bias(value: str | float) -> EdgeBiasMode:
         try:
             px = float(text)
         except ValueError:
-            raise CalibrationError(f"--edge-bias {value!r}: use auto, off or a bias in px (e.g. 0.5)") from None
+            raise CalibrationError(
+                f"`edge_bias` {value!r}: use auto, off or a bias in px (e.g. 0.5)", param="edge_bias"
+            ) from None
     if not (math.isfinite(px) and abs(px) <= MAX_BIAS_PX):
-        raise CalibrationError(f"--edge-bias {px:g}: a bias must be within ±{MAX_BIAS_PX:g} px")
+        raise CalibrationError(f"`edge_bias` {px:g}: a bias must be within ±{MAX_BIAS_PX:g} px", param="edge_bias")
     return px
 
 

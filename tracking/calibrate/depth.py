@@ -30,8 +30,10 @@ def decode_depth(msg: Any) -> np.ndarray:
 
     try:
         return decode(msg)
-    except BagError as err:
-        raise CalibrationError(str(err)) from err
+    except BagError as err:  # what the calibration can do without it
+        raise CalibrationError(
+            f"{err}; calibrate with `depth=stereo` to do without the depth topic", param="depth"
+        ) from err
 
 
 def read_depth_frames(
@@ -44,27 +46,25 @@ def read_depth_frames(
 ) -> dict[int, np.ndarray]:
     """Depth images of ``topic`` in ``bag`` whose header stamp matches each of ``stamps_ns`` (nearest within
     ``tolerance_ns``). Returns ``{stamp_ns: (H, W) depth}``; a stamp without a match raises
-    :class:`CalibrationError`. Only messages of ``topic`` are deserialised."""
-    from robotrack_data.bags import BagError, header_stamp_ns, open_bag, read_messages
+    :class:`CalibrationError`, a bag that cannot be read its :class:`BagError`. Only messages of ``topic`` are
+    deserialised."""
+    from robotrack_data.bags import header_stamp_ns, open_bag, read_messages
 
     wanted = np.array(sorted({int(s) for s in stamps_ns}), dtype=np.int64)
     best: dict[int, tuple[int, Any]] = {}
-    try:
-        with open_bag(Path(bag)) as reader:
-            conns = [c for c in reader.connections if c.topic == topic]
-            if not conns:
-                raise CalibrationError(f"{bag}: no depth topic {topic}")
-            for conn, _, raw in read_messages(reader, Path(bag), conns):  # a damaged bag: one line
-                msg = reader.deserialize(raw, conn.msgtype)
-                stamp = header_stamp_ns(msg)
-                k = int(np.argmin(np.abs(wanted - stamp)))
-                dt = abs(int(wanted[k]) - stamp)
-                if dt <= tolerance_ns and (int(wanted[k]) not in best or dt < best[int(wanted[k])][0]):
-                    best[int(wanted[k])] = (dt, decode_depth(msg))
-                    if progress is not None:
-                        progress(len(best), len(wanted))
-    except BagError as err:
-        raise CalibrationError(str(err)) from err
+    with open_bag(Path(bag)) as reader:
+        conns = [c for c in reader.connections if c.topic == topic]
+        if not conns:
+            raise CalibrationError(f"{bag}: no depth topic {topic}")
+        for conn, _, raw in read_messages(reader, Path(bag), conns):  # a damaged bag: one line
+            msg = reader.deserialize(raw, conn.msgtype)
+            stamp = header_stamp_ns(msg)
+            k = int(np.argmin(np.abs(wanted - stamp)))
+            dt = abs(int(wanted[k]) - stamp)
+            if dt <= tolerance_ns and (int(wanted[k]) not in best or dt < best[int(wanted[k])][0]):
+                best[int(wanted[k])] = (dt, decode_depth(msg))
+                if progress is not None:
+                    progress(len(best), len(wanted))
     missing = [int(s) for s in wanted if int(s) not in best]
     if missing:
         raise CalibrationError(

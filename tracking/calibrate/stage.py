@@ -31,10 +31,10 @@ import numpy as np
 from robotrack_data import __version__
 from robotrack_data.camera import StereoRig
 from robotrack_data.formats import CALIBRATION_FORMAT, CALIBRATION_FORMAT_VERSION
-from robotrack_data.masks import MaskError, open_masks
+from robotrack_data.masks import open_masks
 from robotrack_data.progress import StepProgressFn
 from robotrack_data.robot import RobotModel
-from robotrack_data.sequence import Sequence, SequenceError
+from robotrack_data.sequence import Sequence
 from robotrack_data.transform_json import write_transform_json
 from tracking.calibrate.contour import ContourOptions, ContourResult, contour_refine, parse_edge_bias
 from tracking.calibrate.depth import backproject, read_depth_frames, robot_pixels, stereo_depth
@@ -52,7 +52,6 @@ from tracking.calibrate.icp import (
 from tracking.calibrate.refine import DepthTerm, RefineFrame, RefineOptions, RefineResult, refine
 from tracking.calibrate.stillness import Stillness, StillOptions, check_stillness
 from tracking.edge_bias import shift_edges
-from tracking.errors import OccluderError
 from tracking.occluders import Occluder, posed_with_occluders
 from tracking.silhouette import closed_outward, neighbours
 
@@ -118,12 +117,13 @@ class CalibrationConfig:
         object.__setattr__(self, "edge_bias", bias)
         if bias == "auto" and self.contour is None and self.refine is not None:
             raise CalibrationError(
-                "--edge-bias auto is estimated by the contour refinement: keep it, or give --edge-bias off or a value"
+                "`edge_bias=auto` is estimated by the contour refinement: keep it, or give `edge_bias=off` or a value",
+                param="edge_bias",
             )
         if self.depth_term not in ("auto", "on", "off"):
-            raise CalibrationError(f"unknown depth_term {self.depth_term!r}; use auto, on or off")
+            raise CalibrationError(f"unknown `depth_term` {self.depth_term!r}; use auto, on or off", param="depth_term")
         if self.render not in ("full", "masks"):
-            raise CalibrationError(f"unknown render {self.render!r}; use full or masks")
+            raise CalibrationError(f"unknown `render` {self.render!r}; use full or masks", param="render")
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -201,7 +201,7 @@ def resolve_frames(spec: str, n_frames: int, static_count: int = 3) -> list[int]
     if n_frames < 1:
         raise CalibrationError("the sequence has no frames")
     if static_count < 1:
-        raise CalibrationError(f"--static-count must be at least 1, got {static_count}")
+        raise CalibrationError(f"`static_count` must be at least 1, got {static_count}", param="static_count")
     spec = spec.strip().lower()
     k = min(static_count, n_frames)
     if spec == "start":
@@ -220,11 +220,13 @@ def resolve_frames(spec: str, n_frames: int, static_count: int = 3) -> list[int]
             else:
                 frames.append(int(part))
     except ValueError:
-        raise CalibrationError(f"--frames {spec!r}: use start, end, or indices like 0,1,2 or 0-4") from None
+        raise CalibrationError(
+            f"`spec` {spec!r}: use start, end, or frame indices like 0,1,2 or 0-4", param="spec"
+        ) from None
     bad = [i for i in frames if not 0 <= i < n_frames]
     if bad:
         shown = ", ".join(str(i) for i in bad[:5]) + (f" … ({len(bad)} in all)" if len(bad) > 5 else "")
-        raise CalibrationError(f"--frames {shown}: out of range (the sequence has {n_frames} frames)")
+        raise CalibrationError(f"`spec` {shown}: out of range (the sequence has {n_frames} frames)", param="spec")
     return sorted(set(frames))
 
 
@@ -236,7 +238,7 @@ def _depth_plan(seq: Sequence, config: CalibrationConfig, bag: str | os.PathLike
     if config.depth == "stereo":
         return "stereo", None, None
     if config.depth not in ("auto", "topic"):
-        raise CalibrationError(f"unknown depth source {config.depth!r}; use auto, topic or stereo")
+        raise CalibrationError(f"unknown `depth` source {config.depth!r}; use auto, topic or stereo", param="depth")
     if kept and bag is None and topic in (None, kept):
         return "topic", kept, None
     bag_path = Path(bag) if bag is not None else Path((seq.meta.get("source") or {}).get("path", ""))
@@ -245,12 +247,14 @@ def _depth_plan(seq: Sequence, config: CalibrationConfig, bag: str | os.PathLike
         return ("topic", topic, bag_path) if topic and have_bag else ("stereo", None, None)
     if not topic:
         raise CalibrationError(
-            f"{seq.path}: its bag has no depth topic (use --depth stereo, or --depth-topic for one ingest missed)"
+            f"{seq.path}: its bag has no depth topic (use `depth=stereo`, or `depth_topic` for one ingest missed)",
+            param=("depth", "depth_topic"),
         )
     if not have_bag:
         raise CalibrationError(
-            f"the sequence's source bag {bag_path} is not there; give it with --bag PATH "
-            "(or ingest the bag with --keep-depth, so that the sequence holds its depth)"
+            f"the sequence's source bag {bag_path} is not there; give it as `bag` (or ingest the bag keeping its "
+            "depth, rtd ingest --keep-depth, so that the sequence holds it)",
+            param="bag",
         )
     return "topic", topic, bag_path
 
@@ -286,13 +290,10 @@ def calibrate_sequence(
     if rig.left.distorted or rig.right.distorted:
         raise CalibrationError("calibration needs rectified images (the sequence's cameras have distortion)")
     size = (rig.left.width, rig.left.height)
-    try:
-        source = open_masks(masks)
-        mask_size = source.size()
-        segs = [{v: source.read(v, i, size) for v in ("left", "right")} for i in frames]
-        source.close()
-    except MaskError as err:
-        raise CalibrationError(str(err)) from err
+    source = open_masks(masks)  # MaskError: the masks' file and what is wrong
+    mask_size = source.size()
+    segs = [{v: source.read(v, i, size) for v in ("left", "right")} for i in frames]
+    source.close()
     q = seq.joint_positions_for(robot.joint_names)
     stamps = [int(s) for s in seq.stamps_ns[frames]]
     images = {i: seq.frame(i) for i in frames}  # decoded once: the stillness check, and stereo depth
@@ -301,8 +302,9 @@ def calibrate_sequence(
         raise CalibrationError(
             "the frames are not still: "
             + "; ".join(stillness.errors)
-            + ". Calibrate from frames where the camera and the robot base stand still (--frames), "
-            "or pass --no-still-check"
+            + ". Calibrate from frames where the camera and the robot base stand still (`frames`), "
+            "or pass `check_still=False`",
+            param=("frames", "check_still"),
         )
 
     # depth and observed points
@@ -311,10 +313,7 @@ def calibrate_sequence(
     depths: list[np.ndarray] = []
     if depth_source == "topic" and bag_path is None:
         for k, i in enumerate(frames):
-            try:
-                depths.append(seq.depth(i))
-            except SequenceError as err:
-                raise CalibrationError(str(err)) from err
+            depths.append(seq.depth(i))
             report("depth")(k + 1, len(frames))
     elif depth_source == "topic":
         by_stamp = read_depth_frames(
@@ -447,12 +446,7 @@ def refine_static(
     size = (rig.left.width, rig.left.height)
     if rsize != size:
         segs = [{v: cv2.resize(img, rsize, interpolation=cv2.INTER_LINEAR) for v, img in s.items()} for s in segs]
-    scenes = []
-    try:
-        for q in joints:
-            scenes.append(posed_with_occluders(robot, q, occluders))
-    except OccluderError as err:
-        raise CalibrationError(str(err)) from err
+    scenes = [posed_with_occluders(robot, q, occluders) for q in joints]
     faces, n_robot = scenes[0][1], scenes[0][2]
     topology = neighbours(faces)
     timings: dict[str, float] = {}

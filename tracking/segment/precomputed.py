@@ -24,8 +24,8 @@ class PrecomputedSegmenter:
         try:
             self.source: MaskSource = open_masks(self.path)
             self._size = self.source.size()
-        except MaskError as err:
-            raise SegmentError(str(err)) from err
+        except MaskError as err:  # which segmenter (the spec the user gave) cannot read its masks
+            raise SegmentError(f"segmenter {self.spec!r} cannot read its masks: {err}") from err
 
     def output_size(self, image_size: tuple[int, int]) -> tuple[int, int]:
         return self._size
@@ -33,8 +33,8 @@ class PrecomputedSegmenter:
     def segment(self, frame: StereoFrame) -> tuple[np.ndarray, np.ndarray]:
         try:
             return self.source.load("left", frame.frame_index), self.source.load("right", frame.frame_index)
-        except MaskError as err:
-            raise SegmentError(str(err)) from err
+        except MaskError as err:  # which segmenter and frame
+            raise SegmentError(f"segmenter {self.spec!r}, frame {frame.frame_index}: {err}") from err
 
     def describe(self) -> dict[str, Any]:
         layout = "video" if (self.path / "left.mp4").is_file() else "png"

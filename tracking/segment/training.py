@@ -126,16 +126,12 @@ def _load(
 ) -> tuple[_Data, _Data | None]:
     """Every kept sample of ``folders`` at the input size; with ``split`` the last ``val_fraction`` of each
     folder's frames go to the second set."""
-    from robotrack_data.torch.errors import DatasetError
     from robotrack_data.torch.labels import LabelDataset
 
     H, W = size
     parts: dict[bool, list[tuple[np.ndarray, np.ndarray, int]]] = {False: [], True: []}
     for folder in folders:
-        try:
-            ds = LabelDataset(folder, channels="rgb", cache=True)
-        except DatasetError as err:
-            raise TrainError(str(err)) from err
+        ds = LabelDataset(folder, channels="rgb", cache=True)  # DatasetError: the folder and what is wrong
         frames = ds.folders[0].frames
         n_val = math.ceil(val_fraction * len(frames)) if split and len(frames) > 1 else 0
         first_val = len(frames) - n_val
@@ -251,7 +247,8 @@ def _load_init(torch: Any, model: Any, path: Path) -> None:
         model.load_state_dict(state)
     except RuntimeError as err:
         raise TrainError(
-            f"{path} is not an rtd segmenter of widths {model.widths} (give its --widths, from its model.json)"
+            f"{path} is not an rtd segmenter of widths {model.widths} (give its `widths`, from its model.json)",
+            param="widths",
         ) from err
 
 
