@@ -90,3 +90,7 @@ class SequenceError(RtdError):
 
 class TransformFileError(RtdError):
     """A transform JSON that cannot be read or holds no valid rigid transform under its key."""
+
+
+class SidecarError(RtdError):
+    """A JSON sidecar that does not match its schema (``schemas/sidecars/``) as rtd writes it."""

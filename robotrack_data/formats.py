@@ -1,4 +1,5 @@
-"""Format versions of rtd's JSON sidecars (a sequence's ``meta.json``, a calibration, a model's ``model.json``).
+"""Format versions of rtd's JSON sidecars (a sequence's ``meta.json``, a calibration, a model's ``model.json``,
+a track's ``meta.json``, ...); their schemas are ``schemas/sidecars/*.json`` (:mod:`robotrack_data.sidecars`).
 
 A writer records ``format_version`` (``"MAJOR.MINOR.PATCH"``, or an integer major); a reader accepts its own
 major version and older ones, and refuses a newer major version with a message that says so, rather than
@@ -16,10 +17,18 @@ from robotrack_data.errors import RtdError
 __all__ = [
     "CALIBRATION_FORMAT",
     "CALIBRATION_FORMAT_VERSION",
+    "EE_TAG_FORMAT",
+    "EE_TAG_FORMAT_VERSION",
+    "LOCK_VERSION",
     "MODEL_FORMAT_VERSION",
+    "OVERLAY_FORMAT",
+    "OVERLAY_FORMAT_VERSION",
+    "REFERENCE_SUMMARY_FORMAT_VERSION",
+    "SCORE_SUMMARY_FORMAT_VERSION",
     "SEQUENCE_FORMAT",
     "SEQUENCE_FORMAT_VERSION",
     "TRACK_FORMAT",
+    "TRACK_FORMAT_VERSION",
     "check_format_version",
     "major_version",
 ]
@@ -32,8 +41,21 @@ CALIBRATION_FORMAT = "rtd-calibration"
 CALIBRATION_FORMAT_VERSION = 1
 #: a model.json of rtd train-segmenter, read by the torchscript: / onnx: segmenters
 MODEL_FORMAT_VERSION = "1.0.0"
-#: a track's meta.json (tracks/<run>/)
+#: a track's meta.json (tracks/<run>/), read by rtd score, fuse, report and export
 TRACK_FORMAT = "rtd-track"
+TRACK_FORMAT_VERSION = "1.0.0"
+#: an rtd ee-tag JSON (T_ee_tag), read by rtd score --ee-tag and --tag-plate
+EE_TAG_FORMAT = "rtd-ee-tag"
+EE_TAG_FORMAT_VERSION = 1
+#: a track's overlay.json (rtd overlay), read to know whether the overlay is current
+OVERLAY_FORMAT = "rtd-overlay"
+OVERLAY_FORMAT_VERSION = "1.0.0"
+#: a sequence's reference_summary.json (rtd reference), read by the overlay and rtd release
+REFERENCE_SUMMARY_FORMAT_VERSION = "1.0.0"
+#: a run's scores/<run>/summary.json (rtd score), read by the dataset tables, rtd report and rtd release
+SCORE_SUMMARY_FORMAT_VERSION = "1.0.0"
+#: DATASET/rtd.lock (rtd run): its version is the integer under "rtd_lock"
+LOCK_VERSION = 1
 
 
 def major_version(version: object) -> int | None:
@@ -49,10 +71,12 @@ def major_version(version: object) -> int | None:
     return None
 
 
-def check_format_version(doc: Mapping[str, Any], supported: str | int, what: str, error: type[RtdError]) -> None:
-    """Raise ``error`` when ``doc``'s ``format_version`` is not a version, or a newer major one than
+def check_format_version(
+    doc: Mapping[str, Any], supported: str | int, what: str, error: type[RtdError], *, key: str = "format_version"
+) -> None:
+    """Raise ``error`` when ``doc``'s ``format_version`` (or ``key``) is not a version, or a newer major one than
     ``supported`` (what this rtd writes); ``what`` names the file in the message."""
-    found = doc.get("format_version")
+    found = doc.get(key)
     if found is None:
         return
     have, want = major_version(found), major_version(supported)

@@ -13,7 +13,6 @@ Layout and tables: see README "Dataset layout"; every table is validated against
 
 from __future__ import annotations
 
-import json
 import os
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -26,9 +25,10 @@ import pyarrow as pa
 
 from robotrack_data.camera import PinholeCamera, StereoRig
 from robotrack_data.errors import SequenceError
-from robotrack_data.formats import SEQUENCE_FORMAT, SEQUENCE_FORMAT_VERSION, check_format_version
+from robotrack_data.formats import SEQUENCE_FORMAT
 from robotrack_data.frames import StereoFrame
 from robotrack_data.progress import VIEWS
+from robotrack_data.sidecars import check_sidecar, load_json
 from robotrack_data.tables import column_matrices, column_vectors, read_table
 
 
@@ -83,13 +83,10 @@ class Sequence:
         ]
         if missing:
             raise SequenceError(f"{path}: not a complete sequence folder; missing {', '.join(missing)}")
-        try:
-            meta = json.loads((path / "meta.json").read_text())
-        except json.JSONDecodeError as err:
-            raise SequenceError(f"{path / 'meta.json'}: not valid JSON ({err})") from err
+        meta = load_json(path / "meta.json", error=SequenceError)
         if not isinstance(meta, dict) or meta.get("format") != SEQUENCE_FORMAT:
             raise SequenceError(f"{path}: meta.json does not describe an rtd sequence")
-        check_format_version(meta, SEQUENCE_FORMAT_VERSION, str(path / "meta.json"), SequenceError)
+        check_sidecar(meta, "sequence", what=str(path / "meta.json"), error=SequenceError)
         return cls(path, meta)
 
     @property

@@ -13,6 +13,7 @@ diagnostics.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -20,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from robotrack_data import __version__
-from robotrack_data.formats import TRACK_FORMAT
+from robotrack_data.formats import TRACK_FORMAT, TRACK_FORMAT_VERSION
 from robotrack_data.score.poses import DIAGNOSTICS, Track, poses_table, read_track, write_track
 from tracking.errors import FusionError
 
@@ -93,6 +94,7 @@ def fuse_sequence_tracks(
     n_forward = fused_from.count("forward")
     meta = {
         "format": TRACK_FORMAT,
+        "format_version": TRACK_FORMAT_VERSION,
         "tracker": "rtd fuse: per frame the better of a forward and a reverse track",
         "rtd_version": __version__,
         "reverse": False,
@@ -106,8 +108,9 @@ def fuse_sequence_tracks(
         "sources": {label: track.meta for label, track in runs.items()},
         "frames": len(fused_from),
     }
+    forward_meta: Mapping[str, Any] = runs["forward"].meta
     for key in ("sequence", "robot", "occluders", "resolution", "render_size", "config"):  # what readers of a run use
-        if key in runs["forward"].meta:
-            meta[key] = runs["forward"].meta[key]
+        if key in forward_meta:
+            meta[key] = forward_meta[key]
     out = write_track(seq_path / "tracks" / name, table, meta, force=force)
     return FusionResult(out, len(fused_from), n_forward, len(fused_from) - n_forward)

@@ -33,7 +33,6 @@ videos are the source of truth; decoded PNG copies would multiply the dataset's 
 
 from __future__ import annotations
 
-import json
 import os
 import time
 from dataclasses import dataclass, field
@@ -49,6 +48,7 @@ from robotrack_data.atomic import atomic_dir, check_output
 from robotrack_data.progress import ProgressFn
 from robotrack_data.robot import RobotModel
 from robotrack_data.sequence import VIEWS, Sequence
+from robotrack_data.sidecars import write_sidecar
 from robotrack_data.tables import write_table
 from robotrack_data.tables.schema import arrow_type
 from tracking.errors import LabelError
@@ -303,29 +303,29 @@ def write_labels(
             kept = sum(r is None for r in rows["reason"])
             dropped = {r: rows["reason"].count(r) for r in REASONS if r in rows["reason"]}
             seconds = time.perf_counter() - t0
-            (tmp / "labels.json").write_text(
-                json.dumps(
-                    {
-                        "format": "rtd-labels",
-                        "rtd_version": __version__,
-                        "sequence": str(seq.path.absolute()),
-                        "source": source,
-                        "source_sha256": sha,
-                        "masks": str(Path(masks).absolute()) if masks is not None else None,
-                        "min_iou": float(min_iou),
-                        "mask_threshold": MASK_THRESHOLD,
-                        "ignore_px": int(ignore_px),
-                        "values": {"background": BACKGROUND, "robot": ROBOT, "ignore": IGNORE},
-                        "robot": {"name": robot.name, "source": robot.source, "ee_link": robot.ee_link},
-                        "occluders": [o.describe() for o in occluders],
-                        "frames": n,
-                        "kept": kept,
-                        "dropped": dropped,
-                        "seconds": round(seconds, 3),
-                    },
-                    indent=2,
-                )
-                + "\n"
+            write_sidecar(
+                tmp / "labels.json",
+                {
+                    "format": "rtd-labels",
+                    "rtd_version": __version__,
+                    "sequence": str(seq.path.absolute()),
+                    "source": source,
+                    "source_sha256": sha,
+                    "masks": str(Path(masks).absolute()) if masks is not None else None,
+                    "min_iou": float(min_iou),
+                    "mask_threshold": MASK_THRESHOLD,
+                    "ignore_px": int(ignore_px),
+                    "values": {"background": BACKGROUND, "robot": ROBOT, "ignore": IGNORE},
+                    "robot": {"name": robot.name, "source": robot.source, "ee_link": robot.ee_link},
+                    "occluders": [o.describe() for o in occluders],
+                    "frames": n,
+                    "kept": kept,
+                    "dropped": dropped,
+                    "seconds": round(seconds, 3),
+                },
+                "labels",
+                sort_keys=False,
+                allow_nan=True,
             )
     finally:
         if mask_src is not None:

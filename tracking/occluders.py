@@ -12,7 +12,6 @@ T_link_o @ p_o``).
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import cast
@@ -22,7 +21,7 @@ import trimesh
 
 from robotrack_data.geometry import check_transform
 from robotrack_data.robot import RobotModel
-from robotrack_data.transform_json import read_transform_json
+from robotrack_data.transform_json import read_transform_doc, read_transform_json
 from tracking.config import DEFAULT_PLATE_SIZE_M, DEFAULT_PLATE_THICKNESS_M
 from tracking.errors import OccluderError
 
@@ -99,7 +98,7 @@ def read_tag_plate(
     when the file names no link."""
     path = Path(path)
     T_ee_tag = read_transform_json(path, "T_ee_tag")  # TransformFileError: the file and what is wrong with it
-    link = json.loads(path.read_text()).get("ee_link") or default_link
+    link = read_transform_doc(path).get("ee_link") or default_link
     if not isinstance(link, str):
         raise OccluderError(f"{path}: ee_link must be a link name, got {link!r}")
     return tag_plate(T_ee_tag, link, size_m=size_m, thickness_m=thickness_m)

@@ -23,7 +23,7 @@ import pyarrow as pa
 
 from robotrack_data import __version__
 from robotrack_data.camera import StereoRig
-from robotrack_data.formats import TRACK_FORMAT
+from robotrack_data.formats import TRACK_FORMAT, TRACK_FORMAT_VERSION
 from robotrack_data.robot import RobotModel
 from robotrack_data.score.poses import DIAGNOSTICS, poses_table, write_track
 from tracking.config import TrackerConfig
@@ -126,6 +126,7 @@ class TrackRecord:
         last = self.results[-1] if n else None  # the last frame tracked: its edge-bias estimate is the final one
         meta: dict[str, Any] = {
             "format": TRACK_FORMAT,
+            "format_version": TRACK_FORMAT_VERSION,
             "tracker": "rtd stereo differentiable rendering",
             "rtd_version": __version__,
             "reverse": reverse,

@@ -32,7 +32,7 @@ from typing import Any, Literal, cast
 import numpy as np
 
 from robotrack_data.atomic import check_output
-from robotrack_data.formats import CALIBRATION_FORMAT, CALIBRATION_FORMAT_VERSION, check_format_version
+from robotrack_data.calibration_file import is_calibration, parse_calibration, read_calibration
 from robotrack_data.frames import StereoFrame
 from robotrack_data.geometry import check_transform
 from robotrack_data.masks import probabilities
@@ -117,10 +117,7 @@ def init_provenance(path: str | Path) -> dict[str, str]:
     if path.suffix == ".parquet":
         kind = "truth"
     elif path.suffix == ".json":
-        try:
-            kind = "calibration" if json.loads(path.read_text()).get("format") == CALIBRATION_FORMAT else "file"
-        except (OSError, ValueError, AttributeError):
-            kind = "file"
+        kind = "calibration" if read_calibration(path, error=TrackError) is not None else "file"
     return {"kind": kind, "source": str(path)}
 
 
@@ -133,12 +130,15 @@ def read_edge_bias(path: str | Path) -> tuple[float, int | None] | None:
         return None
     try:
         doc = json.loads(path.read_text())
-        value = doc.get("edge_bias_px")
-        resolution = (doc.get("edge_bias") or {}).get("resolution")
-    except (OSError, ValueError, AttributeError):
+    except (OSError, ValueError):
         return None
-    if doc.get("format") == CALIBRATION_FORMAT:
-        check_format_version(doc, CALIBRATION_FORMAT_VERSION, str(path), TrackError)
+    if not isinstance(doc, dict):
+        return None
+    if is_calibration(doc):
+        doc = parse_calibration(doc, str(path), TrackError)  # its format version, then its schema
+    value = doc.get("edge_bias_px")
+    edge_bias = doc.get("edge_bias")
+    resolution = edge_bias.get("resolution") if isinstance(edge_bias, dict) else None
     if not (isinstance(value, (int, float)) and np.isfinite(value)):
         return None
     width = int(resolution[0]) if isinstance(resolution, list) and resolution and resolution[0] > 0 else None

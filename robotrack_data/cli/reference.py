@@ -7,7 +7,6 @@ from pathlib import Path
 import click
 
 from robotrack_data.cli.common import progress_bar, reports_errors, robot_spec, tag_mount_robot_options
-from robotrack_data.formats import CALIBRATION_FORMAT
 
 
 @click.command()
@@ -76,8 +75,14 @@ def reference(
     method (stereo / left / right / none) and outlier flags. Both IPPE solutions of each view are candidates;
     the best over both views is refined jointly with least squares (trf) using T_right_left and distortion.
     """
-    from robotrack_data.atomic import check_output, write_json_atomic
-    from robotrack_data.reference import TagParams, compute_reference, validate_labels, write_reference
+    from robotrack_data.atomic import check_output
+    from robotrack_data.reference import (
+        TagParams,
+        compute_reference,
+        validate_labels,
+        write_reference,
+        write_reference_summary,
+    )
     from robotrack_data.sequence import Sequence
 
     seq = Sequence.open(seqdir)
@@ -101,7 +106,7 @@ def reference(
         )
     write_reference(out, result, force=force)
     summary = result.summary
-    write_json_atomic(seq.path / "reference_summary.json", summary.to_dict())
+    write_reference_summary(seq.path / "reference_summary.json", summary)
     rate = summary.detection_rate
     click.echo(f"wrote {out}: {summary.n_frames} frames in {summary.seconds:.1f} s ({summary.frames_per_s:.1f}/s)")
     click.echo(
@@ -117,13 +122,11 @@ def reference(
 
 def _calibrated_frames(path: Path) -> str | None:
     """The frames an ``rtd calibrate`` JSON was calibrated from (its ``frames``), as ``--frames`` text."""
-    import json
+    from robotrack_data.calibration_file import read_calibration
+    from robotrack_data.errors import TransformFileError
 
-    try:
-        doc = json.loads(path.read_text())
-        frames = doc.get("frames") if doc.get("format") == CALIBRATION_FORMAT else None
-    except (OSError, ValueError, AttributeError):
-        return None
+    calibration = read_calibration(path, error=TransformFileError)
+    frames = calibration.get("frames") if calibration is not None else None
     if isinstance(frames, list) and frames and all(isinstance(i, int) and i >= 0 for i in frames):
         return ",".join(str(i) for i in frames)
     return None

@@ -23,7 +23,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from robotrack_data import __version__
-from robotrack_data.atomic import atomic_dir, write_json_atomic
+from robotrack_data.atomic import atomic_dir
 from robotrack_data.bags import (
     BagError,
     BagReadError,
@@ -52,6 +52,7 @@ from robotrack_data.ingest.depth import DEPTH_DIR, DepthRecorder
 from robotrack_data.ingest.joints import JointRecorder, joints_at
 from robotrack_data.ingest.sync import Decimator, PendingImage, StereoPairer
 from robotrack_data.progress import ProgressFn
+from robotrack_data.sidecars import write_sidecar
 from robotrack_data.tables import write_table
 from robotrack_data.video import BackgroundWriter, EncoderSettings, VideoWriter
 
@@ -436,7 +437,7 @@ def ingest_bag(
             "recovery": recovery.to_meta() if recovery is not None else None,
             "warnings": warnings,
         }
-        write_json_atomic(tmp / "meta.json", meta)
+        write_sidecar(tmp / "meta.json", meta, "sequence")
     return IngestResult(
         out_dir=out_dir,
         bag=bag,

@@ -1,6 +1,6 @@
 """``DATASET/rtd.lock``: what each stage instance last ran with, and what it wrote.
 
-JSON, rewritten atomically after every stage (``write_json_atomic``)::
+JSON (``schemas/sidecars/lock.json``), validated and rewritten atomically after every stage::
 
     {"rtd_lock": 1,
      "stages": {"track@robot_fast,adaptive-5it-full,forward": {
@@ -27,14 +27,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from robotrack_data.atomic import write_json_atomic
 from robotrack_data.errors import OutputError
+from robotrack_data.formats import LOCK_VERSION, major_version
 from robotrack_data.pipeline.errors import LockFileError
 from robotrack_data.pipeline.hashing import HashCache
 from robotrack_data.pipeline.plan import StageInstance
+from robotrack_data.sidecars import check_sidecar, write_sidecar
 
 LOCK_NAME = "rtd.lock"
-LOCK_VERSION = 1
 STATE_DIR = ".rtd"  # logs and the run mutex, inside the dataset
 
 
@@ -57,8 +57,11 @@ class LockFile:
             doc = json.loads(path.read_text())
         except json.JSONDecodeError as err:
             raise LockFileError(f"{path}: not valid JSON ({err}); remove it to rerun every stage") from err
-        if not isinstance(doc, dict) or doc.get("rtd_lock") != LOCK_VERSION:
+        version = doc.get("rtd_lock") if isinstance(doc, dict) else None
+        newer = (major_version(version) or 0) > LOCK_VERSION  # refused by check_sidecar: "written by a newer rtd"
+        if version != LOCK_VERSION and not newer:
             raise LockFileError(f"{path}: not an rtd lock file of version {LOCK_VERSION}; remove it to rerun all")
+        check_sidecar(doc, "lock", what=str(path), error=LockFileError)  # a newer version: refused, named
         return cls(path, dict(doc.get("stages", {})), HashCache(doc.get("hashes", {})))
 
     def write(self) -> None:
@@ -66,7 +69,7 @@ class LockFile:
         tracked = {p for e in self.stages.values() for key in ("inputs", "outputs") for p in e.get(key, {})}
         stages = dict(sorted(self.stages.items()))
         doc = {"rtd_lock": LOCK_VERSION, "stages": stages, "hashes": self.hashes.to_json(tracked)}
-        write_json_atomic(self.path, doc)
+        write_sidecar(self.path, doc, "lock")
 
     def record(
         self,

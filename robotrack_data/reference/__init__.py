@@ -37,6 +37,7 @@ from robotrack_data.reference.stage import (
     compute_reference,
     read_reference,
     write_reference,
+    write_reference_summary,
 )
 
 __all__ = [
@@ -73,4 +74,5 @@ __all__ = [
     "validate_labels",
     "write_T_ee_tag",
     "write_reference",
+    "write_reference_summary",
 ]

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 from scipy.optimize import least_squares
 
+from robotrack_data.formats import EE_TAG_FORMAT, EE_TAG_FORMAT_VERSION
 from robotrack_data.geometry import axis_angle_to_matrix, check_transform, invert, rotation_angle_deg
 from robotrack_data.reference.errors import RefError
 from robotrack_data.reference.params import tag_object_points
@@ -168,9 +169,10 @@ def write_T_ee_tag(
     extra: dict[str, Any] | None = None,
     force: bool = False,
 ) -> Path:
-    """Write ``{"T_ee_tag": [[4 rows]], "residuals": fit.to_dict(), **extra}`` atomically."""
+    """Write ``{"T_ee_tag": [[4 rows]], "format": "rtd-ee-tag", "format_version": 1, "residuals": fit.to_dict(),
+    **extra}`` atomically (``schemas/sidecars/ee_tag.json``)."""
     T = check_transform(T_ee_tag, "T_ee_tag", atol=1e-6, error=RefError)
-    doc: dict[str, Any] = dict(extra or {})
+    doc: dict[str, Any] = {"format": EE_TAG_FORMAT, "format_version": EE_TAG_FORMAT_VERSION, **(extra or {})}
     if fit is not None:
         doc["residuals"] = fit.to_dict()
     return write_transform_json(path, "T_ee_tag", T, extra=doc, force=force)

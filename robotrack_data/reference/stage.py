@@ -36,6 +36,7 @@ import pyarrow as pa
 
 from robotrack_data.atomic import check_output
 from robotrack_data.camera import PinholeCamera, StereoRig
+from robotrack_data.formats import REFERENCE_SUMMARY_FORMAT_VERSION
 from robotrack_data.frames import StereoFrame
 from robotrack_data.progress import VIEWS, OpenProgressFn
 from robotrack_data.reference.detect import Detection, Detector, make_detector
@@ -43,6 +44,7 @@ from robotrack_data.reference.errors import RefError
 from robotrack_data.reference.params import TagParams
 from robotrack_data.reference.pnp import LOSSES, Loss, estimate_tag_pose
 from robotrack_data.reference.quality import REASONS, OutlierThresholds, epipolar_error, outlier_reasons, row_disparity
+from robotrack_data.sidecars import write_sidecar
 from robotrack_data.tables import build_table, read_table, write_table
 
 SCHEMA = "reference"
@@ -390,6 +392,12 @@ def write_reference(path: str | os.PathLike[str], result: ReferenceResult, *, fo
     """
     path = check_output(path, force=force)
     return write_table(path, SCHEMA, result.columns, replace=force)
+
+
+def write_reference_summary(path: str | os.PathLike[str], summary: ReferenceSummary) -> Path:
+    """Write ``summary`` as ``reference_summary.json`` (``schemas/sidecars/reference_summary.json``), atomically."""
+    doc = {"format_version": REFERENCE_SUMMARY_FORMAT_VERSION, **summary.to_dict()}
+    return write_sidecar(path, doc, "reference_summary")
 
 
 def read_reference(path: str | os.PathLike[str]) -> pa.Table:

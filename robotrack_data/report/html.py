@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import datetime as _dt
 import html
-import json
 import re
 import shutil
 import time
@@ -43,6 +42,7 @@ from robotrack_data.progress import VIEWS, ProgressFn
 from robotrack_data.report.errors import ReportError
 from robotrack_data.robot import RobotModel
 from robotrack_data.score.errors import FrameErrors
+from robotrack_data.sidecars import read_sidecar, write_sidecar
 
 __all__ = [
     "ReportResult",
@@ -536,10 +536,9 @@ def build_report(
             entries: list[RunEntry] = []
             for method, run in seq_runs:
                 score_dir = seq_dir / "scores" / run
-                try:
-                    summary = json.loads((score_dir / "summary.json").read_text())
-                except (OSError, json.JSONDecodeError) as err:
-                    raise ReportError(f"{score_dir}: no readable summary.json ({err})") from err
+                if not (score_dir / "summary.json").is_file():
+                    raise ReportError(f"{score_dir}: no readable summary.json (no such file)")
+                summary = read_sidecar(score_dir / "summary.json", "score_summary", error=ReportError)
                 direction = "reverse" if run.endswith(REVERSE_SUFFIX) and run != method else "forward"
                 entry = RunEntry(seq_dir.name, run, method, direction, summary, _slug(run, run_slugs))
                 errors = read_frame_errors(score_dir)
@@ -627,7 +626,7 @@ def build_report(
             ],
             "notes": notes,
         }
-        (tmp / "report.json").write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+        write_sidecar(tmp / "report.json", manifest, "report", allow_nan=True)
         done += 1
         if progress is not None:
             progress(done, total)

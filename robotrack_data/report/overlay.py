@@ -19,7 +19,6 @@ Outputs, next to the track (``SEQDIR/tracks/<run>/``), each written atomically:
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Sequence as SequenceT
 from dataclasses import dataclass
@@ -30,12 +29,15 @@ import cv2
 import numpy as np
 
 from robotrack_data import __version__
-from robotrack_data.atomic import atomic_path, check_output, write_json_atomic
+from robotrack_data.atomic import atomic_path, check_output
 from robotrack_data.camera import PinholeCamera
+from robotrack_data.formats import OVERLAY_FORMAT, OVERLAY_FORMAT_VERSION
 from robotrack_data.progress import VIEWS, ProgressFn
 from robotrack_data.report.errors import ReportError
 from robotrack_data.robot import PosedMesh, RobotModel
+from robotrack_data.score.track_meta import TrackMeta
 from robotrack_data.sequence import Sequence
+from robotrack_data.sidecars import read_sidecar, write_sidecar
 
 __all__ = [
     "OUTLINE_BGR",
@@ -86,7 +88,7 @@ def overlay_outputs(track_dir: str | Path, views: SequenceT[str] = VIEWS) -> lis
     ]
 
 
-def robot_spec_from_track(meta: dict[str, Any]) -> tuple[str, str | None]:
+def robot_spec_from_track(meta: TrackMeta) -> tuple[str, str | None]:
     """``(spec, ee_link)`` for :func:`robotrack_data.robot.load_robot` from a track's ``meta.json``.
 
     The robot recorded by ``rtd track`` (``meta["robot"]``: ``builtin:med7`` or a URDF path that still exists)
@@ -195,10 +197,8 @@ def valid_tag_poses(seq: Sequence) -> tuple[dict[int, np.ndarray], float]:
     size = DEFAULT_TAG_SIZE_M
     summary = seq.path / "reference_summary.json"
     if summary.is_file():
-        try:
-            size = float(json.loads(summary.read_text())["tag"]["size_m"])
-        except (OSError, ValueError, KeyError, TypeError):
-            size = DEFAULT_TAG_SIZE_M
+        tag = read_sidecar(summary, "reference_summary", error=ReportError).get("tag") or {}
+        size = float(tag.get("size_m", DEFAULT_TAG_SIZE_M))
     return {int(i): T[i] for i in np.flatnonzero(valid)}, size
 
 
@@ -221,11 +221,13 @@ def overlay_is_current(track_dir: str | Path) -> bool:
     ``overlay.json`` holds the same sha256); ``False`` for a missing or unreadable ``overlay.json`` and for
     one written before rtd recorded the hash."""
     track_dir = Path(track_dir)
-    try:
-        meta = json.loads((track_dir / "overlay.json").read_text())
-    except (OSError, json.JSONDecodeError):
+    if not (track_dir / "overlay.json").is_file():
         return False
-    recorded = meta.get("poses_sha256") if isinstance(meta, dict) else None
+    try:
+        meta = read_sidecar(track_dir / "overlay.json", "overlay", error=ReportError)
+    except ReportError:  # unreadable, of a newer rtd or not an overlay.json: drawn again
+        return False
+    recorded = meta.get("poses_sha256")
     return recorded is not None and recorded == _poses_sha256(track_dir)
 
 
@@ -328,10 +330,11 @@ def write_overlay(
         tmp.write_bytes(png.tobytes())
     seconds = time.perf_counter() - t0
     meta_path = track_dir / "overlay.json"
-    write_json_atomic(
+    write_sidecar(
         meta_path,
         {
-            "format": "rtd-overlay",
+            "format": OVERLAY_FORMAT,
+            "format_version": OVERLAY_FORMAT_VERSION,
             "rtd_version": __version__,
             "sequence": seq.name,
             "track": run,
@@ -348,6 +351,7 @@ def write_overlay(
             "poses_sha256": poses_sha256,
             "seconds": round(seconds, 3),
         },
+        "overlay",
     )
     return OverlayResult(
         track_dir=track_dir,

@@ -25,12 +25,12 @@ within ``RIGID_ATOL`` to tolerate files written with six decimals) and then proj
 
 from __future__ import annotations
 
-import json
 import os
 import re
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import pyarrow as pa
@@ -38,6 +38,8 @@ import pyarrow as pa
 from robotrack_data.atomic import atomic_dir
 from robotrack_data.geometry import check_transform, matrix_to_quat, quat_to_matrix
 from robotrack_data.score.exceptions import ScoreError
+from robotrack_data.score.track_meta import TrackMeta
+from robotrack_data.sidecars import read_sidecar, write_sidecar
 from robotrack_data.tables import build_table, column_matrices, read_table, write_table
 
 FORMATS = ("foundationpose", "tum", "roboreg")
@@ -69,7 +71,7 @@ class Track:
     frame_index: np.ndarray
     stamp_ns: np.ndarray
     T_cam_base: np.ndarray
-    meta: dict[str, Any]
+    meta: TrackMeta
     table: pa.Table
 
     @property
@@ -124,15 +126,16 @@ def poses_table(
 
 
 def write_track(
-    track_dir: str | os.PathLike[str], table: pa.Table, meta: dict[str, Any], *, force: bool = False
+    track_dir: str | os.PathLike[str], table: pa.Table, meta: Mapping[str, Any], *, force: bool = False
 ) -> Path:
-    """Write ``track_dir/poses.parquet`` and ``meta.json`` atomically as one folder."""
+    """Write ``track_dir/poses.parquet`` and ``meta.json`` (``schemas/sidecars/track.json``) atomically as one
+    folder."""
     if "reverse" not in meta:
         raise ScoreError("track meta needs 'reverse' (bool)")
     final = Path(track_dir)
     with atomic_dir(final, force=force) as tmp:
         write_table(tmp / "poses.parquet", "poses", table)
-        (tmp / "meta.json").write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
+        write_sidecar(tmp / "meta.json", meta, "track", allow_nan=True)
     return final
 
 
@@ -142,12 +145,9 @@ def read_track(track_dir: str | os.PathLike[str]) -> Track:
     if not (track_dir / "poses.parquet").is_file():
         raise ScoreError(f"{track_dir}: no poses.parquet (no such track)")
     table = read_table(track_dir / "poses.parquet", "poses")
-    meta: dict[str, Any] = {}
+    meta: TrackMeta = {}
     if (track_dir / "meta.json").is_file():
-        try:
-            meta = json.loads((track_dir / "meta.json").read_text())
-        except json.JSONDecodeError as err:
-            raise ScoreError(f"{track_dir / 'meta.json'}: not JSON ({err})") from err
+        meta = cast(TrackMeta, read_sidecar(track_dir / "meta.json", "track", error=ScoreError))
     return Track(
         frame_index=table.column("frame_index").to_numpy(),
         stamp_ns=table.column("stamp_ns").to_numpy(),

@@ -6,7 +6,6 @@ and degrees, see :mod:`robotrack_data.score.summary`) and ``summary.md``.
 
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,6 +15,7 @@ import numpy as np
 
 from robotrack_data import __version__
 from robotrack_data.atomic import atomic_dir, check_output, write_bytes_atomic
+from robotrack_data.formats import SCORE_SUMMARY_FORMAT_VERSION, TRACK_FORMAT_VERSION
 from robotrack_data.reference import read_reference, read_T_ee_tag
 from robotrack_data.robot import RobotModel
 from robotrack_data.score.errors import FrameErrors, batched_T_base_ee, frame_errors
@@ -31,6 +31,7 @@ from robotrack_data.score.poses import (
 )
 from robotrack_data.score.summary import endpoint_error, position_stats, quality_stats, summary_markdown
 from robotrack_data.sequence import Sequence
+from robotrack_data.sidecars import write_sidecar
 from robotrack_data.tables import column_matrices, read_table, write_table
 from robotrack_data.transform_json import read_transform_json
 
@@ -58,6 +59,7 @@ def import_track(
     T = import_poses(fmt, src, frame_index, stamps, invert=invert, tolerance_ns=tolerance_ns)
     meta = {
         "format": fmt,
+        "format_version": TRACK_FORMAT_VERSION,
         "source": str(Path(src).resolve()),
         "reverse": bool(reverse),
         "inverted": bool(invert),
@@ -184,8 +186,8 @@ def write_score(out: str | os.PathLike[str], result: ScoreResult, *, force: bool
     out = Path(out)
     with atomic_dir(out, force=force) as tmp:
         write_table(tmp / "errors.parquet", "errors", result.errors.columns())
-        text = json.dumps(result.summary, indent=2, sort_keys=True, allow_nan=False) + "\n"
-        (tmp / "summary.json").write_text(text)
+        summary = {"format_version": SCORE_SUMMARY_FORMAT_VERSION, **result.summary}
+        write_sidecar(tmp / "summary.json", summary, "score_summary")
         (tmp / "summary.md").write_text(summary_markdown(result.summary))
         if plots:
             from robotrack_data.score.plots import plot_cdf, plot_positions

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -24,6 +23,7 @@ import numpy as np
 
 from robotrack_data.score.exceptions import ScoreError
 from robotrack_data.score.summary import AXES, direction_stats, static_stats
+from robotrack_data.sidecars import read_sidecar, write_sidecar
 from robotrack_data.tables import column_vectors, read_table
 
 DIRECTIONS = ("forward", "reverse", "combined")
@@ -57,10 +57,9 @@ class DatasetTables:
 
 def read_run_score(score_dir: Path) -> RunScore:
     """The valid-frame errors and the static endpoint error of one ``scores/<run>/`` folder."""
-    try:
-        summary = json.loads((score_dir / "summary.json").read_text())
-    except (OSError, json.JSONDecodeError) as err:
-        raise ScoreError(f"{score_dir}: no readable summary.json ({err})") from err
+    if not (score_dir / "summary.json").is_file():
+        raise ScoreError(f"{score_dir}: no readable summary.json (no such file)")
+    summary = read_sidecar(score_dir / "summary.json", "score_summary", error=ScoreError)
     table = read_table(score_dir / "errors.parquet", "errors")
     valid = np.asarray(table.column("valid").to_pylist(), dtype=bool)
     return RunScore(
@@ -313,7 +312,7 @@ def write_dataset_tables(
         (tmp / "static.csv").write_text(rows_csv(static_rows(t), STATIC_FIELDS))
         (tmp / "dynamic.csv").write_text(rows_csv(dynamic_rows(t), DYNAMIC_FIELDS))
         (tmp / "per_sequence.csv").write_text(rows_csv(per_sequence_rows(t), PER_SEQUENCE_FIELDS))
-        (tmp / "tables.json").write_text(json.dumps(tables_json(t), indent=2, sort_keys=True, allow_nan=False) + "\n")
+        write_sidecar(tmp / "tables.json", tables_json(t), "score_tables")
         if plots:
             from robotrack_data.score.plots import plot_cdf, plot_violin
 

@@ -25,12 +25,13 @@ import cv2
 import numpy as np
 
 from robotrack_data import __version__
-from robotrack_data.atomic import atomic_dir, write_json_atomic
+from robotrack_data.atomic import atomic_dir
 from robotrack_data.camera import PinholeCamera, StereoRig, zed2i_like
 from robotrack_data.errors import SynthError
 from robotrack_data.geometry import invert
 from robotrack_data.progress import VIEWS, ProgressFn
 from robotrack_data.robot import load_robot
+from robotrack_data.sidecars import write_sidecar
 from robotrack_data.synth.bag import SynthBagWriter
 from robotrack_data.synth.config import SynthConfig
 from robotrack_data.synth.noise import MaskEpochs, segmentation_probabilities, sensor_image
@@ -311,7 +312,7 @@ def synthesize(
                 "truth": "truth.parquet",
             },
         }
-        write_json_atomic(tmp / "synth.json", meta)
+        write_sidecar(tmp / "synth.json", meta, "synth")
     visible = np.mean(np.asarray(truth["tag_visible_left"]) & np.asarray(truth["tag_visible_right"]))
     return SynthResult(
         out_dir=out_dir,

@@ -162,7 +162,7 @@ def parse_schema(doc: dict[str, Any]) -> TableSchema:
 def available_schemas() -> list[str]:
     """Names of the schemas shipped in ``schemas/``."""
     root = resources.files("robotrack_data.schemas")
-    return sorted(p.name.removesuffix(".json") for p in root.iterdir() if p.name.endswith(".json"))
+    return sorted(p.name.removesuffix(".json") for p in root.iterdir() if p.is_file() and p.name.endswith(".json"))
 
 
 @cache

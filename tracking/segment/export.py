@@ -19,7 +19,8 @@ from typing import Any
 
 from robotrack_data import __version__
 from robotrack_data.atomic import atomic_path
-from robotrack_data.formats import MODEL_FORMAT_VERSION, check_format_version
+from robotrack_data.formats import MODEL_FORMAT_VERSION
+from robotrack_data.sidecars import check_sidecar, write_sidecar
 from tracking.segment.errors import SegmentError
 from tracking.segment.net import ARCHITECTURE, OUTPUT_STRIDE
 
@@ -44,7 +45,7 @@ def read_model_json(model: str | os.PathLike[str]) -> dict[str, Any] | None:
         return None
     if not isinstance(meta, dict) or meta.get("format") != MODEL_FORMAT:
         return None
-    check_format_version(meta, MODEL_FORMAT_VERSION, str(path), SegmentError)
+    check_sidecar(meta, "model", what=str(path), error=SegmentError)  # its format version, then its schema
     return meta
 
 
@@ -106,7 +107,6 @@ def export_model(model: Any, out: str | os.PathLike[str], meta: dict[str, Any], 
         **meta,
     }
     path = sidecar_path(out)
-    with atomic_path(path, replace=True) as tmp:
-        Path(tmp).write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n")
+    write_sidecar(path, doc, "model", sort_keys=False)
     written["json"] = path
     return written

@@ -8,7 +8,6 @@ frame k = ``frame_index`` k, at the segmenter's output size. :mod:`robotrack_dat
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -22,6 +21,7 @@ from robotrack_data.atomic import atomic_dir
 from robotrack_data.frames import StereoFrame
 from robotrack_data.progress import ProgressFn
 from robotrack_data.sequence import Sequence
+from robotrack_data.sidecars import write_sidecar
 from robotrack_data.video import EncoderSettings, VideoReader, VideoWriter
 from tracking.segment.base import Segmenter, index_frame
 from tracking.segment.errors import SegmentError
@@ -140,5 +140,5 @@ def segment_sequence(
                 "encode_ms_mean": 1000 * encode_s / n,
             },
         }
-        (tmp / "meta.json").write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
+        write_sidecar(tmp / "meta.json", meta, "masks", allow_nan=True)
     return SegmentRunResult(final, n, size, seconds, 1000 * segment_s / n)
