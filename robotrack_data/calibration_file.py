@@ -51,7 +51,7 @@ class CalibrationFile(TypedDict, total=False):
     edge_bias: EdgeBias
     refine: dict[str, Any]
     contour: dict[str, Any]
-    iou: list[list[float | None]]  # per frame, [left, right]
+    iou: list[dict[str, float]]  # per frame: frame_index, left, right
     iou_mean: dict[str, float]
 
 

@@ -39,6 +39,7 @@ __all__ = [
     "SIDECARS",
     "Sidecar",
     "check_sidecar",
+    "check_sidecar_version",
     "load_json",
     "read_sidecar",
     "sidecar_schema",
@@ -126,13 +127,19 @@ def validate_sidecar(doc: Any, kind: str, *, what: str, error: type[RtdError]) -
     )
 
 
-def check_sidecar(doc: Any, kind: str, *, what: str, error: type[RtdError]) -> None:
-    """The checks of a read: ``doc``'s format version (where ``kind`` has one), then its schema."""
+def check_sidecar_version(doc: Any, kind: str, *, what: str, error: type[RtdError]) -> None:
+    """The first check of a read: ``doc`` is an object, of a format version this rtd reads (where ``kind`` has
+    one; :func:`robotrack_data.formats.check_format_version`)."""
     spec = _kind(kind)
     if not isinstance(doc, dict):
         raise error(f"{what}: expected a JSON object, got {type(doc).__name__}")
     if spec.version is not None:
         check_format_version(doc, spec.version, what, error, key=spec.version_key)
+
+
+def check_sidecar(doc: Any, kind: str, *, what: str, error: type[RtdError]) -> None:
+    """The checks of a read: ``doc``'s format version (where ``kind`` has one), then its schema."""
+    check_sidecar_version(doc, kind, what=what, error=error)
     validate_sidecar(doc, kind, what=what, error=error)
 
 

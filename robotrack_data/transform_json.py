@@ -18,7 +18,7 @@ from robotrack_data.atomic import check_output
 from robotrack_data.errors import TransformFileError
 from robotrack_data.formats import CALIBRATION_FORMAT, EE_TAG_FORMAT
 from robotrack_data.geometry import check_transform
-from robotrack_data.sidecars import check_sidecar, load_json, write_sidecar
+from robotrack_data.sidecars import check_sidecar, check_sidecar_version, load_json, validate_sidecar, write_sidecar
 
 #: the sidecar schema of a transform file, by its ``format``
 _KINDS = {CALIBRATION_FORMAT: "calibration", EE_TAG_FORMAT: "ee_tag"}
@@ -39,9 +39,12 @@ def read_transform_doc(path: str | os.PathLike[str]) -> dict[str, Any]:
 
 
 def read_transform_json(path: str | os.PathLike[str], key: str, *, atol: float = 1e-6) -> np.ndarray:
-    """The rigid ``(4, 4)`` transform stored under ``key`` in the JSON file ``path``."""
+    """The rigid ``(4, 4)`` transform stored under ``key`` in the JSON file ``path`` (its format version checked
+    first, the transform itself next, then the rest of the file against its schema)."""
     path = Path(path)
-    doc = read_transform_doc(path)
+    doc = load_json(path, error=TransformFileError)
+    kind = transform_kind(doc)
+    check_sidecar_version(doc, kind, what=str(path), error=TransformFileError)
     if key not in doc:
         raise TransformFileError(f"{path}: expected JSON with a {key!r} 4x4 matrix")
     try:
@@ -50,7 +53,9 @@ def read_transform_json(path: str | os.PathLike[str], key: str, *, atol: float =
         raise TransformFileError(f"{path}: {key} is not a numeric matrix ({err})") from err
     if T.shape != (4, 4):
         raise TransformFileError(f"{path}: {key} must be 4x4, got shape {T.shape}")
-    return check_transform(T, f"{path}: {key}", atol=atol, error=TransformFileError)
+    T = check_transform(T, f"{path}: {key}", atol=atol, error=TransformFileError)
+    validate_sidecar(doc, kind, what=str(path), error=TransformFileError)  # the rest of the file
+    return T
 
 
 def write_transform_json(

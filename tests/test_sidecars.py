@@ -76,7 +76,7 @@ def test_track_meta_is_written_valid_and_read_typed(sequence, tmp_path):
     from robotrack_data.score.stage import import_track
     from robotrack_data.sequence import Sequence
 
-    synth, seq_dir = sequence
+    _, seq_dir = sequence
     seq = Sequence.open(seq_dir)
     tum = tmp_path / "poses.tum"
     stamps = seq.stamps_ns
@@ -129,7 +129,8 @@ def test_transform_files_calibration_and_ee_tag(tmp_path):
     with pytest.raises(TransformFileError, match="newer than this rtd reads"):
         read_transform_json(tmp_path / "new.json", "T_ee_tag")
 
-    calib = {"format": "rtd-calibration", "format_version": 1, "edge_bias_px": 0.5, "edge_bias": {"resolution": [64, 36]}}
+    calib = {"format": "rtd-calibration", "format_version": 1, "edge_bias_px": 0.5}
+    calib["edge_bias"] = {"resolution": [64, 36]}
     write_transform_json(tmp_path / "calib.json", "T_cam_base", T, extra=calib)
     assert read_edge_bias(tmp_path / "calib.json") == (0.5, 64)
     assert init_provenance(tmp_path / "calib.json")["kind"] == "calibration"

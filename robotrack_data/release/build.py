@@ -49,6 +49,7 @@ from robotrack_data.release.metadata import (
     dataset_card,
     slug,
 )
+from robotrack_data.sidecars import check_sidecar, read_sidecar
 
 _SEMVER = re.compile(r"^\d+\.\d+\.\d+$")
 METADATA_FILES = ("datapackage.json", "croissant.json", "README.md", "CITATION.cff")
@@ -106,18 +107,19 @@ def _sequence_stats(folder: Path) -> SequenceStats:
         raise ReleaseError(f"{folder}: not an rtd sequence (meta.json: {err})") from err
     if meta.get("format") != SEQUENCE_FORMAT:
         raise ReleaseError(f"{folder}: meta.json does not describe an rtd sequence")
+    check_sidecar(meta, "sequence", what=str(folder / "meta.json"), error=ReleaseError)
     frames = meta.get("frames", {})
     ref_valid = None
     ref_summary = folder / "reference_summary.json"
     if ref_summary.is_file():
-        ref_valid = json.loads(ref_summary.read_text()).get("valid")
+        ref_valid = read_sidecar(ref_summary, "reference_summary", error=ReleaseError).get("valid")
     tracks_dir = folder / "tracks"
     tracks = tuple(sorted(p.name for p in tracks_dir.iterdir() if p.is_dir())) if tracks_dir.is_dir() else ()
     scores = {}
     if (folder / "scores").is_dir():
         for run in sorted((folder / "scores").iterdir()):
             if (run / "summary.json").is_file():
-                scores[run.name] = json.loads((run / "summary.json").read_text())
+                scores[run.name] = read_sidecar(run / "summary.json", "score_summary", error=ReleaseError)
     return SequenceStats(
         name=folder.name,
         frames=int(frames.get("count", 0)),
