@@ -32,6 +32,15 @@ from robotrack_data.sidecars import check_sidecar, load_json
 from robotrack_data.tables import column_matrices, column_vectors, read_table
 
 
+def dataset_sequence_dirs(dataset: str | os.PathLike[str]) -> list[Path] | None:
+    """The sequence folders of the dataset folder ``dataset``: ``sequences/<name>/``, sorted by name, hidden ones
+    (the temporary folders of an unfinished write) left out; None when ``dataset`` has no ``sequences/`` folder."""
+    root = Path(dataset) / "sequences"
+    if not root.is_dir():
+        return None
+    return sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith("."))
+
+
 def spread_by_frame(
     frame_index: np.ndarray, n: int, values: np.ndarray, fill: Any, where: str
 ) -> tuple[np.ndarray, np.ndarray]:

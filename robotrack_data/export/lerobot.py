@@ -60,7 +60,7 @@ from robotrack_data.export._lerobot_video import Segment, StreamKey, VideoFile, 
 from robotrack_data.export.errors import LeRobotExportError
 from robotrack_data.progress import ProgressFn
 from robotrack_data.score import read_track
-from robotrack_data.sequence import VIEWS, Sequence
+from robotrack_data.sequence import VIEWS, Sequence, dataset_sequence_dirs
 
 CODEBASE_VERSION = "v3.0"
 CHUNKS_SIZE = 1000
@@ -104,12 +104,11 @@ class LeRobotExport:
 def _sequence_dirs(dataset: Path) -> list[Path]:
     if (dataset / "meta.json").is_file() and not (dataset / "sequences").is_dir():
         return [dataset]  # a single sequence folder
-    root = dataset / "sequences"
-    if not root.is_dir():
+    dirs = dataset_sequence_dirs(dataset)
+    if dirs is None:
         raise LeRobotExportError(f"{dataset}: not an rtd dataset (no sequences/ folder) nor a sequence folder")
-    dirs = sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith("."))
     if not dirs:
-        raise LeRobotExportError(f"{root}: no sequences to export (run rtd ingest first)")
+        raise LeRobotExportError(f"{dataset / 'sequences'}: no sequences to export (run rtd ingest first)")
     return dirs
 
 

@@ -49,6 +49,7 @@ from robotrack_data.release.metadata import (
     dataset_card,
     slug,
 )
+from robotrack_data.sequence import dataset_sequence_dirs
 from robotrack_data.sidecars import check_sidecar, read_sidecar
 
 _SEMVER = re.compile(r"^\d+\.\d+\.\d+$")
@@ -152,10 +153,9 @@ def make_release(
         raise ReleaseError(f"`version` must be MAJOR.MINOR.PATCH (e.g. 1.0.0), got {version!r}", param="version")
     if layout not in ("archive", "folders"):
         raise ReleaseError(f"unknown `layout` {layout!r} (archive or folders)", param="layout")
-    root = dataset / "sequences"
-    if not root.is_dir():
+    seq_dirs = dataset_sequence_dirs(dataset)
+    if seq_dirs is None:
         raise ReleaseError(f"{dataset}: not a dataset (no sequences/ folder)")
-    seq_dirs = sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith("."))
     if not seq_dirs:
         raise ReleaseError(f"{dataset}: no sequences to release")
     if out.resolve().is_relative_to(dataset.resolve()):

@@ -23,6 +23,7 @@ import numpy as np
 
 from robotrack_data.score.exceptions import ScoreError
 from robotrack_data.score.summary import AXES, direction_stats, static_stats
+from robotrack_data.sequence import dataset_sequence_dirs
 from robotrack_data.sidecars import read_sidecar, write_sidecar
 from robotrack_data.tables import column_vectors, read_table
 
@@ -83,10 +84,10 @@ def _init_kind(meta: dict[str, Any]) -> str | None:
 
 
 def dataset_sequences(dataset: Path) -> list[Path]:
-    root = Path(dataset) / "sequences"
-    if not root.is_dir():
+    dirs = dataset_sequence_dirs(dataset)
+    if dirs is None:
         raise ScoreError(f"{dataset}: not a dataset (no sequences/ folder)")
-    return sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith("."))
+    return dirs
 
 
 def dataset_tables(dataset: str | Path, methods: list[str]) -> DatasetTables:

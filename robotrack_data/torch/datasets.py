@@ -19,7 +19,7 @@ import torch
 from torch.utils.data import Dataset, get_worker_info
 
 from robotrack_data.score.summary import QUALITY_FLAGS
-from robotrack_data.sequence import VIEWS, Sequence
+from robotrack_data.sequence import VIEWS, Sequence, dataset_sequence_dirs
 from robotrack_data.torch.errors import DatasetError, FrameIndexError
 from robotrack_data.video.fork import after_fork, hook_fork, keep_inherited
 
@@ -364,11 +364,10 @@ class DatasetOfSequences(Dataset[Sample]):
         self.max_open = max_open
         if isinstance(source, (str, os.PathLike)):
             root = Path(source)
-            if not (root / "sequences").is_dir():
+            dirs = dataset_sequence_dirs(root)
+            if dirs is None:
                 raise DatasetError(f"{root}: not a dataset folder (no sequences/; give sequence folders instead)")
-            folders: list[Any] = sorted(
-                p for p in (root / "sequences").iterdir() if p.is_dir() and not p.name.startswith(".")
-            )
+            folders: list[Any] = list(dirs)
             if not folders:
                 raise DatasetError(f"{root}: no sequences under sequences/ (run rtd ingest)")
         else:
