@@ -18,6 +18,7 @@ from robotrack_data.masks import open_masks
 from robotrack_data.sequence import Sequence
 from robotrack_data.synth import SynthConfig, synthesize
 from tracking.segment import SegmentError, index_frame, make_segmenter, parse_options, segment_sequence
+from tracking.segment.base import AsyncSegmenter, is_asynchronous
 from tracking.segment.network import NetworkSettings, postprocess, preprocess
 
 W, H = 320, 180
@@ -133,6 +134,17 @@ def test_color_segmenter_matches_the_synthetic_silhouettes(synth_seq):
             ious.append(np.count_nonzero(robot & truth) / np.count_nonzero(robot | truth))
     assert np.mean(ious) >= COLOR_IOU_MIN, f"IoU per view: {np.round(ious, 3)}"
     assert min(ious) > 0.4
+
+
+def test_async_segmenter_protocol(tmp_path):
+    """TorchScript segmenters can submit a frame and return (AsyncSegmenter), asynchronously only on CUDA; the
+    colour baseline cannot; the tracking pipeline overlaps segmentation only where is_asynchronous says so."""
+    ts = make_segmenter(f"torchscript:{_torchscript(Linear1x1(), tmp_path / 'lin.pt')}", size=f"{H}x{W}", device="cpu")
+    color = make_segmenter("color")
+    assert isinstance(ts, AsyncSegmenter) and not is_asynchronous(ts)
+    assert not isinstance(color, AsyncSegmenter) and not is_asynchronous(color)
+    ts.asynchronous = True  # as on CUDA
+    assert is_asynchronous(ts)
 
 
 def test_network_pre_and_post_processing_are_exact(synth_seq, tmp_path):

@@ -49,6 +49,7 @@ from tracking.pipeline import Mode as PipelineMode
 from tracking.quality import QualitySummary
 from tracking.record import TrackRecord, write_record
 from tracking.segment import Segmenter, sequence_frames
+from tracking.segment.base import AsyncSegmenter, is_asynchronous
 from tracking.segment.precomputed import PrecomputedSegmenter
 from tracking.tracker import FrameResult, StereoTracker, TrackerConfig
 
@@ -203,7 +204,7 @@ def track_sequence(
         size = (rig.left.width, rig.left.height)
         q = seq.joint_positions_for(robot.joint_names)
         order = range(n - 1, -1, -1) if reverse else range(n)
-        asynchronous = bool(getattr(segmenter, "asynchronous", False))
+        asynchronous = is_asynchronous(segmenter)
         mode: PipelineMode = "sequential" if not pipeline else ("cuda-streams" if asynchronous else "threads")
         plan = thread_plan(
             threads, pipelined=mode != "sequential", light_segmenter=not segmenter.needs_images or asynchronous
@@ -245,7 +246,7 @@ def track_sequence(
                 mode=mode,
                 depth=queue_depth,
                 decode_thread=plan.decode_thread,
-                submit=getattr(segmenter, "submit", None),
+                submit=segmenter.submit if isinstance(segmenter, AsyncSegmenter) else None,
                 finish=lambda pending: convert(pending.result()),
                 on_frame=on_frame,
             )

@@ -52,6 +52,33 @@ class Segmenter(Protocol):
     def close(self) -> None: ...
 
 
+class PendingSegmentation(Protocol):
+    """A segmentation under way (what :meth:`AsyncSegmenter.submit` returns)."""
+
+    def result(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(left, right)``, once the segmentation is done (waits for it)."""
+        ...
+
+
+@runtime_checkable
+class AsyncSegmenter(Segmenter, Protocol):
+    """A segmenter that can start a frame and return before it is done (:meth:`submit`), so that the tracking
+    pipeline segments frame N+1 while it optimises frame N (:mod:`tracking.pipeline`'s ``cuda-streams`` mode).
+    ``asynchronous``: whether :meth:`submit` really returns at once (TorchScript on CUDA) rather than computing
+    the result first (on CPU)."""
+
+    asynchronous: bool
+
+    def submit(self, frame: StereoFrame) -> PendingSegmentation:
+        """Start segmenting ``frame``; the result's ``.result()`` gives ``(left, right)`` as :meth:`segment` does."""
+        ...
+
+
+def is_asynchronous(segmenter: Segmenter) -> bool:
+    """Whether ``segmenter`` is an :class:`AsyncSegmenter` whose :meth:`~AsyncSegmenter.submit` returns at once."""
+    return isinstance(segmenter, AsyncSegmenter) and bool(segmenter.asynchronous)
+
+
 SegmenterFactory = Callable[..., Segmenter]
 """``factory(argument: str | None, spec: str, **options) -> Segmenter``; raises :class:`SegmentError`."""
 

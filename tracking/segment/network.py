@@ -50,13 +50,14 @@ import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import Any, Protocol, cast
+from typing import Any, cast
 
 import cv2
 import numpy as np
 
 from robotrack_data.frames import StereoFrame
 from tracking.segment.base import (
+    PendingSegmentation,
     as_bool,
     as_float,
     register_segmenter,
@@ -190,14 +191,6 @@ def postprocess(
 
 #: ``finish(output) -> (left, right)``: :func:`postprocess` of one batch's network output
 _Finish = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
-
-
-class _Pending(Protocol):
-    """A segmentation under way (what :meth:`TorchScriptSegmenter.submit` returns)."""
-
-    def result(self) -> tuple[np.ndarray, np.ndarray]:
-        """``(left, right)``, once the segmentation is done (waits for it)."""
-        ...
 
 
 class _Done:
@@ -375,7 +368,7 @@ class TorchScriptSegmenter:
     def _finish(self, image_size: tuple[int, int]) -> _Finish:
         return lambda out: postprocess(out, self.settings, image_size, str(self.path))
 
-    def submit(self, frame: StereoFrame) -> _Pending:
+    def submit(self, frame: StereoFrame) -> PendingSegmentation:
         """Start segmenting ``frame``; ``.result()`` gives ``(left, right)`` (asynchronous on CUDA)."""
         import torch
 
