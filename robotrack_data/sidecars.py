@@ -1,13 +1,13 @@
 """rtd's JSON sidecars (a sequence's ``meta.json``, a calibration, a track's ``meta.json``, ``rtd.lock``, ...),
 validated against their JSON Schemas (``schemas/sidecars/<kind>.json``, draft 2020-12) on write and on read.
 
-:func:`write_sidecar` validates a document as it will lie on disk (the JSON text parsed back) and writes it
-atomically; :func:`read_sidecar` parses a file, checks its format version (a newer major version than this rtd
-writes is refused, a file without one predates versioning and is read:
-:func:`robotrack_data.formats.check_format_version`) and validates it, raising the caller's
-:class:`~robotrack_data.errors.RtdError` subclass with a message that names the file and the first property
-that does not match. Compiled validators are cached: a read costs a parse
-and one validation of a small document.
+:func:`write_sidecar` validates a document as it will lie on disk (the JSON text parsed back; a key the schema
+does not know is refused) and writes it atomically; :func:`read_sidecar` parses a file, checks its format version
+(a newer major version than this rtd writes is refused, a file without one predates versioning and is read:
+:func:`robotrack_data.formats.check_format_version`) and validates it, letting keys it does not know through (a
+newer minor version's, a user's), raising the caller's :class:`~robotrack_data.errors.RtdError` subclass with a
+message that names the file and the first property that does not match. Compiled validators are cached: a read
+costs a parse and one validation of a small document.
 """
 
 from __future__ import annotations
@@ -111,11 +111,17 @@ def _where(path: Any) -> str:
     return f"property {where}" if where else "the top level"
 
 
-def validate_sidecar(doc: Any, kind: str, *, what: str, error: type[RtdError]) -> None:
-    """Raise ``error`` when ``doc`` (parsed JSON) does not match the schema of ``kind``; ``what`` names the file."""
+def validate_sidecar(doc: Any, kind: str, *, what: str, error: type[RtdError], extra_keys: bool = False) -> None:
+    """Raise ``error`` when ``doc`` (parsed JSON) does not match the schema of ``kind``; ``what`` names the file.
+
+    ``extra_keys``: keys the schema does not know are let through (a reader's check: a file of a newer minor
+    version, or with keys a user added, is read; the writer's check, the default, refuses them)."""
     from jsonschema.exceptions import best_match
 
-    problem = best_match(_validator(kind).iter_errors(doc))
+    problems = _validator(kind).iter_errors(doc)
+    if extra_keys:
+        problems = (p for p in problems if p.validator != "additionalProperties")
+    problem = best_match(problems)
     if problem is None:
         return
     message = problem.message
@@ -138,9 +144,10 @@ def check_sidecar_version(doc: Any, kind: str, *, what: str, error: type[RtdErro
 
 
 def check_sidecar(doc: Any, kind: str, *, what: str, error: type[RtdError]) -> None:
-    """The checks of a read: ``doc``'s format version (where ``kind`` has one), then its schema."""
+    """The checks of a read: ``doc``'s format version (where ``kind`` has one), then its schema (keys it does not
+    know let through: see :func:`validate_sidecar`)."""
     check_sidecar_version(doc, kind, what=what, error=error)
-    validate_sidecar(doc, kind, what=what, error=error)
+    validate_sidecar(doc, kind, what=what, error=error, extra_keys=True)
 
 
 def load_json(path: str | os.PathLike[str], *, error: type[RtdError]) -> Any:

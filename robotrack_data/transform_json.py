@@ -54,7 +54,7 @@ def read_transform_json(path: str | os.PathLike[str], key: str, *, atol: float =
     if T.shape != (4, 4):
         raise TransformFileError(f"{path}: {key} must be 4x4, got shape {T.shape}")
     T = check_transform(T, f"{path}: {key}", atol=atol, error=TransformFileError)
-    validate_sidecar(doc, kind, what=str(path), error=TransformFileError)  # the rest of the file
+    validate_sidecar(doc, kind, what=str(path), error=TransformFileError, extra_keys=True)  # the rest of the file
     return T
 
 

@@ -111,6 +111,12 @@ def test_a_sequence_meta_of_a_wrong_type_is_refused_naming_the_property(tmp_path
         Sequence.open(tmp_path)
     (tmp_path / "meta.json").write_text(json.dumps({"format": "rtd-sequence", "frames": {"count": 12}}))
     assert Sequence.open(tmp_path).meta["frames"]["count"] == 12  # no format_version: an older sequence
+    # a newer minor version's key (or a user's) is read; the same key is refused where rtd writes the file
+    newer = {"format": "rtd-sequence", "format_version": "1.99.0", "frames": {"count": 12}, "added_later": [1]}
+    (tmp_path / "meta.json").write_text(json.dumps(newer))
+    assert Sequence.open(tmp_path).meta["added_later"] == [1]
+    with pytest.raises(SidecarError, match="'added_later' was unexpected"):
+        write_sidecar(tmp_path / "written.json", newer, "sequence")
 
 
 def test_transform_files_calibration_and_ee_tag(tmp_path):
