@@ -18,7 +18,7 @@ from robotrack_data.atomic import check_output
 from robotrack_data.errors import TransformFileError
 from robotrack_data.formats import CALIBRATION_FORMAT, EE_TAG_FORMAT
 from robotrack_data.geometry import check_transform
-from robotrack_data.sidecars import check_sidecar, check_sidecar_version, load_json, validate_sidecar, write_sidecar
+from robotrack_data.sidecars import check_sidecar_version, load_json, validate_sidecar, write_sidecar
 
 #: the sidecar schema of a transform file, by its ``format``
 _KINDS = {CALIBRATION_FORMAT: "calibration", EE_TAG_FORMAT: "ee_tag"}
@@ -30,17 +30,16 @@ def transform_kind(doc: Any) -> str:
     return _KINDS.get(fmt, "transform") if isinstance(fmt, str) else "transform"
 
 
-def read_transform_doc(path: str | os.PathLike[str]) -> dict[str, Any]:
-    """The whole document of a transform file, validated (its format version checked) against its schema."""
-    path = Path(path)
-    doc = load_json(path, error=TransformFileError)
-    check_sidecar(doc, transform_kind(doc), what=str(path), error=TransformFileError)
-    return doc
-
-
 def read_transform_json(path: str | os.PathLike[str], key: str, *, atol: float = 1e-6) -> np.ndarray:
     """The rigid ``(4, 4)`` transform stored under ``key`` in the JSON file ``path`` (its format version checked
     first, the transform itself next, then the rest of the file against its schema)."""
+    return read_transform_file(path, key, atol=atol)[0]
+
+
+def read_transform_file(
+    path: str | os.PathLike[str], key: str, *, atol: float = 1e-6
+) -> tuple[np.ndarray, dict[str, Any]]:
+    """:func:`read_transform_json`'s transform and the file's whole document (for the keys beside it)."""
     path = Path(path)
     doc = load_json(path, error=TransformFileError)
     kind = transform_kind(doc)
@@ -55,7 +54,7 @@ def read_transform_json(path: str | os.PathLike[str], key: str, *, atol: float =
         raise TransformFileError(f"{path}: {key} must be 4x4, got shape {T.shape}")
     T = check_transform(T, f"{path}: {key}", atol=atol, error=TransformFileError)
     validate_sidecar(doc, kind, what=str(path), error=TransformFileError, extra_keys=True)  # the rest of the file
-    return T
+    return T, doc
 
 
 def write_transform_json(

@@ -21,7 +21,7 @@ import trimesh
 
 from robotrack_data.geometry import check_transform
 from robotrack_data.robot import RobotModel
-from robotrack_data.transform_json import read_transform_doc, read_transform_json
+from robotrack_data.transform_json import read_transform_file
 from tracking.config import DEFAULT_PLATE_SIZE_M, DEFAULT_PLATE_THICKNESS_M
 from tracking.errors import OccluderError
 
@@ -97,8 +97,8 @@ def read_tag_plate(
     """The tag plate of an ``rtd ee-tag`` file (``{"T_ee_tag": 4x4, "ee_link": name, …}``); ``default_link``
     when the file names no link."""
     path = Path(path)
-    T_ee_tag = read_transform_json(path, "T_ee_tag")  # TransformFileError: the file and what is wrong with it
-    link = read_transform_doc(path).get("ee_link") or default_link
+    T_ee_tag, doc = read_transform_file(path, "T_ee_tag")  # TransformFileError: the file and what is wrong with it
+    link = doc.get("ee_link") or default_link
     if not isinstance(link, str):
         raise OccluderError(f"{path}: ee_link must be a link name, got {link!r}")
     return tag_plate(T_ee_tag, link, size_m=size_m, thickness_m=thickness_m)
