@@ -42,7 +42,7 @@ test: $(STAMP) lint
 	$(BIN)/python -m pytest; rc=$$?; if [ $$rc -eq 5 ]; then echo "no tests collected"; exit 0; fi; exit $$rc
 
 # the tests not marked slow (no end-to-end run of a stage on a synthesised bag, none over about 3 s), on 2 workers:
-# the edit-test loop, 69 s on 2 cores; `make test` runs everything, one test at a time, and is what CI runs
+# the edit-test loop, 70-110 s on 2 cores (README); `make test` runs everything, one test at a time, and is what CI runs
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest -m "not slow" -q -n 2
 
