@@ -243,6 +243,13 @@ def view_breakdown(tracker: StereoTracker, T: np.ndarray, seg: np.ndarray) -> di
     }
 
 
+def _use_outline(tracker: StereoTracker, outline: bool) -> None:
+    """Switch the tracker's objective between the outline renderer and the z-buffer alone (same scene)."""
+    obj = tracker.objective
+    obj.outline = outline
+    obj.set_scene(obj._verts, obj._topology, obj._n_silhouette_faces, obj._cull)
+
+
 def speed_one(
     robot: RobotModel, seq: Path, meta: dict[str, Any], iters: int, frames: int, rounds: int, phases: bool = True
 ) -> dict[str, Any]:
@@ -258,7 +265,15 @@ def speed_one(
     tracker = StereoTracker(robot, rig, perturbed(T0, np.random.default_rng(0)), replace(PAPER, iters=iters))
     for _ in range(3):  # the first frames JIT-compile
         tracker.step(*segs, q)
-    medians = [float(np.median([tracker.step(*segs, q).ms for _ in range(frames)])) for _ in range(rounds)]
+    # rounds of the z-buffer (the default) and of the outline renderer, interleaved
+    by_renderer: dict[bool, list[float]] = {True: [], False: []}
+    for _ in range(rounds):
+        for outline in (True, False):
+            _use_outline(tracker, outline)
+            tracker.step(*segs, q)
+            by_renderer[outline].append(float(np.median([tracker.step(*segs, q).ms for _ in range(frames)])))
+    medians = by_renderer[False]
+    o_best, o_worst = min(by_renderer[True]), max(by_renderer[True])
     breakdown = view_breakdown(tracker, tracker.T_ref, segs[0])
     view_phases = track_speed.view_phases(tracker.objective, tracker.T_ref, segs[0]) if phases else None
     best, worst = min(medians), max(medians)
@@ -287,6 +302,9 @@ def speed_one(
         "frames_per_s": round(1000 / best, 2),
         "stereo_iterations_per_s": round(1000 * iters / best, 1),
         "worst_round_stereo_iterations_per_s": round(1000 * iters / worst, 1),
+        "outline_round_medians_ms_per_frame": [round(m, 2) for m in by_renderer[True]],
+        "outline_stereo_iterations_per_s": round(1000 * iters / o_best, 1),
+        "outline_worst_round_stereo_iterations_per_s": round(1000 * iters / o_worst, 1),
         "profile_one_frame": profile,
         "one_view_breakdown": breakdown,
         **({"one_view_phases": view_phases} if view_phases else {}),
@@ -318,7 +336,9 @@ def speed(args: argparse.Namespace, tmp: Path) -> list[dict[str, Any]]:
             print(
                 f"{label:22s} {r['faces']:6d} faces {width}x{height}: {r['ms_per_frame']:7.1f} ms/frame, "
                 f"{r['stereo_iterations_per_s']:6.1f} stereo it/s "
-                f"(worst round {r['worst_round_stereo_iterations_per_s']:.1f})",
+                f"(worst round {r['worst_round_stereo_iterations_per_s']:.1f}); outline renderer "
+                f"{r['outline_stereo_iterations_per_s']:.1f} "
+                f"(worst {r['outline_worst_round_stereo_iterations_per_s']:.1f})",
                 flush=True,
             )
             if "one_view_phases" in r:
@@ -326,7 +346,7 @@ def speed(args: argparse.Namespace, tmp: Path) -> list[dict[str, Any]]:
                 parts = ", ".join(f"{k} {v:.2f}" for k, v in ph["phases_ms"].items())
                 print(
                     f"{'':22s} one view (ms): {parts}; sum {ph['sum_of_phases_ms']:.2f} vs view_loss "
-                    f"{ph['view_loss_ms']:.2f}",
+                    f"{ph['view_loss_ms']:.2f} (with the outline renderer {ph['view_loss_outline_ms']:.2f})",
                     flush=True,
                 )
     return out

@@ -7,6 +7,11 @@ same inputs and in the same order as the fused call, each the library's own kern
 repeats is taken; their sum is reported beside the median of the fused call, and the phases' loss and gradient
 are checked against the fused call's.
 
+The ``outline`` phase is the outline renderer (:mod:`tracking._outline`), an exact alternative to the two
+z-buffer phases (``triangle_setup``, ``rasterise``): the sum of phases counts the z-buffer's, and
+``outline_phases_sum_ms`` the outline's instead; ``view_loss_outline_ms`` is the fused call with it (checked
+equal to the z-buffer's loss and gradient).
+
 :func:`subdivided` builds a model with more triangles and the same surface (midpoint subdivision of whole link
 meshes: the silhouette is unchanged).
 """
@@ -26,6 +31,7 @@ from robotrack_data.render.kernels import setup_triangles
 from robotrack_data.robot import RobotModel
 from robotrack_data.robot.model import LinkMesh
 from tracking._edges import antialias_forward
+from tracking._outline import block_layout, block_spheres, outline_window
 from tracking._view_loss import (
     hard_coverage,
     pose_gradient,
@@ -36,6 +42,7 @@ from tracking._view_loss import (
     window_coordinates,
     window_pairs,
 )
+from tracking.objective import _NO_OUTLINE
 from tracking.silhouette import _NEAR, ROI_MARGIN_PX
 
 PHASES = (
@@ -43,6 +50,7 @@ PHASES = (
     ("window", "ROI and the window's pixel coordinates (window_coordinates)"),
     ("triangle_setup", "cull, clip, project, orient, bound (setup_triangles)"),
     ("rasterise", "z-buffer allocation and rasterising (rasterise_window)"),
+    ("outline", "the same face ids from the outline edges, instead of the two phases above (outline_window)"),
     ("coverage_sums", "hard coverage, |M| and |M S| (hard_coverage)"),
     ("boundary_pairs", "boundary pairs (window_pairs)"),
     ("antialias", "boundary crossings and blending (antialias_forward)"),
@@ -67,19 +75,34 @@ def _interleaved_medians(calls: dict[str, Any], reps: int, rounds: int = 5) -> d
     return {name: 1000 * float(np.median(t)) for name, t in times.items()}
 
 
+def _outline_tables(objective: Any) -> tuple[np.ndarray, ...]:
+    """The outline renderer's tables of the objective's scene (whether or not the objective uses them)."""
+    topology, n_sil = objective._topology, objective._n_silhouette_faces
+    layout = block_layout(objective._verts, topology.faces, n_sil)
+    return (*topology.edges, *layout, block_spheres(objective._verts, topology.faces, *layout))
+
+
 def view_phases(objective: Any, M: np.ndarray, seg: np.ndarray, reps: int = 100) -> dict[str, Any]:
     """Median ms of each phase of one left-view ``view_loss`` (with the gradient) and of the fused call."""
     seg = np.ascontiguousarray(seg, dtype=np.float64)
     seg_sum = float(seg.sum())
-    width, height, faces, nbr, n_sil, cull, seg, seg_sum, alpha, beta, eps = objective._scene_args("left", seg, seg_sum)
+    args = objective._scene_args("left", seg, seg_sum)
+    width, height, faces, nbr, n_sil, cull, _, seg, seg_sum, alpha, beta, eps = args
+    outline = _outline_tables(objective)
     verts, K = objective._verts, objective._K["left"]
     M = np.ascontiguousarray(M[:3, :], dtype=np.float64)
 
-    def fused():
-        return view_loss(verts, M, K, width, height, faces, nbr, n_sil, cull, seg, seg_sum, alpha, beta, eps, True,
-                         _NEAR, ROI_MARGIN_PX)  # fmt: skip
+    def fused(tables: tuple[np.ndarray, ...] = _NO_OUTLINE) -> Any:
+        return view_loss(verts, M, K, width, height, faces, nbr, n_sil, cull, tables, seg, seg_sum, alpha, beta, eps,
+                         True, _NEAR, ROI_MARGIN_PX)  # fmt: skip
+
+    def fused_outline() -> Any:
+        return fused(outline)
 
     loss_ref, grad_ref, *_ = fused()
+    loss_o, grad_o, *_, outlined = fused_outline()
+    if loss_o != loss_ref or not np.array_equal(grad_o, grad_ref):
+        raise AssertionError(f"the outline renderer disagrees with the z-buffer: loss {loss_o} vs {loss_ref}")
     # one pass through the phases, keeping each one's output as the next one's input
     cam, uv_full, usable, _ = project_view(verts, M, K, _NEAR)
     uv = np.empty_like(uv_full)
@@ -88,6 +111,7 @@ def view_phases(objective: Any, M: np.ndarray, seg: np.ndarray, reps: int = 100)
     setup_args = (cam, uv, faces, fx, skew, cx - u0, fy, cy - v0, _NEAR, w, h, cull, False)
     txy, tbox, tface, tbary, n_tri = setup_triangles(*setup_args)
     fid2 = rasterise_window(txy, tbox, tface, tbary, n_tri, w, h)
+    outline_args = (cam, uv, M, K, u0, v0, w, h, faces, nbr, n_sil, cull, _NEAR, *outline)
     mask0, m_sum, tp, s_hidden = hard_coverage(fid2, u0, v0, n_sil, seg)
     fid = fid2.reshape(-1)
     pairs = window_pairs(fid2)
@@ -107,6 +131,7 @@ def view_phases(objective: Any, M: np.ndarray, seg: np.ndarray, reps: int = 100)
         "window": lambda: window_coordinates(cam, uv_full, uv, K, width, height, _NEAR, ROI_MARGIN_PX),
         "triangle_setup": lambda: setup_triangles(*setup_args),
         "rasterise": lambda: rasterise_window(txy, tbox, tface, tbary, n_tri, w, h),
+        "outline": lambda: outline_window(*outline_args),
         "coverage_sums": lambda: hard_coverage(fid2, u0, v0, n_sil, seg),
         "boundary_pairs": lambda: window_pairs(fid2),
         # antialias_forward only adds to the image (no branch on it): repeats cost the same
@@ -118,11 +143,13 @@ def view_phases(objective: Any, M: np.ndarray, seg: np.ndarray, reps: int = 100)
             verts, cam, K, w, u0, v0, seg, pix, ia, ib, dt, ok, state, denom, tp1, alpha, beta
         ),
     }
-    medians = _interleaved_medians({**calls, "view_loss": fused}, reps)
+    medians = _interleaved_medians({**calls, "view_loss": fused, "view_loss_outline": fused_outline}, reps)
     total = medians.pop("view_loss")
+    total_o = medians.pop("view_loss_outline")
     phases = {name: round(ms, 4) for name, ms in medians.items()}
-    summed = sum(phases.values())
+    summed = sum(v for k, v in phases.items() if k != "outline")
     return {
+        "outlined": bool(outlined),
         "faces": int(n_sil),
         "window": [int(u0), int(v0), int(w), int(h)],
         "window_px": int(w * h),
@@ -133,6 +160,8 @@ def view_phases(objective: Any, M: np.ndarray, seg: np.ndarray, reps: int = 100)
         "sum_of_phases_ms": round(summed, 3),
         "view_loss_ms": round(total, 3),
         "sum_over_view_loss": round(summed / total, 3),
+        "view_loss_outline_ms": round(total_o, 3),
+        "outline_phases_sum_ms": round(summed - phases["triangle_setup"] - phases["rasterise"] + phases["outline"], 3),
     }
 
 

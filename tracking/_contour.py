@@ -31,6 +31,7 @@ import numba
 import numpy as np
 
 from tracking._edges import _count_pairs, pair_crossing
+from tracking._outline import OutlineTables
 from tracking._view_loss import _chain_uv, _silhouette_loss, project_view, render_window
 
 __all__ = ["CONTOUR_STATS", "view_contour"]
@@ -71,6 +72,7 @@ def view_contour(
     nbr: np.ndarray,
     n_silhouette_faces: int,
     cull: np.ndarray,
+    outline: OutlineTables,
     seg: np.ndarray,
     seg_sum: float,
     alpha: float,
@@ -105,8 +107,11 @@ def view_contour(
     stats = np.zeros(8)
     cam, uv, usable, finite = project_view(verts_base, M, K, near)
     if not finite:
-        return np.nan, H6, g6, h6, stats, np.zeros((1, 1)), np.full((1, 1), -1, np.int32), np.array([0, 0, 1, 1])
-    u0, v0, w, h, fid2 = render_window(cam, uv, K, width, height, faces, cull, near, margin)
+        empty = np.full((1, 1), -1, np.int32)
+        return np.nan, H6, g6, h6, stats, np.zeros((1, 1)), empty, np.array([0, 0, 1, 1])
+    u0, v0, w, h, fid2, _ = render_window(
+        cam, uv, usable, M, K, width, height, faces, nbr, n_silhouette_faces, cull, near, margin, outline
+    )
     loss, _, _, mask, _, _, _, _, _, _ = _silhouette_loss(
         fid2, u0, v0, n_silhouette_faces, faces, nbr, uv, usable, seg, seg_sum, alpha, beta, eps
     )

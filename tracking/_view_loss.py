@@ -21,6 +21,7 @@ import numpy as np
 
 from robotrack_data.render.kernels import raster_band, setup_triangles
 from tracking._edges import _count_pairs, _fill_pairs, antialias_forward
+from tracking._outline import OutlineTables, outline_window
 
 __all__ = ["seg_stats", "view_loss"]
 
@@ -128,27 +129,66 @@ def rasterise_window(
 
 
 @numba.njit(cache=True, nogil=True)
-def render_window(
+def zbuffer_window(
     cam: np.ndarray,
     uv: np.ndarray,
     K: np.ndarray,
-    width: int,
-    height: int,
+    u0: int,
+    v0: int,
+    w: int,
+    h: int,
     faces: np.ndarray,
     cull: np.ndarray,
     near: float,
-    margin: int,
-) -> tuple[int, int, int, int, np.ndarray]:
-    """The robot's window ``(u0, v0, w, h)`` and its z-buffered face ids ``(h, w)`` int32 (-1 empty); ``uv`` is
-    changed in place to the window's pixel coordinates."""
-    u0, v0, w, h = window_coordinates(cam, uv, uv, K, width, height, near, margin)
+) -> np.ndarray:
+    """The z-buffered face ids ``(h, w)`` int32 (-1 empty) of the window ``(u0, v0, w, h)``; ``uv``: the window's
+    pixel coordinates of the camera-frame vertices ``cam``."""
     if faces.shape[0] == 0:
-        return u0, v0, w, h, np.full((h, w), -1, dtype=np.int32)
+        return np.full((h, w), -1, dtype=np.int32)
     fx, skew, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
     txy, tbox, tface, tbary, n_tri = setup_triangles(
         cam, uv, faces, fx, skew, cx - u0, fy, cy - v0, near, w, h, cull, False
     )
-    return u0, v0, w, h, rasterise_window(txy, tbox, tface, tbary, n_tri, w, h)
+    return rasterise_window(txy, tbox, tface, tbary, n_tri, w, h)
+
+
+@numba.njit(cache=True, nogil=True)
+def render_window(
+    cam: np.ndarray,
+    uv: np.ndarray,
+    usable: np.ndarray,
+    M: np.ndarray,
+    K: np.ndarray,
+    width: int,
+    height: int,
+    faces: np.ndarray,
+    nbr: np.ndarray,
+    n_silhouette_faces: int,
+    cull: np.ndarray,
+    near: float,
+    margin: int,
+    outline: OutlineTables,
+) -> tuple[int, int, int, int, np.ndarray, bool]:
+    """The robot's window ``(u0, v0, w, h)``, its face ids ``(h, w)`` int32 (-1 empty) and whether the outline
+    renderer made them; ``uv`` is changed in place to the window's pixel coordinates.
+
+    ``outline``: :func:`tracking._outline.edge_table`'s ``(edges, ptr, face, direction)`` of ``faces``,
+    :func:`tracking._outline.block_layout`'s ``(ptr, face)`` of the robot's faces and the blocks' spheres in this
+    frame (:func:`tracking._outline.block_spheres`), or empty arrays for the z-buffer alone. The outline
+    renderer (:func:`tracking._outline.outline_window`) is used where every vertex is in front of the near plane;
+    its ids equal the z-buffer's wherever the objective reads them, and where it cannot vouch for that it hands
+    over to the z-buffer.
+    """
+    u0, v0, w, h = window_coordinates(cam, uv, uv, K, width, height, near, margin)
+    edges, ptr, face, direction, block_ptr, block_face, blocks = outline
+    if edges.shape[0] > 0 and block_face.shape[0] == n_silhouette_faces > 0 and usable.all():
+        ok, fid2, _ = outline_window(
+            cam, uv, M, K, u0, v0, w, h, faces, nbr, n_silhouette_faces, cull, near, edges, ptr, face, direction,
+            block_ptr, block_face, blocks,
+        )  # fmt: skip
+        if ok:
+            return u0, v0, w, h, fid2, True
+    return u0, v0, w, h, zbuffer_window(cam, uv, K, u0, v0, w, h, faces, cull, near), False
 
 
 @numba.njit(cache=True, nogil=True)
@@ -334,6 +374,7 @@ def view_loss(
     nbr: np.ndarray,
     n_silhouette_faces: int,
     cull: np.ndarray,
+    outline: OutlineTables,
     seg: np.ndarray,
     seg_sum: float,
     alpha: float,
@@ -342,7 +383,7 @@ def view_loss(
     want_grad: bool,
     near: float,
     margin: int,
-) -> tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool]:
     """Tversky loss of one view and its gradient with respect to the view's pose.
 
     Args:
@@ -355,6 +396,7 @@ def view_loss(
         nbr: ``(F, 3)`` int64 face adjacency (:func:`tracking._edges.face_neighbours`).
         n_silhouette_faces: see ``faces``.
         cull: ``(F,)`` bool, the faces to skip when they face away (those of closed, outward-wound meshes).
+        outline: the outline renderer's tables (:func:`render_window`), or empty arrays for the z-buffer alone.
         seg: ``(H, W)`` float64 segmentation probabilities of the full image.
         seg_sum: ``|S|`` of ``seg``.
         alpha: Tversky weight of false positives.
@@ -365,14 +407,18 @@ def view_loss(
         margin: ROI margin (pixels) around the projected vertices.
 
     Returns:
-        ``(loss, grad, mask, face_id, roi)``: the loss; ``(3, 4)`` ``dloss/dM``; the antialiased silhouette of
-        the window ``(h, w)`` float64; its face ids ``(h, w)`` int32 (-1 empty, -2 an occluder is visible);
-        ``roi`` ``(4,)`` int64 ``(u0, v0, w, h)``.
+        ``(loss, grad, mask, face_id, roi, outlined)``: the loss; ``(3, 4)`` ``dloss/dM``; the antialiased
+        silhouette of the window ``(h, w)`` float64; its face ids ``(h, w)`` int32 (-1 empty, -2 an occluder is
+        visible, else a robot face: the visible one on the silhouette's boundary pixels, and everywhere if not
+        ``outlined``); ``roi`` ``(4,)`` int64 ``(u0, v0, w, h)``; whether the outline renderer drew it.
     """
     cam, uv, usable, finite = project_view(verts_base, M, K, near)
     if not finite:  # a non-finite pose: no render, a NaN loss
-        return np.nan, np.zeros((3, 4)), np.zeros((1, 1)), np.full((1, 1), -1, np.int32), np.array([0, 0, 1, 1])
-    u0, v0, w, h, fid2 = render_window(cam, uv, K, width, height, faces, cull, near, margin)
+        empty = np.full((1, 1), -1, np.int32)
+        return np.nan, np.zeros((3, 4)), np.zeros((1, 1)), empty, np.array([0, 0, 1, 1]), False
+    u0, v0, w, h, fid2, outlined = render_window(
+        cam, uv, usable, M, K, width, height, faces, nbr, n_silhouette_faces, cull, near, margin, outline
+    )
     loss, denom, tp, mask, pix, ia, ib, dt, ok, state = _silhouette_loss(
         fid2, u0, v0, n_silhouette_faces, faces, nbr, uv, usable, seg, seg_sum, alpha, beta, eps
     )
@@ -381,4 +427,4 @@ def view_loss(
     else:
         grad = np.zeros((3, 4))
     roi = np.array([u0, v0, w, h], dtype=np.int64)
-    return loss, grad, mask.reshape(h, w), fid2, roi
+    return loss, grad, mask.reshape(h, w), fid2, roi, outlined

@@ -28,12 +28,24 @@ from robotrack_data.camera import StereoRig
 from robotrack_data.progress import VIEWS
 from robotrack_data.render.raster import cull_faces
 from tracking._contour import CONTOUR_STATS, view_contour
+from tracking._outline import OutlineTables, block_layout, block_spheres
 from tracking._view_loss import seg_stats, view_loss
 from tracking.silhouette import _NEAR, ROI_MARGIN_PX, FaceTopology, Roi
 
 __all__ = ["ContourSystem", "StereoObjective", "ViewRender"]
 
 _R = TypeVar("_R")
+
+#: the outline renderer's tables when it is off (:func:`tracking._view_loss.render_window`)
+_NO_OUTLINE: OutlineTables = (
+    np.zeros((0, 2), dtype=np.int64),
+    np.zeros(1, dtype=np.int64),
+    np.zeros(0, dtype=np.int64),
+    np.zeros(0, dtype=np.int8),
+    np.zeros(1, dtype=np.int64),
+    np.zeros(0, dtype=np.int64),
+    np.zeros((0, 4)),
+)
 
 _pool: ThreadPoolExecutor | None = None
 _pool_lock = threading.Lock()
@@ -96,6 +108,9 @@ class StereoObjective:
     Back faces are culled where :meth:`set_scene` says so (only closed, outward-wound meshes: see
     :func:`tracking.silhouette.closed_outward`).
     ``threads``: evaluate the views concurrently when >= 2 (``None``: numba's thread count at each call).
+    ``outline``: render with the outline renderer (:mod:`tracking._outline`: the same pixels, loss and gradient
+    as the z-buffer of every triangle). Off by default: on the real 73k-triangle Med 7 it is not yet faster
+    (``bench/track.py --part speed`` measures both).
     """
 
     def __init__(
@@ -106,8 +121,10 @@ class StereoObjective:
         beta: float,
         eps: float,
         threads: int | None = None,
+        outline: bool = False,
     ):
         self.rig = rig
+        self.outline = bool(outline)
         self.alpha, self.beta, self.eps = float(alpha), float(beta), float(eps)
         self.threads = threads
         self._K = {
@@ -120,6 +137,9 @@ class StereoObjective:
         self._topology: FaceTopology | None = None
         self._n_silhouette_faces = 0
         self._cull = np.zeros(0, dtype=bool)
+        self._outline: OutlineTables = _NO_OUTLINE
+        self._layout: tuple[np.ndarray, np.ndarray] = (np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int64))
+        self._layout_of: tuple[FaceTopology, int] | None = None
 
     def set_scene(
         self,
@@ -135,6 +155,14 @@ class StereoObjective:
         self._topology = topology
         self._n_silhouette_faces = int(n_silhouette_faces)
         self._cull = cull_faces(cull_backfaces, topology.faces.shape[0])
+        if not self.outline:
+            self._outline = _NO_OUTLINE
+        else:
+            if self._layout_of != (topology, self._n_silhouette_faces):  # once per mesh (the spheres: per frame)
+                self._layout = block_layout(self._verts, topology.faces, self._n_silhouette_faces)
+                self._layout_of = (topology, self._n_silhouette_faces)
+            blocks = block_spheres(self._verts, topology.faces, *self._layout)
+            self._outline = (*topology.edges, *self._layout, blocks)
 
     @staticmethod
     def seg_stats(seg: np.ndarray) -> tuple[float, int]:
@@ -153,7 +181,20 @@ class StereoObjective:
 
     def _scene_args(
         self, view: str, seg: np.ndarray, seg_sum: float
-    ) -> tuple[int, int, np.ndarray, np.ndarray, int, np.ndarray, np.ndarray, float, float, float, float]:
+    ) -> tuple[
+        int,
+        int,
+        np.ndarray,
+        np.ndarray,
+        int,
+        np.ndarray,
+        OutlineTables,
+        np.ndarray,
+        float,
+        float,
+        float,
+        float,
+    ]:
         """The kernels' common leading arguments for one view (checked: the segmentation has the view's size)."""
         assert self._verts is not None and self._topology is not None
         width, height = self._size[view]
@@ -166,6 +207,7 @@ class StereoObjective:
             self._topology.nbr,
             self._n_silhouette_faces,
             self._cull,
+            self._outline,
             np.ascontiguousarray(seg, dtype=np.float64),
             float(seg_sum),
             self.alpha,
@@ -189,7 +231,7 @@ class StereoObjective:
 
     def _one(
         self, view: str, M: np.ndarray, seg: np.ndarray, seg_sum: float, want_grad: bool
-    ) -> tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    ) -> tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool]:
         args = self._scene_args(view, seg, seg_sum)
         assert self._verts is not None  # checked by _scene_args
         return view_loss(self._verts, M, self._K[view], *args, bool(want_grad), _NEAR, ROI_MARGIN_PX)

@@ -1,0 +1,213 @@
+"""The outline renderer (tracking._outline) against the z-buffer it stands in for: the same coverage to the pixel,
+the same visible faces where the objective reads them, the same loss and gradient, the same tracked poses."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from robotrack_data.camera import zed2i_like
+from robotrack_data.robot import load_robot
+from tests.test_tracking_render import _ellipsoid
+from tracking._contour import view_contour
+from tracking._edges import boundary_pairs
+from tracking._outline import block_layout, block_spheres, edge_table, outline_window
+from tracking._view_loss import project_view, view_loss, window_coordinates
+from tracking.objective import _NO_OUTLINE
+from tracking.occluders import tag_plate
+from tracking.silhouette import _NEAR, ROI_MARGIN_PX, neighbours
+from tracking.tracker import StereoTracker
+
+W, H = 960, 540
+MED7 = Path(__file__).resolve().parents[2] / "shared/robots/lbr_med7/lbr_med7.urdf"
+
+
+def _look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """``T_cam_world`` of an OpenCV camera at ``eye`` looking at ``target`` (world z up)."""
+    z = (target - eye) / np.linalg.norm(target - eye)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    R = np.stack([x, np.cross(z, x), z])
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = -R @ eye
+    return T
+
+
+def _random_view(rng: np.random.Generator) -> np.ndarray:
+    ang, d = rng.uniform(0, 2 * np.pi), rng.uniform(1.2, 2.2)
+    eye = np.array([d * np.cos(ang), d * np.sin(ang), rng.uniform(0.2, 1.2)])
+    return _look_at(eye, np.array([0.0, 0.0, 0.5]) + rng.normal(0, 0.05, 3))
+
+
+def _both(obj, T: np.ndarray, seg: np.ndarray, cull: np.ndarray):
+    """``view_loss`` and ``view_contour`` of the left view with the z-buffer alone and with the outline."""
+    out = {}
+    for outline in (False, True):
+        obj.outline = outline
+        obj.set_scene(obj._verts, obj._topology, obj._n_silhouette_faces, cull)
+        M = np.ascontiguousarray(T[:3, :])
+        args = obj._scene_args("left", seg, float(seg.sum()))
+        loss = view_loss(obj._verts, M, obj._K["left"], *args, True, _NEAR, ROI_MARGIN_PX)
+        contour = view_contour(
+            obj._verts, M, obj._K["left"], *args, _NEAR, ROI_MARGIN_PX, np.zeros(3), 20, 0.5, 4.685, 0.0, 0.0
+        )
+        out[outline] = loss, contour
+    return out[False], out[True]
+
+
+def _assert_same(zbuffer, outline) -> int:
+    """The outline's render equals the z-buffer's where the objective reads it; returns the boundary pairs."""
+    (a, ca), (b, cb) = zbuffer, outline
+    assert b[5], "the outline renderer handed over to the z-buffer"
+    fa, fb = a[3], b[3]
+    np.testing.assert_array_equal(fa >= 0, fb >= 0)  # coverage, to the pixel
+    np.testing.assert_array_equal(fa == -2, fb == -2)  # where the occluder is visible
+    np.testing.assert_array_equal(a[4], b[4])  # the window
+    pairs = boundary_pairs(fa >= 0)
+    p_in = np.unique(pairs[:, 0])
+    np.testing.assert_array_equal(fa.reshape(-1)[p_in], fb.reshape(-1)[p_in])  # where the antialiasing starts
+    assert abs(a[0] - b[0]) <= 1e-9 * abs(a[0])
+    assert np.abs(a[1] - b[1]).max() <= 1e-7 * np.abs(a[1]).max()
+    np.testing.assert_array_equal(a[2], b[2])  # the blended silhouette
+    for x, y in zip(ca[:5], cb[:5], strict=True):
+        np.testing.assert_allclose(x, y, rtol=1e-9, atol=1e-12)
+    return len(pairs)
+
+
+@pytest.mark.parametrize("model", ["real", "builtin"])
+def test_outline_equals_the_zbuffer_on_random_poses(model):
+    """20 random views and joint states of the Med 7, back faces culled and not, half of them with the tag plate."""
+    if model == "real" and not MED7.is_file():
+        pytest.skip("the real Med 7 description is not here")
+    robot = load_robot(str(MED7) if model == "real" else "med7")
+    rig = zed2i_like(W, H)
+    rng = np.random.default_rng(7)
+    T_ee_tag = np.eye(4)
+    T_ee_tag[2, 3] = 0.01
+    trackers = {
+        plate: StereoTracker(robot, rig, np.eye(4), occluders=[tag_plate(T_ee_tag, robot.ee_link)] if plate else [])
+        for plate in (False, True)
+    }
+    hidden = pairs = 0
+    for trial in range(20):
+        q = rng.uniform(-1.5, 1.5, 7)
+        T = _random_view(rng)
+        tracker = trackers[trial % 2 == 0]
+        tracker.set_joints(q)
+        obj = tracker.objective
+        cull = tracker.cull_faces
+        seg = rng.random((H, W)) * 0.3
+        seg[int(H * 0.3) : int(H * 0.7), int(W * 0.4) : int(W * 0.6)] += 0.6
+        for c in (cull, np.zeros_like(cull)):
+            zbuffer, outline = _both(obj, T, seg, c)
+            pairs += _assert_same(zbuffer, outline)
+            hidden += int((zbuffer[0][3] == -2).sum())
+    assert pairs > 10_000 and hidden > 200, "the poses must show the robot, and the plate hiding some of it"
+
+
+def test_open_non_manifold_and_degenerate_meshes():
+    """An ellipsoid with a hole (open borders, the inside visible), a face twice over (a non-manifold edge) and a
+    zero-area face: the outline still counts exactly what the z-buffer covers."""
+    p, f = _ellipsoid(24, 36)
+    f = np.delete(f, np.arange(100, 140), axis=0)  # a hole
+    f = np.concatenate([f, f[:1], [[f[5, 0], f[5, 0], f[5, 1]]]])  # a duplicate and a degenerate face
+    verts = p + np.array([0.0, 0.0, 0.6])
+    topo = neighbours(f)
+    K = np.array([[500.0, 0.0, 479.5], [0.0, 500.0, 269.5], [0.0, 0.0, 1.0]])
+    rng = np.random.default_rng(2)
+    seg = rng.random((H, W))
+    verts_base = np.ascontiguousarray(verts)
+    layout = block_layout(verts_base, topo.faces, len(f))
+    tables = (*topo.edges, *layout, block_spheres(verts_base, topo.faces, *layout))
+    for _ in range(6):
+        a = rng.normal(size=3)
+        R = _rotation(a / np.linalg.norm(a) * rng.uniform(0, np.pi))
+        M = np.ascontiguousarray(np.hstack([R, (np.array([0, 0, 0.6]) - R @ np.array([0, 0, 0.6]))[:, None]]))
+        M[:, 3] += rng.normal(0, 0.02, 3)
+        for cull in (np.zeros(len(f), bool), np.ones(len(f), bool)):
+            args = (W, H, topo.faces, topo.nbr, len(f), cull)
+            ref = view_loss(verts_base, M, K, *args, _NO_OUTLINE, seg, seg.sum(), 0.5, 0.5, 1e-6, True, _NEAR, 2)
+            new = view_loss(verts_base, M, K, *args, tables, seg, seg.sum(), 0.5, 0.5, 1e-6, True, _NEAR, 2)
+            assert new[5]
+            np.testing.assert_array_equal(ref[3] >= 0, new[3] >= 0)
+            assert new[0] == ref[0] and np.array_equal(new[1], ref[1])
+
+
+def _rotation(w: np.ndarray) -> np.ndarray:
+    th = np.linalg.norm(w)
+    k = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]]) / max(th, 1e-12)
+    return np.eye(3) + np.sin(th) * k + (1 - np.cos(th)) * k @ k
+
+
+def test_behind_the_near_plane_the_zbuffer_renders():
+    """A vertex behind the near plane: the outline hands over (the whole image is the window), same result."""
+    p, f = _ellipsoid()
+    topo = neighbours(f)
+    K = np.array([[500.0, 0.0, 479.5], [0.0, 500.0, 269.5], [0.0, 0.0, 1.0]])
+    verts = np.ascontiguousarray(p + np.array([0.0, 0.0, 0.05]))  # the ellipsoid reaches behind the camera
+    layout = block_layout(verts, topo.faces, len(f))
+    tables = (*topo.edges, *layout, block_spheres(verts, topo.faces, *layout))
+    seg = np.full((H, W), 0.5)
+    M = np.ascontiguousarray(np.eye(4)[:3])
+    args = (W, H, topo.faces, topo.nbr, len(f), np.zeros(len(f), bool))
+    ref = view_loss(verts, M, K, *args, _NO_OUTLINE, seg, seg.sum(), 0.5, 0.5, 1e-6, True, _NEAR, 2)
+    new = view_loss(verts, M, K, *args, tables, seg, seg.sum(), 0.5, 0.5, 1e-6, True, _NEAR, 2)
+    assert not new[5] and new[0] == ref[0] and np.array_equal(new[3], ref[3])
+
+
+def test_edge_table_lists_every_face_of_every_edge():
+    f = np.array([[0, 1, 2], [2, 1, 3], [1, 0, 4], [0, 1, 5]])  # edge 0-1 has three faces
+    edges, ptr, face, direction = edge_table(f)
+    assert len(edges) == 9 and (edges[:, 0] < edges[:, 1]).all()
+    e = np.flatnonzero((edges[:, 0] == 0) & (edges[:, 1] == 1))[0]
+    assert sorted(face[ptr[e] : ptr[e + 1]].tolist()) == [0, 2, 3]
+    assert sorted(direction[ptr[e] : ptr[e + 1]].tolist()) == [-1, 1, 1]
+    assert ptr[-1] == 12
+
+
+def test_tracked_poses_are_the_zbuffers():
+    """Tracking a few frames with the outline renderer gives the z-buffer's poses, bit for bit."""
+    robot = load_robot("med7")
+    rig = zed2i_like(480, 270)
+    T0 = _look_at(np.array([1.5, 0.4, 0.8]), np.array([0.0, 0.0, 0.5]))
+    q = np.array([0.2, 0.6, 0.0, -1.1, 0.1, 0.7, 0.0])
+    truth = StereoTracker(robot, rig, T0)
+    truth.set_joints(q)
+    renders = truth.objective(T0, {v: np.zeros((270, 480)) for v in ("left", "right")}, want_grad=False)[2]
+    segs = []
+    for view in ("left", "right"):
+        full = np.zeros((270, 480))
+        r = renders[view]
+        full[r.roi.v0 : r.roi.v0 + r.roi.height, r.roi.u0 : r.roi.u0 + r.roi.width] = r.mask
+        segs.append(full)
+    start = T0.copy()
+    start[:3, 3] += [0.01, -0.005, 0.01]
+    poses = {}
+    for outline in (False, True):
+        tracker = StereoTracker(robot, rig, start)
+        tracker.objective.outline = outline
+        poses[outline] = [tracker.step(*segs, q).T_cam_base.copy() for _ in range(4)]
+    for a, b in zip(poses[False], poses[True], strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_outline_window_reports_the_walks_it_could_not_make():
+    """``outline_window``'s third value counts the boundary pixels whose face came from the blocks; on a smooth
+    closed mesh every face is reached by a walk."""
+    p, f = _ellipsoid(24, 36)
+    topo = neighbours(f)
+    verts = np.ascontiguousarray(p + np.array([0.0, 0.0, 0.6]))
+    K = np.array([[500.0, 0.0, 479.5], [0.0, 500.0, 269.5], [0.0, 0.0, 1.0]])
+    M = np.ascontiguousarray(np.eye(4)[:3])
+    cam, uv, _, _ = project_view(verts, M, K, _NEAR)
+    u0, v0, w, h = window_coordinates(cam, uv, uv, K, W, H, _NEAR, ROI_MARGIN_PX)
+    layout = block_layout(verts, topo.faces, len(f))
+    cull = np.ones(len(f), bool)
+    ok, fid2, n_block = outline_window(
+        cam, uv, M, K, u0, v0, w, h, topo.faces, topo.nbr, len(f), cull, _NEAR, *topo.edges, *layout,
+        block_spheres(verts, topo.faces, *layout),
+    )  # fmt: skip
+    assert ok and n_block == 0 and (fid2 >= 0).sum() > 1000
