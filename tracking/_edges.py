@@ -10,7 +10,14 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["antialias_backward", "antialias_forward", "boundary_pairs", "face_neighbours", "pair_crossing"]
+__all__ = [
+    "antialias_backward",
+    "antialias_forward",
+    "boundary_pairs",
+    "face_neighbours",
+    "pair_crossing",
+    "shared_edge",
+]
 
 
 @numba.njit(cache=True)
@@ -133,6 +140,19 @@ def _exit_edge(
 
 
 @numba.njit(cache=True)
+def shared_edge(faces: np.ndarray, g: int, a: int, b: int) -> int:
+    """The local index ``k`` of face ``g``'s edge ``faces[g, k] -> faces[g, (k + 1) % 3]`` between vertices ``a``
+    and ``b`` (either way round), -1 if it has none (the last one if it has several)."""
+    k = -1
+    for kk in range(3):
+        ga = faces[g, kk]
+        gb = faces[g, (kk + 1) % 3]
+        if (ga == a and gb == b) or (ga == b and gb == a):
+            k = kk
+    return k
+
+
+@numba.njit(cache=True)
 def pair_crossing(
     face_id: np.ndarray,
     width: int,
@@ -167,14 +187,7 @@ def pair_crossing(
         g = nbr[f, k]
         if g < 0 or _orientation(uv, faces, g) != sgn:
             break
-        a = faces[f, k]
-        b = faces[f, (k + 1) % 3]
-        skip = -1
-        for kk in range(3):
-            ga = faces[g, kk]
-            gb = faces[g, (kk + 1) % 3]
-            if (ga == a and gb == b) or (ga == b and gb == a):
-                skip = kk
+        skip = shared_edge(faces, g, faces[f, k], faces[f, (k + 1) % 3])
         k2, t2 = _exit_edge(uv, faces, g, sgn, x0, y0, x1, y1, skip)
         if k2 < 0 or t2 < t:
             break

@@ -42,7 +42,7 @@ import numba
 import numpy as np
 
 from robotrack_data.render.kernels import _edge_setup, _pixel_box, _signed_area, raster_band, setup_triangles
-from tracking._edges import _exit_edge
+from tracking._edges import _exit_edge, shared_edge
 
 __all__ = ["BLOCK_FACES", "OutlineTables", "block_layout", "block_spheres", "edge_table", "outline_window"]
 
@@ -569,12 +569,7 @@ def _resolve(
             if g >= n_silhouette_faces or sgn[g] == 0:
                 continue
             s = sgn[g]
-            skip = -1
-            for kk in range(3):
-                ga = faces[g, kk]
-                gb = faces[g, (kk + 1) % 3]
-                if (ga == ea and gb == eb) or (ga == eb and gb == ea):
-                    skip = kk
+            skip = shared_edge(faces, g, ea, eb)
             f = g
             for _ in range(_WALK_STEPS):
                 inside, _z = _raster_depth(cam, uv, faces, f, x_in, y_in)
@@ -595,14 +590,7 @@ def _resolve(
                 g2 = nbr[f, kx]
                 if g2 < 0 or g2 >= n_silhouette_faces or sgn[g2] != s:
                     break
-                a = faces[f, kx]
-                b = faces[f, (kx + 1) % 3]
-                skip = -1
-                for kk in range(3):
-                    ga = faces[g2, kk]
-                    gb = faces[g2, (kk + 1) % 3]
-                    if (ga == a and gb == b) or (ga == b and gb == a):
-                        skip = kk
+                skip = shared_edge(faces, g2, faces[f, kx], faces[f, (kx + 1) % 3])
                 f = g2
     if n_found != need:
         return -1
