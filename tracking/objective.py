@@ -67,7 +67,9 @@ class ViewRender:
 
     Attributes:
         mask: ``(h, w)`` float64 antialiased silhouette in ``[0, 1]``.
-        face_id: ``(h, w)`` int32 visible robot face, -1 where empty, -2 where an occluder is visible.
+        face_id: ``(h, w)`` int32 visible robot face, -1 where empty, -2 where an occluder is visible (with the
+            outline renderer the face is the visible one on the silhouette's boundary pixels and under the
+            occluders' box, and 0 at the other covered pixels).
         roi: the window (the whole image when a vertex lies behind the near plane).
     """
 
