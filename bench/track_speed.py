@@ -31,7 +31,7 @@ from robotrack_data.render.kernels import setup_triangles
 from robotrack_data.robot import RobotModel
 from robotrack_data.robot.model import LinkMesh
 from tracking._edges import antialias_forward
-from tracking._outline import block_layout, block_spheres, outline_window
+from tracking._outline import NO_OUTLINE, mesh_tables, outline_window, scene_tables
 from tracking._view_loss import (
     hard_coverage,
     pose_gradient,
@@ -42,7 +42,6 @@ from tracking._view_loss import (
     window_coordinates,
     window_pairs,
 )
-from tracking.objective import _NO_OUTLINE
 from tracking.silhouette import _NEAR, ROI_MARGIN_PX
 
 PHASES = (
@@ -77,9 +76,8 @@ def _interleaved_medians(calls: dict[str, Any], reps: int, rounds: int = 5) -> d
 
 def _outline_tables(objective: Any) -> tuple[np.ndarray, ...]:
     """The outline renderer's tables of the objective's scene (whether or not the objective uses them)."""
-    topology, n_sil = objective._topology, objective._n_silhouette_faces
-    layout = block_layout(objective._verts, topology.faces, n_sil)
-    return (*topology.edges, *layout, block_spheres(objective._verts, topology.faces, *layout))
+    verts, faces = objective._verts, objective._topology.faces
+    return scene_tables(mesh_tables(verts, faces, objective._n_silhouette_faces), verts, faces)
 
 
 def view_phases(objective: Any, M: np.ndarray, seg: np.ndarray, reps: int = 100) -> dict[str, Any]:
@@ -92,7 +90,7 @@ def view_phases(objective: Any, M: np.ndarray, seg: np.ndarray, reps: int = 100)
     verts, K = objective._verts, objective._K["left"]
     M = np.ascontiguousarray(M[:3, :], dtype=np.float64)
 
-    def fused(tables: tuple[np.ndarray, ...] = _NO_OUTLINE) -> Any:
+    def fused(tables: tuple[np.ndarray, ...] = NO_OUTLINE) -> Any:
         return view_loss(verts, M, K, width, height, faces, nbr, n_sil, cull, tables, seg, seg_sum, alpha, beta, eps,
                          True, _NEAR, ROI_MARGIN_PX)  # fmt: skip
 

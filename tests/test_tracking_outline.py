@@ -13,9 +13,8 @@ from robotrack_data.robot import load_robot
 from tests.test_tracking_render import _ellipsoid
 from tracking._contour import view_contour
 from tracking._edges import boundary_pairs
-from tracking._outline import block_layout, block_spheres, edge_table, outline_window
+from tracking._outline import NO_OUTLINE, edge_table, mesh_tables, outline_window, scene_tables
 from tracking._view_loss import project_view, view_loss, window_coordinates
-from tracking.objective import _NO_OUTLINE
 from tracking.occluders import tag_plate
 from tracking.silhouette import _NEAR, ROI_MARGIN_PX, neighbours
 from tracking.tracker import StereoTracker
@@ -120,8 +119,7 @@ def test_open_non_manifold_and_degenerate_meshes():
     rng = np.random.default_rng(2)
     seg = rng.random((H, W))
     verts_base = np.ascontiguousarray(verts)
-    layout = block_layout(verts_base, topo.faces, len(f))
-    tables = (*topo.edges, *layout, block_spheres(verts_base, topo.faces, *layout))
+    tables = scene_tables(mesh_tables(verts_base, topo.faces, len(f)), verts_base, topo.faces)
     for _ in range(6):
         a = rng.normal(size=3)
         R = _rotation(a / np.linalg.norm(a) * rng.uniform(0, np.pi))
@@ -129,7 +127,7 @@ def test_open_non_manifold_and_degenerate_meshes():
         M[:, 3] += rng.normal(0, 0.02, 3)
         for cull in (np.zeros(len(f), bool), np.ones(len(f), bool)):
             args = (W, H, topo.faces, topo.nbr, len(f), cull)
-            ref = view_loss(verts_base, M, K, *args, _NO_OUTLINE, seg, seg.sum(), 0.5, 0.5, 1e-6, True, _NEAR, 2)
+            ref = view_loss(verts_base, M, K, *args, NO_OUTLINE, seg, seg.sum(), 0.5, 0.5, 1e-6, True, _NEAR, 2)
             new = view_loss(verts_base, M, K, *args, tables, seg, seg.sum(), 0.5, 0.5, 1e-6, True, _NEAR, 2)
             assert new[5]
             np.testing.assert_array_equal(ref[3] >= 0, new[3] >= 0)
@@ -148,12 +146,11 @@ def test_behind_the_near_plane_the_zbuffer_renders():
     topo = neighbours(f)
     K = np.array([[500.0, 0.0, 479.5], [0.0, 500.0, 269.5], [0.0, 0.0, 1.0]])
     verts = np.ascontiguousarray(p + np.array([0.0, 0.0, 0.05]))  # the ellipsoid reaches behind the camera
-    layout = block_layout(verts, topo.faces, len(f))
-    tables = (*topo.edges, *layout, block_spheres(verts, topo.faces, *layout))
+    tables = scene_tables(mesh_tables(verts, topo.faces, len(f)), verts, topo.faces)
     seg = np.full((H, W), 0.5)
     M = np.ascontiguousarray(np.eye(4)[:3])
     args = (W, H, topo.faces, topo.nbr, len(f), np.zeros(len(f), bool))
-    ref = view_loss(verts, M, K, *args, _NO_OUTLINE, seg, seg.sum(), 0.5, 0.5, 1e-6, True, _NEAR, 2)
+    ref = view_loss(verts, M, K, *args, NO_OUTLINE, seg, seg.sum(), 0.5, 0.5, 1e-6, True, _NEAR, 2)
     new = view_loss(verts, M, K, *args, tables, seg, seg.sum(), 0.5, 0.5, 1e-6, True, _NEAR, 2)
     assert not new[5] and new[0] == ref[0] and np.array_equal(new[3], ref[3])
 
@@ -204,10 +201,7 @@ def test_outline_window_reports_the_walks_it_could_not_make():
     M = np.ascontiguousarray(np.eye(4)[:3])
     cam, uv, _, _ = project_view(verts, M, K, _NEAR)
     u0, v0, w, h = window_coordinates(cam, uv, uv, K, W, H, _NEAR, ROI_MARGIN_PX)
-    layout = block_layout(verts, topo.faces, len(f))
+    tables = scene_tables(mesh_tables(verts, topo.faces, len(f)), verts, topo.faces)
     cull = np.ones(len(f), bool)
-    ok, fid2, n_block = outline_window(
-        cam, uv, M, K, u0, v0, w, h, topo.faces, topo.nbr, len(f), cull, _NEAR, *topo.edges, *layout,
-        block_spheres(verts, topo.faces, *layout),
-    )  # fmt: skip
+    ok, fid2, n_block = outline_window(cam, uv, M, K, u0, v0, w, h, topo.faces, topo.nbr, len(f), cull, _NEAR, *tables)
     assert ok and n_block == 0 and (fid2 >= 0).sum() > 1000

@@ -20,16 +20,18 @@ three, to the pixel, at a cost that grows with the outline:
   walking from a crossing edge of the segment back toward ``p_in`` across edges of triangles wound the same
   way. The walk's finds are checked with the z-buffer's inside test; when they number ``N(p_in)`` they are all,
   and the nearest by the z-buffer's own float32 depth (the first in face order on a tie) is the face the
-  z-buffer shows. Otherwise (a walk that cannot reach, a non-manifold edge) the caller falls back to the
-  z-buffer, so the result is never an approximation.
+  z-buffer shows. Where the walks fall short (a degenerate sliver in the way, a non-manifold edge), every live
+  face of the blocks whose box holds the pixel is tested instead, with the same count check; where that fails
+  too the caller renders with the z-buffer, so the result is never an approximation.
 * **Occluders.** In the pixel box of the occluders' triangles (one pixel wider), the z-buffer is run on the
   occluders and on the robot's triangles of the blocks (:func:`block_layout`: up to 64 nearby faces of one
   rigid part each, :func:`block_spheres`: a bounding sphere per frame) whose projected sphere touches that box:
   there the face ids are the z-buffer's.
 
-The work outside the loops over the vertices, the faces' orientations and the edges' coefficients (a few
-operations each) is proportional to the outline's length and the window's rows. Exactness holds to the
-z-buffer's own rules except where a vertex projects exactly onto a pixel row (a tie of measure zero).
+Besides the loops over the vertices, the faces' orientations and the edges' coefficients (a few operations
+each), the work grows with the outline's length, the covered pixels it fills and the occluders' box. Exactness
+holds to the z-buffer's own rules except where a vertex projects exactly onto a pixel row (a tie of measure
+zero).
 
 Conventions as in :mod:`tracking._view_loss`: window pixel coordinates, pixel centres at integers.
 """
@@ -44,13 +46,34 @@ import numpy as np
 from robotrack_data.render.kernels import _edge_setup, _pixel_box, _signed_area, raster_band, setup_triangles
 from tracking._edges import _exit_edge, shared_edge
 
-__all__ = ["BLOCK_FACES", "OutlineTables", "block_layout", "block_spheres", "edge_table", "outline_window"]
+__all__ = [
+    "BLOCK_FACES",
+    "NO_OUTLINE",
+    "OutlineTables",
+    "block_layout",
+    "block_spheres",
+    "edge_table",
+    "mesh_tables",
+    "outline_window",
+    "scene_tables",
+]
 
 #: the outline renderer's tables of one scene: :func:`edge_table`'s four arrays, :func:`block_layout`'s two and
-#: the frame's :func:`block_spheres`
+#: the frame's :func:`block_spheres` (:func:`scene_tables`)
 OutlineTables = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 
-#: consecutive faces per block of :func:`block_spheres`
+#: the tables that switch the outline renderer off (:func:`tracking._view_loss.render_window`: the z-buffer alone)
+NO_OUTLINE: OutlineTables = (
+    np.zeros((0, 2), dtype=np.int64),
+    np.zeros(1, dtype=np.int64),
+    np.zeros(0, dtype=np.int64),
+    np.zeros(0, dtype=np.int8),
+    np.zeros(1, dtype=np.int64),
+    np.zeros(0, dtype=np.int64),
+    np.zeros((0, 4)),
+)
+
+#: the most faces in a block of :func:`block_layout`
 BLOCK_FACES = 64
 #: faces a boundary walk may cross from a crossing edge back to the covered pixel
 _WALK_STEPS = 32
@@ -151,6 +174,19 @@ def block_spheres(verts: np.ndarray, faces: np.ndarray, ptr: np.ndarray, face: n
         out[b, 2] = cz
         out[b, 3] = math.sqrt(r2) * (1.0 + 1e-9) + 1e-9
     return out
+
+
+def mesh_tables(verts: np.ndarray, faces: np.ndarray, n_faces: int) -> tuple[np.ndarray, ...]:
+    """What the outline renderer needs of a mesh once: :func:`edge_table` of ``faces`` and :func:`block_layout`
+    of its first ``n_faces`` (the robot's; ``verts`` any pose of it)."""
+    return (*edge_table(faces), *block_layout(verts, faces, n_faces))
+
+
+def scene_tables(mesh: tuple[np.ndarray, ...], verts: np.ndarray, faces: np.ndarray) -> OutlineTables:
+    """The outline renderer's tables of one frame: the :func:`mesh_tables` and the blocks' spheres for the posed
+    vertices ``verts`` ``(V, 3)``."""
+    edges, ptr, face, direction, block_ptr, block_face = mesh
+    return edges, ptr, face, direction, block_ptr, block_face, block_spheres(verts, faces, block_ptr, block_face)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -533,18 +569,20 @@ def _resolve(
     col_ptr: np.ndarray,
     crow: np.ndarray,
     ceid: np.ndarray,
+    need: int,
     found: np.ndarray,
 ) -> int:
     """The face the z-buffer shows at the covered centre ``p_in`` of a boundary pair (see the module docstring),
-    or -1 if the walks do not find all ``N(p_in)`` faces that contain it."""
+    or -1 if the walks do not find all ``need`` (``N(p_in)``) faces that contain it."""
+    if need <= 0 or need > _MAX_LAYERS:
+        return -1
     x_in = float(p_in % w)
     y_in = float(p_in // w)
     x_out = float(p_out % w)
     y_out = float(p_out // w)
-    need = _row_count(row_ptr, col, val, p_in // w, p_in % w)
-    if need <= 0 or need > _MAX_LAYERS:
-        return -1
     n_found = 0
+    best = -1
+    z_best = np.float32(np.inf)
     if axis == 0:
         v = p_in // w
         c = min(p_in % w, p_out % w)
@@ -572,7 +610,7 @@ def _resolve(
             skip = shared_edge(faces, g, ea, eb)
             f = g
             for _ in range(_WALK_STEPS):
-                inside, _z = _raster_depth(cam, uv, faces, f, x_in, y_in)
+                inside, z = _raster_depth(cam, uv, faces, f, x_in, y_in)
                 if inside:
                     dup = False
                     for i in range(n_found):
@@ -583,6 +621,9 @@ def _resolve(
                             return -1
                         found[n_found] = f
                         n_found += 1
+                        if z < z_best or (z == z_best and f < best):  # the z-buffer keeps the first of equals
+                            z_best = z
+                            best = f
                     break
                 kx, _t = _exit_edge(uv, faces, f, float(s), x_out, y_out, x_in, y_in, skip)
                 if kx < 0:
@@ -592,17 +633,7 @@ def _resolve(
                     break
                 skip = shared_edge(faces, g2, faces[f, kx], faces[f, (kx + 1) % 3])
                 f = g2
-    if n_found != need:
-        return -1
-    best = -1
-    z_best = np.float32(np.inf)
-    for i in range(n_found):
-        f = found[i]
-        _inside, z = _raster_depth(cam, uv, faces, f, x_in, y_in)
-        if z < z_best or (z == z_best and f < best):
-            z_best = z
-            best = f
-    return best
+    return best if n_found == need else -1
 
 
 @numba.njit(cache=True, nogil=True)
@@ -711,12 +742,12 @@ def outline_window(
         ui = p_in % w
         if bv0 <= vi <= bv1 and bu0 <= ui <= bu1:
             continue  # the z-buffer's own face
+        need = _row_count(row_ptr, col, val, vi, ui)
         f = _resolve(
             p_in, p_out, cand[i, 2], w, cam, uv, faces, nbr, sgn, n_silhouette_faces, edges, ptr, face,
-            row_ptr, col, val, reid, col_ptr, crow, ceid, found,
+            row_ptr, col, val, reid, col_ptr, crow, ceid, need, found,
         )  # fmt: skip
         if f < 0:
-            need = _row_count(row_ptr, col, val, vi, ui)
             f = _visible_in_blocks(cam, uv, faces, sgn, boxes, block_ptr, block_face, float(ui), float(vi), need)
             if f < 0:
                 return False, fid2, 0

@@ -172,9 +172,8 @@ def render_window(
     """The robot's window ``(u0, v0, w, h)``, its face ids ``(h, w)`` int32 (-1 empty) and whether the outline
     renderer made them; ``uv`` is changed in place to the window's pixel coordinates.
 
-    ``outline``: :func:`tracking._outline.edge_table`'s ``(edges, ptr, face, direction)`` of ``faces``,
-    :func:`tracking._outline.block_layout`'s ``(ptr, face)`` of the robot's faces and the blocks' spheres in this
-    frame (:func:`tracking._outline.block_spheres`), or empty arrays for the z-buffer alone. The outline
+    ``outline``: the scene's :func:`tracking._outline.scene_tables`, or :data:`tracking._outline.NO_OUTLINE` for
+    the z-buffer alone. The outline
     renderer (:func:`tracking._outline.outline_window`) is used where every vertex is in front of the near plane;
     its ids equal the z-buffer's wherever the objective reads them, and where it cannot vouch for that it hands
     over to the z-buffer.

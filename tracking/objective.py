@@ -28,24 +28,13 @@ from robotrack_data.camera import StereoRig
 from robotrack_data.progress import VIEWS
 from robotrack_data.render.raster import cull_faces
 from tracking._contour import CONTOUR_STATS, view_contour
-from tracking._outline import OutlineTables, block_layout, block_spheres
+from tracking._outline import NO_OUTLINE, OutlineTables, mesh_tables, scene_tables
 from tracking._view_loss import seg_stats, view_loss
 from tracking.silhouette import _NEAR, ROI_MARGIN_PX, FaceTopology, Roi
 
 __all__ = ["ContourSystem", "StereoObjective", "ViewRender"]
 
 _R = TypeVar("_R")
-
-#: the outline renderer's tables when it is off (:func:`tracking._view_loss.render_window`)
-_NO_OUTLINE: OutlineTables = (
-    np.zeros((0, 2), dtype=np.int64),
-    np.zeros(1, dtype=np.int64),
-    np.zeros(0, dtype=np.int64),
-    np.zeros(0, dtype=np.int8),
-    np.zeros(1, dtype=np.int64),
-    np.zeros(0, dtype=np.int64),
-    np.zeros((0, 4)),
-)
 
 _pool: ThreadPoolExecutor | None = None
 _pool_lock = threading.Lock()
@@ -139,9 +128,9 @@ class StereoObjective:
         self._topology: FaceTopology | None = None
         self._n_silhouette_faces = 0
         self._cull = np.zeros(0, dtype=bool)
-        self._outline: OutlineTables = _NO_OUTLINE
-        self._layout: tuple[np.ndarray, np.ndarray] = (np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int64))
-        self._layout_of: tuple[FaceTopology, int] | None = None
+        self._outline: OutlineTables = NO_OUTLINE
+        self._mesh_tables: tuple[np.ndarray, ...] = ()
+        self._mesh_tables_of: tuple[FaceTopology, int] | None = None
 
     def set_scene(
         self,
@@ -158,13 +147,12 @@ class StereoObjective:
         self._n_silhouette_faces = int(n_silhouette_faces)
         self._cull = cull_faces(cull_backfaces, topology.faces.shape[0])
         if not self.outline:
-            self._outline = _NO_OUTLINE
-        else:
-            if self._layout_of != (topology, self._n_silhouette_faces):  # once per mesh (the spheres: per frame)
-                self._layout = block_layout(self._verts, topology.faces, self._n_silhouette_faces)
-                self._layout_of = (topology, self._n_silhouette_faces)
-            blocks = block_spheres(self._verts, topology.faces, *self._layout)
-            self._outline = (*topology.edges, *self._layout, blocks)
+            self._outline = NO_OUTLINE
+            return
+        if self._mesh_tables_of != (topology, self._n_silhouette_faces):  # once per mesh (the spheres: per frame)
+            self._mesh_tables = mesh_tables(self._verts, topology.faces, self._n_silhouette_faces)
+            self._mesh_tables_of = (topology, self._n_silhouette_faces)
+        self._outline = scene_tables(self._mesh_tables, self._verts, topology.faces)
 
     @staticmethod
     def seg_stats(seg: np.ndarray) -> tuple[float, int]:

@@ -26,7 +26,6 @@ from torch import Tensor
 from robotrack_data.errors import RenderError
 from robotrack_data.render.raster import rasterize
 from tracking import _edges
-from tracking._outline import edge_table
 
 __all__ = [
     "FaceTopology",
@@ -204,13 +203,10 @@ class FaceTopology:
     Attributes:
         faces: ``(F, 3)`` int64 C-contiguous vertex indices.
         nbr: ``(F, 3)`` int64 face across each edge (see :func:`tracking._edges.face_neighbours`).
-        edges: the undirected edges and the faces that use them, ``(edges, ptr, face, direction)`` of
-            :func:`tracking._outline.edge_table` (for the outline renderer).
     """
 
     faces: np.ndarray
     nbr: np.ndarray
-    edges: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 
 
 def neighbours(faces: np.ndarray | Tensor | FaceTopology) -> FaceTopology:
@@ -221,7 +217,7 @@ def neighbours(faces: np.ndarray | Tensor | FaceTopology) -> FaceTopology:
     if f.ndim != 2 or f.shape[1] != 3 or f.dtype.kind not in "iu":
         raise RenderError(f"faces must be an integer (F, 3) array, got {f.shape} {f.dtype}")
     f = np.ascontiguousarray(f, dtype=np.int64)
-    return FaceTopology(faces=f, nbr=_edges.face_neighbours(f), edges=edge_table(f))
+    return FaceTopology(faces=f, nbr=_edges.face_neighbours(f))
 
 
 def closed_outward(vertices: np.ndarray, faces: np.ndarray) -> bool:
