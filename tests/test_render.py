@@ -3,6 +3,7 @@ culling, validation and shading."""
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 import pytest
 import trimesh
@@ -18,6 +19,7 @@ from robotrack_data.render import (
     shade_lambert_smooth,
     vertex_normals,
 )
+from robotrack_data.render.kernels import _emit_clipped, setup_triangles
 
 # ----------------------------------------------------------------------------------------------
 # helpers
@@ -441,3 +443,56 @@ def test_label_map_gives_exact_per_link_silhouettes() -> None:
         label_map(raster, labels[:5])
     with pytest.raises(RenderError):
         label_map(raster, labels.astype(float))
+
+
+@numba.njit(cache=False)
+def _setup_by_clipping(verts, uv, faces, fx, skew, cx, fy, cy, near, width, height, cull, want_bary):  # type: ignore[no-untyped-def]
+    """setup_triangles with every face (also those wholly in front) taken through the clipping path."""
+    cap = 2 * faces.shape[0]
+    txy = np.empty((cap, 9))
+    tbox = np.empty((cap, 4), dtype=np.int32)
+    tface = np.empty(cap, dtype=np.int64)
+    tbary = np.zeros((cap if want_bary else 1, 3, 3))
+    n = 0
+    for f in range(faces.shape[0]):
+        i0, i1, i2 = faces[f, 0], faces[f, 1], faces[f, 2]
+        if not (verts[i0, 2] >= near or verts[i1, 2] >= near or verts[i2, 2] >= near):
+            continue
+        if cull[f]:
+            e = verts[i1] - verts[i0]
+            g = verts[i2] - verts[i0]
+            nrm = np.cross(e, g)
+            if nrm[0] * verts[i0, 0] + nrm[1] * verts[i0, 1] + nrm[2] * verts[i0, 2] >= 0.0:
+                continue
+        n = _emit_clipped(verts, uv, faces, f, fx, skew, cx, fy, cy, near, width, height, want_bary, txy, tbox,
+                          tface, tbary, n)  # fmt: skip
+    return txy, tbox, tface, tbary, n
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_setup_direct_path_gives_the_clipping_paths_bits(seed: int) -> None:
+    """setup_triangles' direct path for faces in front of the near plane: the same triangles, bit for bit, as the
+    general clipping path, on a soup of triangles in front, across and behind the near plane, culled and not."""
+    rng = np.random.default_rng(seed)
+    n = 400
+    centres = rng.uniform([-1.0, -1.0, -0.2], [1.0, 1.0, 3.0], (n, 1, 3))
+    verts = (centres + rng.normal(0.0, 0.3, (n, 3, 3))).reshape(-1, 3)
+    faces = np.arange(3 * n, dtype=np.int64).reshape(n, 3)
+    faces[:5] = faces[0]  # repeated and degenerate faces
+    faces[5, 2] = faces[5, 1]
+    K = pinhole(300.0, 320, 240)
+    fx, skew, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
+    near = 0.05
+    z = np.where(verts[:, 2] > 0, verts[:, 2], np.nan)
+    uv = np.stack([fx * verts[:, 0] / z + cx, fy * verts[:, 1] / z + cy], axis=1)
+    cull = rng.random(n) < 0.5
+    for want_bary in (False, True):
+        got = setup_triangles(verts, uv, faces, fx, skew, cx, fy, cy, near, 320, 240, cull, want_bary)
+        ref = _setup_by_clipping(verts, uv, faces, fx, skew, cx, fy, cy, near, 320, 240, cull, want_bary)
+        m = ref[4]
+        assert got[4] == m and m > 50
+        assert np.array_equal(got[0][:m], ref[0][:m])
+        assert np.array_equal(got[1][:m], ref[1][:m])
+        assert np.array_equal(got[2][:m], ref[2][:m])
+        if want_bary:
+            assert np.array_equal(got[3][:m], ref[3][:m])

@@ -101,6 +101,97 @@ def _signed_area(ax: float, ay: float, bx: float, by: float, cx: float, cy: floa
 
 
 @numba.njit(cache=True)
+def _emit_clipped(
+    verts: np.ndarray,
+    uv: np.ndarray,
+    faces: np.ndarray,
+    f: int,
+    fx: float,
+    skew: float,
+    cx: float,
+    fy: float,
+    cy: float,
+    near: float,
+    width: int,
+    height: int,
+    want_bary: bool,
+    txy: np.ndarray,
+    tbox: np.ndarray,
+    tface: np.ndarray,
+    tbary: np.ndarray,
+    n: int,
+) -> int:
+    """Append the screen triangles of face ``f`` (not culled, some vertex in front of the near plane) at row ``n``
+    of the outputs of :func:`setup_triangles`: the face clipped at ``z = near`` (a polygon of up to 4 vertices),
+    fanned from its first vertex. Returns the new row count. Any face takes this path correctly;
+    :func:`setup_triangles` takes it only for faces that cross the near plane."""
+    px = np.empty(4, dtype=np.float64)  # clipped polygon: pixel x
+    py = np.empty(4, dtype=np.float64)  # pixel y
+    pw = np.empty(4, dtype=np.float64)  # 1 / z
+    pb = np.zeros((4, 3), dtype=np.float64)  # weights w.r.t. the face's three vertices
+    m = 0
+    for k in range(3):
+        a = faces[f, k]
+        kb = (k + 1) % 3
+        b = faces[f, kb]
+        a_in = verts[a, 2] >= near
+        if a_in:
+            px[m] = uv[a, 0]
+            py[m] = uv[a, 1]
+            pw[m] = 1.0 / verts[a, 2]
+            if want_bary:
+                pb[m, 0] = 0.0
+                pb[m, 1] = 0.0
+                pb[m, 2] = 0.0
+                pb[m, k] = 1.0
+            m += 1
+        if a_in != (verts[b, 2] >= near):
+            # intersection with z = near, always computed from the in-front end point
+            if a_in:
+                fi, fo, ki, ko = a, b, k, kb
+            else:
+                fi, fo, ki, ko = b, a, kb, k
+            t = (near - verts[fi, 2]) / (verts[fo, 2] - verts[fi, 2])
+            xn = (verts[fi, 0] + t * (verts[fo, 0] - verts[fi, 0])) / near
+            yn = (verts[fi, 1] + t * (verts[fo, 1] - verts[fi, 1])) / near
+            px[m] = fx * xn + skew * yn + cx
+            py[m] = fy * yn + cy
+            pw[m] = 1.0 / near
+            if want_bary:
+                pb[m, 0] = 0.0
+                pb[m, 1] = 0.0
+                pb[m, 2] = 0.0
+                pb[m, ki] = 1.0 - t
+                pb[m, ko] = t
+            m += 1
+    for j in range(1, m - 1):
+        ia, ib, ic = 0, j, j + 1
+        u0, u1, v0, v1 = _pixel_box(px[ia], py[ia], px[ib], py[ib], px[ic], py[ic], width, height)
+        if u0 > u1 or v0 > v1:  # no pixel centre in the box (most sub-pixel triangles)
+            continue
+        area = _signed_area(px[ia], py[ia], px[ib], py[ib], px[ic], py[ic])
+        if not (area > 0.0 or area < 0.0):  # degenerate (or NaN)
+            continue
+        if area < 0.0:
+            ib, ic = ic, ib
+        slots = (ia, ib, ic)
+        for s in range(3):
+            txy[n, 3 * s] = px[slots[s]]
+            txy[n, 3 * s + 1] = py[slots[s]]
+            txy[n, 3 * s + 2] = pw[slots[s]]
+            if want_bary:
+                for q in range(3):
+                    tbary[n, s, q] = pb[slots[s], q]
+        tbox[n, 0] = u0
+        tbox[n, 1] = u1
+        tbox[n, 2] = v0
+        tbox[n, 3] = v1
+        tface[n] = f
+        n += 1
+    return n
+
+
+@numba.njit(cache=True)
 def setup_triangles(
     verts: np.ndarray,
     uv: np.ndarray,
@@ -124,7 +215,9 @@ def setup_triangles(
     ``(x, y, 1/z)`` of the three vertices (pixels, 1/metres) ordered so the interior has positive
     edge functions; ``tbox[t]`` the inclusive pixel box ``(u0, u1, v0, v1)``; ``tface[t]`` the face;
     ``tbary[t, j]`` the weights of vertex ``j`` w.r.t. the face's vertices (only if ``want_bary``).
-    A face crossing the near plane yields up to two triangles (fan of the clipped quad).
+    A face crossing the near plane yields up to two triangles (fan of the clipped quad,
+    :func:`_emit_clipped`); a face wholly in front of it, the common case, takes a direct path with the same
+    operations in the same order (so the same bits).
     """
     n_faces = faces.shape[0]
     cap = 2 * n_faces
@@ -132,10 +225,6 @@ def setup_triangles(
     tbox = np.empty((cap, 4), dtype=np.int32)
     tface = np.empty(cap, dtype=np.int64)
     tbary = np.zeros((cap if want_bary else 1, 3, 3), dtype=np.float64)
-    px = np.empty(4, dtype=np.float64)  # clipped polygon: pixel x
-    py = np.empty(4, dtype=np.float64)  # pixel y
-    pw = np.empty(4, dtype=np.float64)  # 1 / z
-    pb = np.zeros((4, 3), dtype=np.float64)  # weights w.r.t. the face's three vertices
     n = 0
     for f in range(n_faces):
         i0 = faces[f, 0]
@@ -161,65 +250,41 @@ def setup_triangles(
             nz = ex * gy - ey * gx
             if nx * verts[i0, 0] + ny * verts[i0, 1] + nz * z0 >= 0.0:
                 continue
-        m = 0
-        for k in range(3):
-            a = faces[f, k]
-            kb = (k + 1) % 3
-            b = faces[f, kb]
-            a_in = verts[a, 2] >= near
-            if a_in:
-                px[m] = uv[a, 0]
-                py[m] = uv[a, 1]
-                pw[m] = 1.0 / verts[a, 2]
-                if want_bary:
-                    pb[m, 0] = 0.0
-                    pb[m, 1] = 0.0
-                    pb[m, 2] = 0.0
-                    pb[m, k] = 1.0
-                m += 1
-            if a_in != (verts[b, 2] >= near):
-                # intersection with z = near, always computed from the in-front end point
-                if a_in:
-                    fi, fo, ki, ko = a, b, k, kb
-                else:
-                    fi, fo, ki, ko = b, a, kb, k
-                t = (near - verts[fi, 2]) / (verts[fo, 2] - verts[fi, 2])
-                xn = (verts[fi, 0] + t * (verts[fo, 0] - verts[fi, 0])) / near
-                yn = (verts[fi, 1] + t * (verts[fo, 1] - verts[fi, 1])) / near
-                px[m] = fx * xn + skew * yn + cx
-                py[m] = fy * yn + cy
-                pw[m] = 1.0 / near
-                if want_bary:
-                    pb[m, 0] = 0.0
-                    pb[m, 1] = 0.0
-                    pb[m, 2] = 0.0
-                    pb[m, ki] = 1.0 - t
-                    pb[m, ko] = t
-                m += 1
-        for j in range(1, m - 1):
-            ia, ib, ic = 0, j, j + 1
-            u0, u1, v0, v1 = _pixel_box(px[ia], py[ia], px[ib], py[ib], px[ic], py[ic], width, height)
-            if u0 > u1 or v0 > v1:  # no pixel centre in the box (most sub-pixel triangles)
-                continue
-            area = _signed_area(px[ia], py[ia], px[ib], py[ib], px[ic], py[ic])
-            if not (area > 0.0 or area < 0.0):  # degenerate (or NaN)
-                continue
-            if area < 0.0:
-                ib, ic = ic, ib
-            slots = (ia, ib, ic)
-            for s in range(3):
-                txy[n, 3 * s] = px[slots[s]]
-                txy[n, 3 * s + 1] = py[slots[s]]
-                txy[n, 3 * s + 2] = pw[slots[s]]
-                if want_bary:
-                    for q in range(3):
-                        tbary[n, s, q] = pb[slots[s], q]
-            tbox[n, 0] = u0
-            tbox[n, 1] = u1
-            tbox[n, 2] = v0
-            tbox[n, 3] = v1
-            tface[n] = f
-            n += 1
+        if not (in0 and in1 and in2):
+            n = _emit_clipped(verts, uv, faces, f, fx, skew, cx, fy, cy, near, width, height, want_bary,
+                              txy, tbox, tface, tbary, n)  # fmt: skip
+            continue
+        ax, ay, bx, by, qx, qy = uv[i0, 0], uv[i0, 1], uv[i1, 0], uv[i1, 1], uv[i2, 0], uv[i2, 1]
+        u0, u1, v0, v1 = _pixel_box(ax, ay, bx, by, qx, qy, width, height)
+        if u0 > u1 or v0 > v1:  # no pixel centre in the box (most sub-pixel triangles)
+            continue
+        area = _signed_area(ax, ay, bx, by, qx, qy)
+        if not (area > 0.0 or area < 0.0):  # degenerate (or NaN)
+            continue
+        wa, wb, wq = 1.0 / z0, 1.0 / z1, 1.0 / z2
+        jb, jq = 1, 2
+        if area < 0.0:  # the interior on the positive side: swap the last two vertices
+            bx, by, wb, qx, qy, wq = qx, qy, wq, bx, by, wb
+            jb, jq = 2, 1
+        txy[n, 0] = ax
+        txy[n, 1] = ay
+        txy[n, 2] = wa
+        txy[n, 3] = bx
+        txy[n, 4] = by
+        txy[n, 5] = wb
+        txy[n, 6] = qx
+        txy[n, 7] = qy
+        txy[n, 8] = wq
+        if want_bary:  # tbary starts at zero: the unit weights of the (reordered) face vertices
+            tbary[n, 0, 0] = 1.0
+            tbary[n, 1, jb] = 1.0
+            tbary[n, 2, jq] = 1.0
+        tbox[n, 0] = u0
+        tbox[n, 1] = u1
+        tbox[n, 2] = v0
+        tbox[n, 3] = v1
+        tface[n] = f
+        n += 1
     return txy, tbox, tface, tbary, n
 
 
