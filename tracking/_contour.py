@@ -30,7 +30,6 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from tracking._edges import _count_pairs, pair_crossing
 from tracking._outline import OutlineTables
 from tracking._view_loss import _chain_uv, _silhouette_loss, project_view, render_window
 
@@ -112,67 +111,59 @@ def view_contour(
     u0, v0, w, h, fid2, _ = render_window(
         cam, uv, usable, M, K, width, height, faces, nbr, n_silhouette_faces, cull, near, margin, outline
     )
-    loss, _, _, mask, _, _, _, _, _, _ = _silhouette_loss(
+    loss, _, _, mask, _, ia, ib, dt, ok, _, pairs, tt = _silhouette_loss(
         fid2, u0, v0, n_silhouette_faces, faces, nbr, uv, usable, seg, seg_sum, alpha, beta, eps
     )
-    fid = fid2.reshape(-1)
     fx, skew, fy = K[0, 0], K[0, 1], K[1, 1]
 
-    covered = fid2 >= 0
-    n_pairs = _count_pairs(covered)  # the boundary pairs, enumerated below as tracking._edges does
+    # the boundary pairs and their silhouette crossings, as the blending found them (tracking._edges)
+    n_pairs = pairs.shape[0]
     e = np.empty(n_pairs)
     off = np.empty(n_pairs)
     J = np.empty((n_pairs, 6))
     n = 0
-    for v in range(h):
-        for u in range(w):
-            for axis in range(2):
-                if axis == 0 and not (u + 1 < w and covered[v, u + 1] != covered[v, u]):
-                    continue
-                if axis == 1 and not (v + 1 < h and covered[v + 1, u] != covered[v, u]):
-                    continue
-                p = v * w + u
-                q = p + 1 if axis == 0 else p + w
-                p_in, p_out = (p, q) if covered[v, u] else (q, p)
-                ka, kb, t, d0, d1, d2, d3 = pair_crossing(fid, w, p_in, p_out, axis, faces, nbr, uv, usable)
-                if ka < 0:
-                    continue
-                x_in, y_in = p_in % w, p_in // w
-                dx, dy = p_out % w - x_in, p_out // w - y_in
-                found, s = _edge_crossing(seg, u0 + x_in, v0 + y_in, dx, dy, t, search_px)
-                if not found:
-                    continue
-                ex = uv[kb, 0] - uv[ka, 0]
-                ey = uv[kb, 1] - uv[ka, 1]
-                length = np.sqrt(ex * ex + ey * ey)
-                if length <= 0.0:
-                    continue
-                cos = (abs(ey) if axis == 0 else abs(ex)) / length
-                e[n] = (t - s) * cos + bias_px
-                off[n] = (s - t) * cos
-                # d cos / d(ex, ey): the residual's normal projection turns with the edge
-                l3 = length * length * length
-                if axis == 0:
-                    dc_ex, dc_ey = -abs(ey) * ex / l3, np.sign(ey) * ex * ex / l3
-                else:
-                    dc_ex, dc_ey = np.sign(ex) * ey * ey / l3, -abs(ex) * ey / l3
-                r = t - s
-                for j in range(6):
-                    J[n, j] = 0.0
-                # de/d(u, v) of the edge's vertices: cos dt/d(u, v) + (t - s) dcos/d(u, v), ex = u_b - u_a
-                for a, gu, gv in (
-                    (ka, cos * d0 - r * dc_ex, cos * d1 - r * dc_ey),
-                    (kb, cos * d2 + r * dc_ex, cos * d3 + r * dc_ey),
-                ):
-                    gx, gy, gz = _chain_uv(gu, gv, cam[a, 0], cam[a, 1], cam[a, 2], fx, skew, fy)
-                    rx, ry, rz = cam[a, 0] - pivot[0], cam[a, 1] - pivot[1], cam[a, 2] - pivot[2]
-                    J[n, 0] += gx
-                    J[n, 1] += gy
-                    J[n, 2] += gz
-                    J[n, 3] += ry * gz - rz * gy  # (X - pivot) x dt/dX
-                    J[n, 4] += rz * gx - rx * gz
-                    J[n, 5] += rx * gy - ry * gx
-                n += 1
+    for i in range(n_pairs):
+        if not ok[i]:
+            continue
+        p_in, p_out, axis = pairs[i, 0], pairs[i, 1], pairs[i, 2]
+        ka, kb, t = ia[i], ib[i], tt[i]
+        d0, d1, d2, d3 = dt[i, 0], dt[i, 1], dt[i, 2], dt[i, 3]
+        x_in, y_in = p_in % w, p_in // w
+        dx, dy = p_out % w - x_in, p_out // w - y_in
+        found, s = _edge_crossing(seg, u0 + x_in, v0 + y_in, dx, dy, t, search_px)
+        if not found:
+            continue
+        ex = uv[kb, 0] - uv[ka, 0]
+        ey = uv[kb, 1] - uv[ka, 1]
+        length = np.sqrt(ex * ex + ey * ey)
+        if length <= 0.0:
+            continue
+        cos = (abs(ey) if axis == 0 else abs(ex)) / length
+        e[n] = (t - s) * cos + bias_px
+        off[n] = (s - t) * cos
+        # d cos / d(ex, ey): the residual's normal projection turns with the edge
+        l3 = length * length * length
+        if axis == 0:
+            dc_ex, dc_ey = -abs(ey) * ex / l3, np.sign(ey) * ex * ex / l3
+        else:
+            dc_ex, dc_ey = np.sign(ex) * ey * ey / l3, -abs(ex) * ey / l3
+        r = t - s
+        for j in range(6):
+            J[n, j] = 0.0
+        # de/d(u, v) of the edge's vertices: cos dt/d(u, v) + (t - s) dcos/d(u, v), ex = u_b - u_a
+        for a, gu, gv in (
+            (ka, cos * d0 - r * dc_ex, cos * d1 - r * dc_ey),
+            (kb, cos * d2 + r * dc_ex, cos * d3 + r * dc_ey),
+        ):
+            gx, gy, gz = _chain_uv(gu, gv, cam[a, 0], cam[a, 1], cam[a, 2], fx, skew, fy)
+            rx, ry, rz = cam[a, 0] - pivot[0], cam[a, 1] - pivot[1], cam[a, 2] - pivot[2]
+            J[n, 0] += gx
+            J[n, 1] += gy
+            J[n, 2] += gz
+            J[n, 3] += ry * gz - rz * gy  # (X - pivot) x dt/dX
+            J[n, 4] += rz * gx - rx * gz
+            J[n, 5] += rx * gy - ry * gx
+        n += 1
     stats[0] = n_pairs
     stats[1] = n
     if n == 0:

@@ -12,6 +12,7 @@ import numpy as np
 
 __all__ = [
     "antialias_backward",
+    "antialias_crossings",
     "antialias_forward",
     "boundary_pairs",
     "face_neighbours",
@@ -216,7 +217,7 @@ def pair_crossing(
 
 
 @numba.njit(cache=True)
-def antialias_forward(
+def antialias_crossings(
     image: np.ndarray,
     face_id: np.ndarray,
     width: int,
@@ -225,8 +226,8 @@ def antialias_forward(
     nbr: np.ndarray,
     uv: np.ndarray,
     usable: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Blend every boundary pair by the position where the silhouette edge crosses it.
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Blend every boundary pair by the position where the silhouette edge crosses it, and say where.
 
     For a pair with covered centre ``c_in`` and uncovered centre ``c_out`` (one pixel apart), the face
     ``f`` visible at ``c_in`` contains ``c_in`` and not ``c_out``; the segment leaves ``f`` through one of
@@ -252,13 +253,15 @@ def antialias_forward(
         usable: ``(V,)`` bool, False for vertices in front of the near plane (their faces get no gradient).
 
     Returns:
-        ``(pix, ia, ib, dt, ok)``: per pair the flat pixel that changed, the edge's vertex indices, the
-        ``(N, 4)`` derivatives ``dt / d(u_a, v_a, u_b, v_b)`` and whether the pair was used.
+        ``(pix, ia, ib, t, dt, ok)``: per pair the flat pixel that changed, the edge's vertex indices, the
+        crossing ``t``, the ``(N, 4)`` derivatives ``dt / d(u_a, v_a, u_b, v_b)`` and whether the pair was used
+        (:func:`pair_crossing`'s results, which the contour system reads again).
     """
     n = pairs.shape[0]
     pix = np.zeros(n, dtype=np.int64)
     ia = np.zeros(n, dtype=np.int64)
     ib = np.zeros(n, dtype=np.int64)
+    tt = np.zeros(n, dtype=np.float64)
     dt = np.zeros((n, 4), dtype=np.float64)
     ok = np.zeros(n, dtype=np.bool_)
     for i in range(n):
@@ -272,11 +275,28 @@ def antialias_forward(
         pix[i] = target
         ia[i] = ka
         ib[i] = kb
+        tt[i] = t
         dt[i, 0] = d0
         dt[i, 1] = d1
         dt[i, 2] = d2
         dt[i, 3] = d3
         ok[i] = True
+    return pix, ia, ib, tt, dt, ok
+
+
+@numba.njit(cache=True)
+def antialias_forward(
+    image: np.ndarray,
+    face_id: np.ndarray,
+    width: int,
+    pairs: np.ndarray,
+    faces: np.ndarray,
+    nbr: np.ndarray,
+    uv: np.ndarray,
+    usable: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`antialias_crossings` without the crossings: ``(pix, ia, ib, dt, ok)``."""
+    pix, ia, ib, _, dt, ok = antialias_crossings(image, face_id, width, pairs, faces, nbr, uv, usable)
     return pix, ia, ib, dt, ok
 
 

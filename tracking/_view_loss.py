@@ -20,7 +20,7 @@ import numba
 import numpy as np
 
 from robotrack_data.render.kernels import raster_band, setup_triangles
-from tracking._edges import _count_pairs, _fill_pairs, antialias_forward
+from tracking._edges import _count_pairs, _fill_pairs, antialias_crossings
 from tracking._outline import OutlineTables, outline_window
 
 __all__ = ["seg_stats", "view_loss"]
@@ -71,6 +71,7 @@ def project_view(
     uv = np.empty((n_v, 2))
     usable = np.empty(n_v, dtype=np.bool_)
     fx, skew, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
+    finite = True
     for i in range(n_v):
         px, py, pz = verts_base[i, 0], verts_base[i, 1], verts_base[i, 2]
         for r in range(3):
@@ -82,7 +83,12 @@ def project_view(
         yn = cam[i, 1] / zc
         uv[i, 0] = fx * xn + skew * yn + cx
         uv[i, 1] = fy * yn + cy
-    return cam, uv, usable, bool(np.isfinite(cam).all() and np.isfinite(uv).all())
+        # finiteness checked as it goes (no temporary arrays)
+        if not (math.isfinite(cam[i, 0]) and math.isfinite(cam[i, 1]) and math.isfinite(z)):
+            finite = False
+        elif not (math.isfinite(uv[i, 0]) and math.isfinite(uv[i, 1])):
+            finite = False
+    return cam, uv, usable, finite
 
 
 @numba.njit(cache=True, nogil=True)
@@ -276,6 +282,11 @@ def tversky_sums(
     return 1.0 - tp / denom, denom, tp, state
 
 
+#: :func:`_silhouette_loss`'s results: three floats and nine arrays
+_A = np.ndarray
+SilhouetteLoss = tuple[float, float, float, _A, _A, _A, _A, _A, _A, _A, _A, _A]
+
+
 @numba.njit(cache=True, nogil=True)
 def _silhouette_loss(
     fid2: np.ndarray,
@@ -291,20 +302,22 @@ def _silhouette_loss(
     alpha: float,
     beta: float,
     eps: float,
-) -> tuple[float, float, float, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+) -> SilhouetteLoss:
     """Coverage, boundary blending and the Tversky loss of one window render ``fid2`` (modified: occluder
-    pixels become -2). Returns ``(loss, denom, tp, mask, pix, ia, ib, dt, ok, state)``: the loss, its
+    pixels become -2). Returns ``(loss, denom, tp, mask, pix, ia, ib, dt, ok, state, pairs, t)``: the loss, its
     denominator and true positives, the blended ``(h * w,)`` mask, the blended pairs of
-    :func:`tracking._edges.antialias_forward` and each pixel's state (0 untouched, 1 blended, 2 clamped)."""
+    :func:`tracking._edges.antialias_crossings`, each pixel's state (0 untouched, 1 blended, 2 clamped), and the
+    boundary pairs (:func:`window_pairs`) with their crossings ``t``."""
     w = fid2.shape[1]
     mask, m_sum, tp, s_hidden = hard_coverage(fid2, u0, v0, n_silhouette_faces, seg)
     fid = fid2.reshape(-1)
     # boundary pairs in raster order, each blended by its crossing
-    pix, ia, ib, dt, ok = antialias_forward(mask, fid, w, window_pairs(fid2), faces, nbr, uv, usable)
+    pairs = window_pairs(fid2)
+    pix, ia, ib, t, dt, ok = antialias_crossings(mask, fid, w, pairs, faces, nbr, uv, usable)
     loss, denom, tp, state = tversky_sums(
         mask, fid, w, u0, v0, pix, ok, seg, seg_sum, m_sum, tp, s_hidden, alpha, beta, eps
     )
-    return loss, denom, tp, mask, pix, ia, ib, dt, ok, state
+    return loss, denom, tp, mask, pix, ia, ib, dt, ok, state, pairs, t
 
 
 @numba.njit(cache=True, nogil=True)
@@ -418,7 +431,7 @@ def view_loss(
     u0, v0, w, h, fid2, outlined = render_window(
         cam, uv, usable, M, K, width, height, faces, nbr, n_silhouette_faces, cull, near, margin, outline
     )
-    loss, denom, tp, mask, pix, ia, ib, dt, ok, state = _silhouette_loss(
+    loss, denom, tp, mask, pix, ia, ib, dt, ok, state, _, _ = _silhouette_loss(
         fid2, u0, v0, n_silhouette_faces, faces, nbr, uv, usable, seg, seg_sum, alpha, beta, eps
     )
     if want_grad and pix.shape[0]:

@@ -23,10 +23,13 @@ from tracking.objective import ViewRender
 __all__ = ["suppress_thin"]
 
 
-def suppress_thin(seg: np.ndarray, render: ViewRender | None, *, radius_px: int = 3, keep_px: int = 3) -> np.ndarray:
+def suppress_thin(
+    seg: np.ndarray, render: ViewRender | None, *, radius_px: int = 3, keep_px: int = 3, in_place: bool = False
+) -> np.ndarray:
     """``seg`` ``(H, W)`` float64 in [0, 1] with the structures narrower than ``2 radius_px + 1`` pixels removed,
     except within ``keep_px`` of ``render``'s silhouette (the previous frame's; None: everywhere). Returns a
-    new array (``seg`` itself when ``radius_px`` is 0 or nothing is segmented)."""
+    new array (``seg`` itself when ``radius_px`` is 0 or nothing is segmented), or with ``in_place`` ``seg``
+    itself, changed (an array the caller owns and no longer needs as it was: no copy of the whole image)."""
     if radius_px <= 0:
         return seg
     above = (seg > 0.02).astype(np.uint8)
@@ -49,6 +52,6 @@ def suppress_thin(seg: np.ndarray, render: ViewRender | None, *, radius_px: int 
         if keep_px > 0:
             near = cv2.dilate(near, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * keep_px + 1, 2 * keep_px + 1)))
         opened = np.where(near > 0, window, opened)
-    out = np.array(seg, dtype=np.float64, copy=True)
+    out = seg if in_place else np.array(seg, dtype=np.float64, copy=True)
     out[v0:v1, u0:u1] = opened
     return out

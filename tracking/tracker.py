@@ -477,11 +477,13 @@ class StereoTracker:
     def _prepare(self, view: str, seg: np.ndarray, bias_px: float) -> np.ndarray:
         """One view's probabilities as the frame is fitted to them: ``bias_px`` taken out, thin false positives
         away from the previous render removed."""
+        shifted = shift_edges(seg, bias_px)
         return suppress_thin(
-            shift_edges(seg, bias_px),
+            shifted,
             self._prev_renders.get(view),
             radius_px=self.config.thin_radius_px,
             keep_px=self.config.thin_keep_px,
+            in_place=shifted is not seg,  # a copy of its own: opened where it lies
         )
 
     def _lost(
