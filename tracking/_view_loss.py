@@ -84,9 +84,13 @@ def project_view(
         uv[i, 0] = fx * xn + skew * yn + cx
         uv[i, 1] = fy * yn + cy
         # finiteness checked as it goes (no temporary arrays)
-        if not (math.isfinite(cam[i, 0]) and math.isfinite(cam[i, 1]) and math.isfinite(z)):
-            finite = False
-        elif not (math.isfinite(uv[i, 0]) and math.isfinite(uv[i, 1])):
+        if not (
+            math.isfinite(cam[i, 0])
+            and math.isfinite(cam[i, 1])
+            and math.isfinite(z)
+            and math.isfinite(uv[i, 0])
+            and math.isfinite(uv[i, 1])
+        ):
             finite = False
     return cam, uv, usable, finite
 
