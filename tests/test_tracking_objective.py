@@ -101,6 +101,24 @@ def test_without_gradient_the_loss_is_the_same(scene):
     assert not grad.any()
 
 
+def test_the_contour_system_carries_the_objectives_loss_gradient_and_renders(scene):
+    """The tracker takes the AdamW step's gradient from the final contour system instead of rendering again:
+    its loss, gradient and renders are the objective's at the same pose, bit for bit."""
+    tracker, T0, segs = scene
+    obj = tracker.objective
+    sums = {v: float(s.sum()) for v, s in segs.items()}
+    for T in _poses(T0):
+        value, grad, views = obj(T, segs, sums, want_grad=True)
+        system = obj.contour(T, segs, sums, T[:3, 3], bias_px=0.3)
+        assert system.loss == value or (np.isnan(value) and np.isnan(system.loss))
+        np.testing.assert_array_equal(system.grad, grad)
+        assert np.abs(grad).max() > 0 or np.isnan(value)
+        for v in ("left", "right"):
+            np.testing.assert_array_equal(system.renders[v].mask, views[v].mask)
+            np.testing.assert_array_equal(system.renders[v].face_id, views[v].face_id)
+            assert system.renders[v].roi == views[v].roi
+
+
 def test_a_non_finite_pose_gives_a_nan_loss_not_an_error(scene):
     tracker, T0, segs = scene
     T = T0.copy()

@@ -31,7 +31,7 @@ import numba
 import numpy as np
 
 from tracking._outline import OutlineTables
-from tracking._view_loss import _chain_uv, _silhouette_loss, project_view, render_window
+from tracking._view_loss import _chain_uv, _silhouette_loss, pose_gradient, project_view, render_window
 
 __all__ = ["CONTOUR_STATS", "view_contour"]
 
@@ -85,7 +85,7 @@ def view_contour(
     tukey_c: float,
     bias_px: float,
     scale_px: float,
-) -> tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Tversky loss and the contour Gauss–Newton system of one view (see the module docstring).
 
     Arguments as :func:`tracking._view_loss.view_loss`, plus ``pivot`` ``(3,)`` (the view's camera frame, the
@@ -95,10 +95,10 @@ def view_contour(
     estimated, at least ``min_scale_px``: a fixed scale makes the costs of several poses comparable).
 
     Returns:
-        ``(loss, H, g, h, stats, mask, face_id, roi)``: the loss; ``H`` ``(6, 6)``, ``g`` and ``h`` ``(6,)`` in the
-        twist of the view's camera axes (``v`` metres, ``ω`` radians); ``stats`` (:data:`CONTOUR_STATS`); the
-        window's blended silhouette, face ids and ``(u0, v0, w, h)`` as :func:`tracking._view_loss.view_loss`
-        returns them.
+        ``(loss, H, g, h, stats, mask, face_id, roi, grad)``: the loss; ``H`` ``(6, 6)``, ``g`` and ``h`` ``(6,)``
+        in the twist of the view's camera axes (``v`` metres, ``ω`` radians); ``stats`` (:data:`CONTOUR_STATS`);
+        the window's blended silhouette, face ids, ``(u0, v0, w, h)`` and the loss's ``(3, 4)`` gradient
+        ``dL/dM``, as :func:`tracking._view_loss.view_loss` returns them (from the same render, bit for bit).
     """
     H6 = np.zeros((6, 6))
     g6 = np.zeros(6)
@@ -107,13 +107,17 @@ def view_contour(
     cam, uv, usable, finite = project_view(verts_base, M, K, near)
     if not finite:
         empty = np.full((1, 1), -1, np.int32)
-        return np.nan, H6, g6, h6, stats, np.zeros((1, 1)), empty, np.array([0, 0, 1, 1])
+        return np.nan, H6, g6, h6, stats, np.zeros((1, 1)), empty, np.array([0, 0, 1, 1]), np.zeros((3, 4))
     u0, v0, w, h, fid2, _ = render_window(
         cam, uv, usable, M, K, width, height, faces, nbr, n_silhouette_faces, cull, near, margin, outline
     )
-    loss, _, _, mask, _, ia, ib, dt, ok, _, pairs, tt = _silhouette_loss(
+    loss, denom, tp, mask, pix, ia, ib, dt, ok, state, pairs, tt = _silhouette_loss(
         fid2, u0, v0, n_silhouette_faces, faces, nbr, uv, usable, seg, seg_sum, alpha, beta, eps
     )
+    if pix.shape[0]:  # the Tversky gradient, as view_loss gives it: the tracker's AdamW step reads it
+        grad = pose_gradient(verts_base, cam, K, w, u0, v0, seg, pix, ia, ib, dt, ok, state, denom, tp, alpha, beta)
+    else:
+        grad = np.zeros((3, 4))
     fx, skew, fy = K[0, 0], K[0, 1], K[1, 1]
 
     # the boundary pairs and their silhouette crossings, as the blending found them (tracking._edges)
@@ -168,7 +172,7 @@ def view_contour(
     stats[1] = n
     if n == 0:
         roi = np.array([u0, v0, w, h], dtype=np.int64)
-        return loss, H6, g6, h6, stats, mask.reshape(h, w), fid2, roi
+        return loss, H6, g6, h6, stats, mask.reshape(h, w), fid2, roi, grad
     scale = scale_px if scale_px > 0 else max(1.4826 * np.median(np.abs(e[:n])), min_scale_px)
     c = tukey_c * scale
     cost = 0.0
@@ -202,4 +206,4 @@ def view_contour(
     stats[6] = w_sum
     stats[7] = we_sum
     roi = np.array([u0, v0, w, h], dtype=np.int64)
-    return loss, H6, g6, h6, stats, mask.reshape(h, w), fid2, roi
+    return loss, H6, g6, h6, stats, mask.reshape(h, w), fid2, roi, grad

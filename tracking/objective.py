@@ -80,9 +80,11 @@ class ContourSystem:
     step is ``-(H + damping)⁻¹ g``); ``H7``, ``g7``: the same with a 7th parameter, an edge bias ``β`` (pixels,
     the same in both views) added to every residual; ``loss`` the stereo Tversky loss of the same renders;
     ``stats`` per view (:data:`tracking._contour.CONTOUR_STATS`: pairs, matched, inliers, robust scale, cost,
-    the weighted mean normal offset of the segmentation's edge beyond the render's, total weight, ``Σ w e``)."""
+    the weighted mean normal offset of the segmentation's edge beyond the render's, total weight, ``Σ w e``);
+    ``grad`` ``(4, 4)``: the loss's gradient in ``T_cam_base``, as :meth:`StereoObjective.__call__` gives it."""
 
     loss: float
+    grad: np.ndarray
     H: np.ndarray
     g: np.ndarray
     H7: np.ndarray
@@ -235,7 +237,7 @@ class StereoObjective:
         pivot: np.ndarray,
         search_px: int,
         options: tuple[float, float, float, dict[str, float]],
-    ) -> tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    ) -> tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         args = self._scene_args(view, seg, seg_sum)
         assert self._verts is not None  # checked by _scene_args
         min_scale, tukey_c, bias, scales = options
@@ -298,7 +300,9 @@ class StereoObjective:
             for view, out in (("left", left), ("right", right))
         }
         cost = float(left[4][4] + right[4][4])
-        return ContourSystem(float(left[0] + right[0]), H, g, H7, g7, cost, renders, stats)
+        grad = np.zeros((4, 4))
+        grad[:3, :] = left[8] + T_rl[:3, :3].T @ right[8]  # as __call__ chains the views' dL/dM
+        return ContourSystem(float(left[0] + right[0]), grad, H, g, H7, g7, cost, renders, stats)
 
     def __call__(
         self,

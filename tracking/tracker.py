@@ -558,14 +558,12 @@ class StereoTracker:
                 stats = self.objective.segs_stats(segs)
                 sums = {view: stat[0] for view, stat in stats.items()}
                 value, grad_T, views = self.objective(self.T_ref, segs, sums, want_grad=cfg.cap > 0)
-            elif cfg.cap > 0:
-                value, grad_T, views = self.objective(self.T_ref, segs, sums, want_grad=True)
-            else:
-                value, views = system.loss, system.renders
+            else:  # the final contour system's render is the objective's at T_ref: its loss and gradient
+                value, grad_T, views = system.loss, system.grad, system.renders
         else:
             grad_T = extra
-        # grad_T is the gradient wherever a step reads it: None with cap 0 and a contour system only at a start
-        # whose loss is not finite (no step runs)
+        # grad_T is the gradient wherever a step reads it (zeros after a re-preparation with cap 0, where no step
+        # runs); a contour system or None only at a start whose loss is not finite (no step runs either)
         best, k, lr_used, ran_out = self._adam_steps(value, views, cast(np.ndarray, grad_T), segs, sums, t0)
         held = best is None or not np.isfinite(best[1]).all()
         if held:  # hold the previous pose, forget the increment
