@@ -114,7 +114,7 @@ def view_phases(objective: Any, M: np.ndarray, seg: np.ndarray, reps: int = 100)
     fid = fid2.reshape(-1)
     pairs = window_pairs(fid2)
     mask = mask0.copy()
-    pix, ia, ib, dt, ok = antialias_forward(mask, fid, w, pairs, faces, nbr, uv, usable)
+    pix, ia, ib, _, dt, ok = antialias_forward(mask, fid, w, pairs, faces, nbr, uv, usable)
     blended = mask.copy()
     loss, denom, tp1, state = tversky_sums(
         mask, fid, w, u0, v0, pix, ok, seg, seg_sum, m_sum, tp, s_hidden, alpha, beta, eps

@@ -170,6 +170,10 @@ def test_thin_structures_are_opened_away_but_not_near_the_render():
     assert out[30:90, 30:90].sum() == pytest.approx(seg[30:90, 30:90].sum(), rel=0.02), "the wide part stays"
     assert out[:, 120:].sum() < 0.02 * seg[:, 120:].sum(), "the cable goes"
     assert suppress_thin(seg, None, radius_px=0) is seg
+    own = seg.copy()
+    assert suppress_thin(own, None, radius_px=3, in_place=True) is own, "in place: the caller's own copy, opened"
+    np.testing.assert_array_equal(own, out)
+    assert seg[:, 120:].sum() > 0, "without in_place the input stays as it was"
 
 
 def test_empty_masks_are_lost_and_warned_about(still):

@@ -12,7 +12,6 @@ import numpy as np
 
 __all__ = [
     "antialias_backward",
-    "antialias_crossings",
     "antialias_forward",
     "boundary_pairs",
     "face_neighbours",
@@ -217,7 +216,7 @@ def pair_crossing(
 
 
 @numba.njit(cache=True)
-def antialias_crossings(
+def antialias_forward(
     image: np.ndarray,
     face_id: np.ndarray,
     width: int,
@@ -282,22 +281,6 @@ def antialias_crossings(
         dt[i, 3] = d3
         ok[i] = True
     return pix, ia, ib, tt, dt, ok
-
-
-@numba.njit(cache=True)
-def antialias_forward(
-    image: np.ndarray,
-    face_id: np.ndarray,
-    width: int,
-    pairs: np.ndarray,
-    faces: np.ndarray,
-    nbr: np.ndarray,
-    uv: np.ndarray,
-    usable: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`antialias_crossings` without the crossings: ``(pix, ia, ib, dt, ok)``."""
-    pix, ia, ib, _, dt, ok = antialias_crossings(image, face_id, width, pairs, faces, nbr, uv, usable)
-    return pix, ia, ib, dt, ok
 
 
 @numba.njit(cache=True)

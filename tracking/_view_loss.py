@@ -20,7 +20,7 @@ import numba
 import numpy as np
 
 from robotrack_data.render.kernels import raster_band, setup_triangles
-from tracking._edges import _count_pairs, _fill_pairs, antialias_crossings
+from tracking._edges import _count_pairs, _fill_pairs, antialias_forward
 from tracking._outline import OutlineTables, outline_window
 
 __all__ = ["seg_stats", "view_loss"]
@@ -310,14 +310,14 @@ def _silhouette_loss(
     """Coverage, boundary blending and the Tversky loss of one window render ``fid2`` (modified: occluder
     pixels become -2). Returns ``(loss, denom, tp, mask, pix, ia, ib, dt, ok, state, pairs, t)``: the loss, its
     denominator and true positives, the blended ``(h * w,)`` mask, the blended pairs of
-    :func:`tracking._edges.antialias_crossings`, each pixel's state (0 untouched, 1 blended, 2 clamped), and the
+    :func:`tracking._edges.antialias_forward`, each pixel's state (0 untouched, 1 blended, 2 clamped), and the
     boundary pairs (:func:`window_pairs`) with their crossings ``t``."""
     w = fid2.shape[1]
     mask, m_sum, tp, s_hidden = hard_coverage(fid2, u0, v0, n_silhouette_faces, seg)
     fid = fid2.reshape(-1)
     # boundary pairs in raster order, each blended by its crossing
     pairs = window_pairs(fid2)
-    pix, ia, ib, t, dt, ok = antialias_crossings(mask, fid, w, pairs, faces, nbr, uv, usable)
+    pix, ia, ib, t, dt, ok = antialias_forward(mask, fid, w, pairs, faces, nbr, uv, usable)
     loss, denom, tp, state = tversky_sums(
         mask, fid, w, u0, v0, pix, ok, seg, seg_sum, m_sum, tp, s_hidden, alpha, beta, eps
     )

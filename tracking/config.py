@@ -145,10 +145,10 @@ PAPER = TrackerConfig(
     image_shift=False,
 )
 
-#: the real-time setting: the robust tracker with at most 3 contour steps and no AdamW step per frame, about 30
-#: frames/s of optimisation at 960x540 with the built-in model on 2 cores (``bench/track.py --part speed``: 27.5
-#: and 34.3 on a day the machine ran at half its usual speed); a step count, not a time budget, so that its poses
-#: do not depend on the machine's load (``--budget-ms`` guarantees a rate)
+#: the real-time setting: the robust tracker with at most 3 contour steps and no AdamW step per frame, 30 frames/s
+#: of optimisation or more at 960x540 with the built-in model on 2 cores (``bench/track.py --part speed``: 46.0 and
+#: 49.9 on 2026-12-23; 27.5 and 34.3 on a day the machine ran at half its usual speed); a step count, not a time
+#: budget, so that its poses do not depend on the machine's load (``--budget-ms`` guarantees a rate)
 REALTIME = replace(TRACKER_DEFAULTS, contour_iters=3, iters=0)
 
 #: ablations of the robust tracker: each part switched off alone (``bench/track.py --part ablation``)
