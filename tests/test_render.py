@@ -453,6 +453,7 @@ def _setup_by_clipping(verts, uv, faces, fx, skew, cx, fy, cy, near, width, heig
     tbox = np.empty((cap, 4), dtype=np.int32)
     tface = np.empty(cap, dtype=np.int64)
     tbary = np.zeros((cap if want_bary else 1, 3, 3))
+    poly = np.zeros((4, 6))
     n = 0
     for f in range(faces.shape[0]):
         i0, i1, i2 = faces[f, 0], faces[f, 1], faces[f, 2]
@@ -465,7 +466,7 @@ def _setup_by_clipping(verts, uv, faces, fx, skew, cx, fy, cy, near, width, heig
             if nrm[0] * verts[i0, 0] + nrm[1] * verts[i0, 1] + nrm[2] * verts[i0, 2] >= 0.0:
                 continue
         n = _emit_clipped(verts, uv, faces, f, fx, skew, cx, fy, cy, near, width, height, want_bary, txy, tbox,
-                          tface, tbary, n)  # fmt: skip
+                          tface, tbary, n, poly)  # fmt: skip
     return txy, tbox, tface, tbary, n
 
 

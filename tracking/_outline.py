@@ -295,6 +295,25 @@ def _contour_edges(
 
 
 @numba.njit(cache=True, nogil=True)
+def _crossing_offsets(uv: np.ndarray, edges: np.ndarray, idx: np.ndarray, n_c: int, axis: int, n: int) -> np.ndarray:
+    """``(n + 1,)`` offsets of the crossings of the contour edges ``idx[:n_c]`` with the pixel rows (``axis`` 1:
+    their ``y``) or columns (``axis`` 0: their ``x``) ``0 … n - 1``, grouped by row or column: the integer lines
+    ``ceil(min) … ceil(max) - 1`` of the edge's end points' coordinate."""
+    count = np.zeros(n + 1, dtype=np.int64)
+    for i in range(n_c):
+        e = idx[i]
+        a = uv[edges[e, 0], axis]
+        b = uv[edges[e, 1], axis]
+        lo = max(math.ceil(min(a, b)), 0)
+        hi = min(math.ceil(max(a, b)) - 1, n - 1)
+        for k in range(lo, hi + 1):
+            count[k + 1] += 1
+    for k in range(n):
+        count[k + 1] += count[k]
+    return count
+
+
+@numba.njit(cache=True, nogil=True)
 def _row_crossings(
     uv: np.ndarray, edges: np.ndarray, idx: np.ndarray, coef: np.ndarray, n_c: int, w: int, h: int
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -302,17 +321,7 @@ def _row_crossings(
     and, within a row, by column: ``col`` is the last column whose centre lies left of the crossing (the pair
     ``(col, col + 1)`` straddles it; -1 if none in the window), ``value`` what it adds to ``N`` of the pixels
     ``u <= col`` of the row, ``edge`` the edge's index."""
-    count = np.zeros(h + 1, dtype=np.int64)
-    for i in range(n_c):
-        e = idx[i]
-        ya = uv[edges[e, 0], 1]
-        yb = uv[edges[e, 1], 1]
-        r0 = max(math.ceil(min(ya, yb)), 0)
-        r1 = min(math.ceil(max(ya, yb)) - 1, h - 1)
-        for v in range(r0, r1 + 1):
-            count[v + 1] += 1
-    for v in range(h):
-        count[v + 1] += count[v]
+    count = _crossing_offsets(uv, edges, idx, n_c, 1, h)
     n = count[h]
     col = np.empty(n, dtype=np.int64)
     val = np.empty(n, dtype=np.int64)
@@ -359,17 +368,7 @@ def _column_crossings(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Every crossing of a contour edge with a pixel column, as ``(col_ptr (w + 1,), row, edge)`` grouped by column:
     ``row`` is ``floor`` of the crossing's ``y`` (candidates only: the walks check what they find)."""
-    count = np.zeros(w + 1, dtype=np.int64)
-    for i in range(n_c):
-        e = idx[i]
-        xa = uv[edges[e, 0], 0]
-        xb = uv[edges[e, 1], 0]
-        c0 = max(math.ceil(min(xa, xb)), 0)
-        c1 = min(math.ceil(max(xa, xb)) - 1, w - 1)
-        for x in range(c0, c1 + 1):
-            count[x + 1] += 1
-    for x in range(w):
-        count[x + 1] += count[x]
+    count = _crossing_offsets(uv, edges, idx, n_c, 0, w)
     row = np.empty(count[w], dtype=np.int64)
     eid = np.empty(count[w], dtype=np.int64)
     fill = count[:w].copy()

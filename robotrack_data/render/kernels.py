@@ -120,15 +120,17 @@ def _emit_clipped(
     tface: np.ndarray,
     tbary: np.ndarray,
     n: int,
+    poly: np.ndarray,
 ) -> int:
     """Append the screen triangles of face ``f`` (not culled, some vertex in front of the near plane) at row ``n``
     of the outputs of :func:`setup_triangles`: the face clipped at ``z = near`` (a polygon of up to 4 vertices),
     fanned from its first vertex. Returns the new row count. Any face takes this path correctly;
-    :func:`setup_triangles` takes it only for faces that cross the near plane."""
-    px = np.empty(4, dtype=np.float64)  # clipped polygon: pixel x
-    py = np.empty(4, dtype=np.float64)  # pixel y
-    pw = np.empty(4, dtype=np.float64)  # 1 / z
-    pb = np.zeros((4, 3), dtype=np.float64)  # weights w.r.t. the face's three vertices
+    :func:`setup_triangles` takes it only for faces that cross the near plane. ``poly`` ``(4, 6)`` float64:
+    scratch for the clipped polygon (per vertex pixel x, y, 1 / z and the weights w.r.t. the face's vertices)."""
+    px = poly[:, 0]  # clipped polygon: pixel x
+    py = poly[:, 1]  # pixel y
+    pw = poly[:, 2]  # 1 / z
+    pb = poly[:, 3:]  # weights w.r.t. the face's three vertices
     m = 0
     for k in range(3):
         a = faces[f, k]
@@ -225,6 +227,7 @@ def setup_triangles(
     tbox = np.empty((cap, 4), dtype=np.int32)
     tface = np.empty(cap, dtype=np.int64)
     tbary = np.zeros((cap if want_bary else 1, 3, 3), dtype=np.float64)
+    poly = np.zeros((4, 6), dtype=np.float64)  # _emit_clipped's scratch
     n = 0
     for f in range(n_faces):
         i0 = faces[f, 0]
@@ -252,7 +255,7 @@ def setup_triangles(
                 continue
         if not (in0 and in1 and in2):
             n = _emit_clipped(verts, uv, faces, f, fx, skew, cx, fy, cy, near, width, height, want_bary,
-                              txy, tbox, tface, tbary, n)  # fmt: skip
+                              txy, tbox, tface, tbary, n, poly)  # fmt: skip
             continue
         ax, ay, bx, by, qx, qy = uv[i0, 0], uv[i0, 1], uv[i1, 0], uv[i1, 1], uv[i2, 0], uv[i2, 1]
         u0, u1, v0, v1 = _pixel_box(ax, ay, bx, by, qx, qy, width, height)
