@@ -11,6 +11,18 @@ the default widths (the speed does not depend on the weights).
 ``--part iou``: the IoU of ``--model`` (sigmoid > 0.5) against ``--test`` labels folders (``rtd label``) per view
 at its input size, per folder and pooled.
 
+``--part loop``: one round of the self-training loop, measured against the synthetic truth, in ``--work`` (kept
+between runs: scenes, models and tracks already there are reused; ``--fresh`` starts over). ``rtd synth`` renders
+:data:`TRAIN_SCENES` and the held-out :data:`TEST_SCENES` with the real Med 7 (``--urdf``), ``rtd label --synth``
+labels the training scenes, ``rtd train-segmenter`` pre-trains on them (``--epochs``); the test scenes are then
+treated as new recordings: ``rtd segment`` with the pre-trained model, ``rtd reference``, ``rtd calibrate`` of the
+start and end frames, ``rtd ee-tag``, ``rtd track`` forward and in reverse, ``rtd fuse``, ``rtd label --track``
+(the steps of ``pipelines/self-train.yaml``) once per ``--occluded-px`` setting in :data:`LOOP_LABELS`, and a
+fine-tuning on each (``--init``, lr 1e-3; :data:`LOOP_FINETUNES`: alone, and mixed with the rendered training
+scenes; and the control, the rendered scenes alone for as long). Reported: each model's IoU per test scene and view
+(against the exact silhouettes, at the input size), each label set's frames kept and its agreement with the truth
+(IoU on the pixels not ignored, false positives and ignored share of the robot's pixels).
+
 ``--part tracking``: ``--pairs SEQDIR=RAW …`` (sequences ingested from ``rtd synth`` recordings RAW) tracked
 forward from the truth's first pose with the default tracker and ``--urdf`` (the real Med 7), the tag plate
 modelled, with four segmentations: the synthetic noisy masks (RAW/masks), the exact silhouettes, the colour
@@ -20,12 +32,15 @@ against the truth (mean, % < 1 cm, % > 5 cm), per sequence and pooled.
     .venv/bin/python bench/segment.py [--part speed] [--model M.pt] [--threads 2] [--out bench/results/segment.json]
     .venv/bin/python bench/segment.py --part iou --model M.pt --test SEQ/labels/synth … [--out …]
     .venv/bin/python bench/segment.py --part tracking --model M.pt --pairs SEQ=RAW … [--urdf …] [--out …]
+    .venv/bin/python bench/segment.py --part loop --work /tmp/rtd-loop [--epochs 40] [--out …]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import shutil
+import subprocess
 import sys
 import tempfile
 import time
@@ -42,6 +57,35 @@ from robotrack_data.atomic import write_json_atomic  # noqa: E402
 from robotrack_data.frames import StereoFrame  # noqa: E402
 
 DEFAULT_URDF = REPO.parent / "shared" / "robots" / "lbr_med7" / "lbr_med7.urdf"
+
+#: ``--part loop``'s rendered scenes: (name, --kind, --occlusion, --seed, --noise); the noise preset changes only the
+#: masks (not used here: labels are the exact silhouettes), so the scenes differ by motion, occluder and seed
+TRAIN_SCENES = [
+    *[
+        (f"s{11 + 3 * k + o}", kind, occ, 11 + 3 * k + o, "default")
+        for k, kind in enumerate(("robot", "camera", "both"))
+        for o, occ in enumerate(("none", "mild", "severe"))
+    ],
+    ("s110", "robot", "mild", 110, "hard"),
+    ("s111", "camera", "severe", 111, "hard"),
+    ("s112", "both", "mild", 112, "hard"),
+]
+TEST_SCENES = [
+    ("te1", "robot", "severe", 21, "default"),  # an operator's body crosses the view
+    ("te2", "camera", "mild", 22, "hard"),  # a hand rests on a link
+    ("te3", "both", "none", 23, "hard"),
+]
+#: ``--part loop``'s label sets of round r0: name -> rtd label's --occluded-px
+LOOP_LABELS = {"r0-occluded0": 0, "r0-occluded3": 3}
+#: ``--part loop``'s fine-tunings from the pre-trained model: (label set, with the rendered training scenes too
+#: (replay), epochs); 10 epochs with replay are about 6 times the steps of 15 without. The last is the control:
+#: as many more epochs on the rendered scenes alone (no label of the new recordings)
+LOOP_FINETUNES: list[tuple[str | None, bool, int]] = [
+    ("r0-occluded0", False, 15),
+    ("r0-occluded3", False, 15),
+    ("r0-occluded3", True, 10),
+    (None, True, 10),
+]
 
 
 def _median_ms(fn, reps: int) -> float:
@@ -254,9 +298,132 @@ def tracking(args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
     return {"model": args.model, "urdf": str(args.urdf), "sequences": per_seq, "pooled": pooled, "ratio": ratio}
 
 
+def _rtd(*args: object, log: Path) -> None:
+    """Run ``rtd ARGS`` (this interpreter's), its output appended to ``log``; a failure stops the bench."""
+    cmd = [str(Path(sys.executable).with_name("rtd")), *map(str, args)]
+    with log.open("a") as f:
+        f.write("$ " + " ".join(cmd) + "\n")
+        f.flush()
+        if subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, check=False).returncode != 0:
+            raise SystemExit(f"failed: {' '.join(cmd)} (see {log})")
+
+
+def _render_scene(work: Path, split: str, scene: tuple[str, str, str, int, str], urdf: Path, log: Path) -> Path:
+    """One rendered scene: rtd synth -> ingest -> label --synth (skipped when its labels exist)."""
+    name, kind, occ, seed, noise = scene
+    raw, seq = work / split / "raw" / name, work / split / "sequences" / name
+    if not (seq / "labels" / "synth" / "labels.parquet").is_file():
+        _rtd("synth", raw, "--frames", 40, "--resolution", "960x540", "--kind", kind, "--occlusion", occ,
+             "--seed", seed, "--noise", noise, "--urdf", urdf, "--force", log=log)  # fmt: skip
+        _rtd("ingest", raw / name, "--out", seq, "--force", log=log)
+        _rtd("label", seq, "--synth", raw, "--force", log=log)
+    return seq
+
+
+def _label_quality(labels: Path, raw: Path) -> dict[str, Any]:
+    """A label folder against the exact silhouettes: IoU on the pixels not ignored, false positives, false
+    negatives and ignored pixels as shares of the robot's pixels."""
+    from robotrack_data.tables import read_table
+
+    table = read_table(labels / "labels.parquet", "labels")
+    tp = fp = fn = ignored = robot = 0
+    for view in ("left", "right"):
+        for rel in table.column(f"label_{view}").to_pylist():
+            if rel is None:
+                continue
+            lab = cv2.imread(str(labels / rel), cv2.IMREAD_UNCHANGED)
+            sil = cv2.imread(str(raw / "silhouettes" / view / Path(rel).name), cv2.IMREAD_UNCHANGED) > 0
+            known, said = lab != 255, lab == 1
+            tp += np.count_nonzero(said & sil & known)
+            fp += np.count_nonzero(said & ~sil & known)
+            fn += np.count_nonzero(~said & sil & known)
+            ignored += np.count_nonzero(~known & sil)
+            robot += np.count_nonzero(sil)
+    return {
+        "frames_kept": int(sum(table.column("kept").to_pylist())),
+        "frames": table.num_rows,
+        "iou_known": tp / max(tp + fp + fn, 1),
+        "false_positive_share": fp / max(robot, 1),
+        "false_negative_share": fn / max(robot, 1),
+        "ignored_share": ignored / max(robot, 1),
+    }
+
+
+def _model_iou(model: Path, tests: list[Path], threads: int) -> dict[str, Any]:
+    ns = argparse.Namespace(model=str(model), test=[str(t / "labels" / "synth") for t in tests], threads=threads)
+    return iou(ns)
+
+
+def loop(args: argparse.Namespace) -> dict[str, Any]:
+    from concurrent.futures import ThreadPoolExecutor
+
+    work = Path(args.work)
+    if args.fresh and work.exists():
+        shutil.rmtree(work)
+    (work / "models").mkdir(parents=True, exist_ok=True)
+    log = work / "loop.log"
+    urdf = Path(args.urdf)
+    t0 = time.perf_counter()
+    with ThreadPoolExecutor(2) as pool:  # two rtd processes at once: 2 cores
+        train = list(pool.map(lambda s: _render_scene(work, "train", s, urdf, log), TRAIN_SCENES))
+        tests = list(pool.map(lambda s: _render_scene(work, "test", s, urdf, log), TEST_SCENES))
+    print(f"scenes rendered: {len(train)} training, {len(tests)} held out ({time.perf_counter() - t0:.0f} s)")
+    pre = work / "models" / "pretrained.pt"
+    if not pre.is_file():
+        _rtd("train-segmenter", *[s / "labels" / "synth" for s in train], "--out", pre, "--epochs", args.epochs,
+             "--seed", 0, "--threads", args.threads, "--force", log=log)  # fmt: skip
+    print(f"pre-trained ({time.perf_counter() - t0:.0f} s)")
+    models: dict[str, Any] = {"pretrained": _model_iou(pre, tests, args.threads)}
+    labels: dict[str, Any] = {}
+    for seq, (name, *_rest) in zip(tests, TEST_SCENES, strict=True):
+        if not (seq / "tracks" / "r0-fused" / "poses.parquet").is_file():
+            _rtd("segment", seq, "--segmenter", f"torchscript:{pre}", "--out", seq / "masks-r0", "--force", log=log)
+            _rtd("reference", seq, "--tag-id", 0, "--tag-size", 0.06, "--force", log=log)
+            for end in ("start", "end"):
+                _rtd("calibrate", seq, "--masks", seq / "masks-r0", "--frames", end, "--urdf", urdf,
+                     "--out", seq / f"calib_{end}-r0.json", "--force", log=log)  # fmt: skip
+            _rtd("ee-tag", seq, "--poses", seq / "calib_start-r0.json", "--tag-size", 0.06, "--urdf", urdf,
+                 "--out", seq / "ee_tag-r0.json", "--force", log=log)  # fmt: skip
+            for run, end, flag in (("r0", "start", []), ("r0-rev", "end", ["--reverse"])):
+                _rtd("track", seq, "--masks", seq / "masks-r0", "--init", seq / f"calib_{end}-r0.json",
+                     "--tag-plate", seq / "ee_tag-r0.json", "--urdf", urdf, *flag, "--name", run, "--force",
+                     log=log)  # fmt: skip
+            _rtd("fuse", seq, "--forward", "r0", "--reverse", "r0-rev", "--name", "r0-fused", "--force", log=log)
+        for lab, occluded in LOOP_LABELS.items():
+            out = seq / "labels" / lab
+            _rtd("label", seq, "--track", "r0-fused", "--masks", seq / "masks-r0", "--min-iou", 0.8,
+                 "--ignore-px", 1, "--occluded-px", occluded, "--tag-plate", seq / "ee_tag-r0.json",
+                 "--urdf", urdf, "--out", out, "--force", log=log)  # fmt: skip
+            labels.setdefault(lab, {})[name] = q = _label_quality(out, work / "test" / "raw" / name)
+            print(
+                f"{name} labels {lab}: {q['frames_kept']}/{q['frames']} frames, IoU {q['iou_known']:.4f} "
+                f"(false positives {q['false_positive_share']:.4f}, ignored {q['ignored_share']:.4f})"
+            )
+    print(f"round r0 tracked and labelled ({time.perf_counter() - t0:.0f} s)")
+    for lab, replay, epochs in LOOP_FINETUNES:
+        name = "rendered" if lab is None else f"{lab}+rendered" if replay else lab
+        ft = work / "models" / f"finetuned-{name}.pt"
+        data = [s / "labels" / lab for s in tests] if lab is not None else []
+        data += [s / "labels" / "synth" for s in train] if replay else []
+        if not ft.is_file():
+            _rtd("train-segmenter", *data, "--init", pre, "--lr", 1e-3, "--epochs", epochs, "--out", ft,
+                 "--seed", 0, "--threads", args.threads, "--force", log=log)  # fmt: skip
+        models[f"finetuned on {name}"] = _model_iou(ft, tests, args.threads)
+    return {
+        "work": str(work),
+        "urdf": str(urdf),
+        "epochs": args.epochs,
+        "train_scenes": TRAIN_SCENES,
+        "test_scenes": TEST_SCENES,
+        "labels": labels,
+        "models": models,
+        "seconds": time.perf_counter() - t0,
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--part", choices=["speed", "iou", "tracking"], default="speed")
+    ap.add_argument("--part", choices=["speed", "iou", "tracking", "loop"], default="speed")
     ap.add_argument("--model", default=None)
     ap.add_argument("--test", nargs="+", default=[])
     ap.add_argument("--pairs", nargs="+", default=[])
@@ -266,14 +433,19 @@ def main() -> None:
     ap.add_argument("--batch-size", type=int, default=8)
     ap.add_argument("--epoch-images", type=int, default=384)
     ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--work", type=Path, default=Path("/tmp/rtd-segment-loop"), help="--part loop's folder")
+    ap.add_argument("--epochs", type=int, default=40, help="--part loop: pre-training epochs")
+    ap.add_argument("--fresh", action="store_true", help="--part loop: delete --work first")
     args = ap.parse_args()
-    if args.part != "speed" and not args.model:
+    if args.part not in ("speed", "loop") and not args.model:
         ap.error(f"--part {args.part} needs --model")
     with tempfile.TemporaryDirectory() as d:
         if args.part == "speed":
             result = speed(args, Path(d))
         elif args.part == "iou":
             result = iou(args)
+        elif args.part == "loop":
+            result = loop(args)
         else:
             result = tracking(args, Path(d))
     out = args.out or REPO / "bench" / "results" / f"segment_{args.part}.json"

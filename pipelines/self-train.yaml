@@ -6,8 +6,8 @@
 #                                  -> rtd calibrate (static start and end) -> rtd ee-tag -> rtd track forward and
 #                                  in reverse -> rtd fuse -> rtd label (converged frames whose render agrees with
 #                                  the masks)
-#   fine-tune:                     rtd train-segmenter --init models/pretrained.pt on those labels
-#                                                                                         -> models/finetuned.pt
+#   fine-tune:                     rtd train-segmenter --init models/pretrained.pt on those labels and the
+#                                  rendered scenes                                        -> models/finetuned.pt
 #   round r1, per recording:       segment, calibrate, ee-tag, track, fuse again with the fine-tuned model
 #   scores:                        both rounds against the AprilTag reference (and the synthetic truth where
 #                                  there is one), side by side in DATASET/scores-selftrain
@@ -169,6 +169,8 @@ stages:
 
   label:
     description: labels from round r0's fused track where it converged and its render agrees with the masks
+    # --masks also turns on rtd label's --occluded-px 3: robot pixels that the masks call background in patches
+    # 3 px deep or more (an operator's hand, an instrument) are ignored, not labelled robot
     cmd: >-
       rtd label ${seqdir} --track selftrain-r0-fused --masks ${seqdir}/masks-r0 --min-iou ${params.min_iou}
       --ignore-px ${params.ignore_px} --tag-plate ${seqdir}/ee_tag-r0.json --out ${seqdir}/labels/selftrain-r0 --force
@@ -184,13 +186,15 @@ stages:
     outputs: ["${seqdir}/labels/selftrain-r0"]
 
   finetune:
-    description: the pre-trained segmenter fine-tuned on every recording's r0 labels
+    description: the pre-trained segmenter fine-tuned on every recording's r0 labels, with the rendered scenes
     foreach: []
+    # the rendered scenes of the pre-training stay in the mix (replay): the recordings' labels teach the new
+    # domain, the exact rendered labels keep what the model knew (README, "Training a segmenter": the evidence)
     cmd: >-
-      rtd train-segmenter sequences --labels selftrain-r0 --init models/pretrained.pt --out models/finetuned.pt
-      --epochs ${params.epochs} --lr ${params.lr} --seed ${params.seed} --force
-    params: {epochs: 15, lr: 0.001, seed: 0}
-    inputs: ["${seqdir}/labels/selftrain-r0", models/pretrained.pt]
+      rtd train-segmenter sequences pretrain/sequences --labels selftrain-r0,synth --init models/pretrained.pt
+      --out models/finetuned.pt --epochs ${params.epochs} --lr ${params.lr} --seed ${params.seed} --force
+    params: {epochs: 10, lr: 0.001, seed: 0}
+    inputs: ["${seqdir}/labels/selftrain-r0", "pretrain/sequences/${pretrain.id}/labels/synth", models/pretrained.pt]
     outputs: [models/finetuned.pt, models/finetuned.json, models/finetuned.onnx]
 
   score:

@@ -19,7 +19,7 @@ from robotrack_data.score.poses import poses_table, write_track
 from robotrack_data.sequence import Sequence
 from robotrack_data.tables import read_table
 from tests.test_overlay import FRAMES, TRACKER_RUN, build_report_dataset
-from tracking.label import IGNORE, LabelError, label_image, write_labels
+from tracking.label import IGNORE, LabelError, label_image, occluded_ignore, write_labels
 
 
 def _run(*args: str) -> str:
@@ -87,12 +87,31 @@ def test_ignore_band_surrounds_the_boundary():
     assert (label_image(np.zeros((5, 5), bool), 3) == 0).all()
 
 
+def test_occluded_patches_are_ignored_and_thin_misses_keep_the_render():
+    render = np.zeros((60, 80), bool)
+    render[10:50, 10:70] = True
+    masked = render.copy()
+    masked[10:50, 10] = False  # the segmenter eroded one edge by a pixel
+    masked[20:23, 30:33] = False  # a nick of radius ~1.5 px
+    masked[25:40, 45:60] = False  # a hand in front of the robot
+    masked[0:5, 0:5] = True  # a false positive outside the render
+    hidden = occluded_ignore(render, masked, 3)
+    assert hidden[25:40, 45:60].all(), "the patch"
+    assert hidden[22:43, 42:63].sum() == hidden.sum(), "grown by 3 px, no further"
+    assert hidden[23, 45] and not hidden[21, 45] and hidden[32, 42] and not hidden[32, 41]
+    assert not hidden[:, 10].any() and not hidden[20:23, 30:33].any(), "thin misses keep the render's robot"
+    assert not (hidden & ~render).any(), "only the render's robot pixels"
+    assert not occluded_ignore(render, masked, 0).any()
+    assert occluded_ignore(render, masked, 8).any() and not occluded_ignore(render, masked, 9).any(), "15 px wide"
+    assert not occluded_ignore(render, render, 3).any()
+
+
 @pytest.mark.slow
 def test_labels_of_the_truth_track_are_synths_silhouettes(labelled):
     seq, raw, out = labelled["seq"], labelled["raw"], labelled["root"] / "truth"
     text = _run(
         "label", str(seq), "--track", "truth", "--masks", str(raw / "masks"), "--tag-plate", str(labelled["plate"]),
-        "--out", str(out),
+        "--occluded-px", "0", "--out", str(out),
     )  # fmt: skip
     assert f"{FRAMES} of {FRAMES} frames kept" in text
     table = read_table(out / "labels.parquet", "labels")
@@ -117,6 +136,27 @@ def test_labels_of_the_truth_track_are_synths_silhouettes(labelled):
     # existing output: refused before any work, in one line
     line = _fail("label", str(seq), "--track", "truth", "--out", str(out))
     assert "--force" in line
+
+    # unmodelled occluders (by default with masks): the labels are the render's but for ignored robot pixels that
+    # the masks call background in patches at least 3 px deep
+    occ = labelled["root"] / "occluded"
+    _run(
+        "label", str(seq), "--track", "truth", "--masks", str(raw / "masks"), "--tag-plate", str(labelled["plate"]),
+        "--out", str(occ),
+    )  # fmt: skip
+    assert json.loads((occ / "labels.json").read_text())["occluded_px"] == 3
+    ignored = 0
+    for view in ("left", "right"):
+        for i in range(FRAMES):
+            lab, sil = _label(occ, f"{view}/{i:06d}.png"), _silhouette(raw, view, i)
+            mask = cv2.imread(str(raw / "masks" / view / f"{i:06d}.png"), cv2.IMREAD_UNCHANGED) > 127
+            assert np.array_equal(lab == IGNORE, occluded_ignore(sil, mask, 3)), (view, i)
+            assert np.array_equal(lab[lab != IGNORE], sil[lab != IGNORE].astype(np.uint8))
+            ignored += np.count_nonzero(lab == IGNORE)
+    assert ignored > 0, "synth's masks have holes: some are 3 px deep"
+    with pytest.raises(LabelError, match="masks"):
+        write_labels(seq_obj, track="truth", robot=load_robot("med7"), out=occ, occluded_px=2, force=True)
+    assert "--occluded-px needs --masks" in _fail("label", str(seq), "--track", "truth", "--occluded-px", "1")
 
 
 @pytest.mark.slow
@@ -151,7 +191,7 @@ def test_static_calibration_and_bad_input(labelled):
     out = seq / "labels" / "static"  # the default output folder
     _run(
         "label", str(seq), "--static", str(labelled["static"]), "--masks", str(raw / "masks"), "--min-iou", "0",
-        "--tag-plate", str(labelled["plate"]),
+        "--occluded-px", "0", "--tag-plate", str(labelled["plate"]),
     )  # fmt: skip
     table = read_table(out / "labels.parquet", "labels")
     assert table.column("kept").to_pylist() == [True] * FRAMES

@@ -420,7 +420,10 @@ def test_self_train_pipeline_plans_the_loop(tmp_path):
     assert len(plan.instances) == 6 * 3 + 3 + 2 * (3 + 2 * 8)
     assert set(plan.by_id["pretrain"].upstream) == {f"pretrain_label@p{k}" for k in range(1, 7)}
     assert set(plan.by_id["segment@robot_fast,r0"].upstream) >= {"pretrain", "ingest@robot_fast"}
-    assert set(plan.by_id["finetune"].upstream) == {"label@robot_fast", "label@camera_mild", "pretrain"}
+    replay = {f"pretrain_label@p{k}" for k in range(1, 7)}  # the rendered scenes stay in the fine-tuning
+    assert set(plan.by_id["finetune"].upstream) == {"label@robot_fast", "label@camera_mild", "pretrain"} | replay
+    finetune = plan.by_id["finetune"].argv
+    assert finetune[finetune.index("--labels") + 1] == "selftrain-r0,synth" and "pretrain/sequences" in finetune
     assert "finetune" in plan.by_id["segment@camera_mild,r1"].upstream
     label = plan.by_id["label@robot_fast"]
     assert label.argv[label.argv.index("--track") + 1] == "selftrain-r0-fused"

@@ -216,5 +216,8 @@ def test_data_arguments_expand_to_labels_folders(tmp_path):
     assert names(_label_folders((seqs / "a",), None)) == ["a/labels/ours", "a/labels/synth"]
     assert names(_label_folders((seqs,), "ours")) == ["a/labels/ours", "b/labels/ours"]
     assert names(_label_folders((tmp_path / "data",), "synth")) == ["a/labels/synth"]
+    both = ["a/labels/ours", "a/labels/synth", "b/labels/ours"]
+    assert names(_label_folders((seqs,), "synth,ours")) == both, "several names: each sequence's, once"
+    assert names(_label_folders((seqs, seqs / "a"), "o*, synth")) == both
     with pytest.raises(click.BadParameter, match="no labels"):
         _label_folders((seqs / "c",), None)

@@ -20,10 +20,16 @@ The gate (a frame is kept only when all hold):
 * with ``masks`` (a segmenter's probabilities, :func:`robotrack_data.masks.open_masks`): the IoU of the
   rendered silhouette with the mask (probability > 0.5) is at least ``min_iou`` in both views.
 
+Occluders the renderer does not know (an operator's hand, an instrument) hide robot pixels that the render
+labels robot. With ``masks``, the render's robot pixels that the mask calls background in a patch at least
+``occluded_px`` (default 3) deep are marked ignore (:func:`occluded_ignore`); the mask's false positives outside
+the render stay background (nothing the renderer leaves out can add robot pixels).
+
 Outputs, one folder written atomically (default ``SEQDIR/labels/<run>/``)::
 
     OUT/left/NNNNNN.png  OUT/right/NNNNNN.png   8-bit labels of the kept frames: 0 background, 1 robot,
-                                                255 ignore (within ignore_px of the silhouette's boundary)
+                                                255 ignore (within ignore_px of the silhouette's boundary,
+                                                and where an unmodelled occluder may hide the robot)
     OUT/labels.parquet                          the manifest, every frame (schemas/labels.json)
     OUT/labels.json                             the parameters, the source and its sha256, the robot, counts
 
@@ -58,15 +64,20 @@ if TYPE_CHECKING:  # for annotations only: _scene imports tracking.occluders whe
 
 __all__ = [
     "DEFAULT_MIN_IOU",
+    "DEFAULT_OCCLUDED_PX",
     "IGNORE",
     "LabelError",
     "LabelResult",
     "label_image",
+    "occluded_ignore",
     "render_labels",
     "write_labels",
 ]
 
 DEFAULT_MIN_IOU = 0.85
+#: with masks: the least depth (px) of a render-robot patch the masks call background for it to be ignored as
+#: hidden by an unmodelled occluder (README, "Training a segmenter": the evidence)
+DEFAULT_OCCLUDED_PX = 3
 MASK_THRESHOLD = 0.5
 BACKGROUND, ROBOT, IGNORE = 0, 1, 255
 REASONS = ("no_pose", "lagging", "lost", "unflagged", "low_iou")
@@ -136,6 +147,34 @@ def label_image(robot_mask: np.ndarray, ignore_px: int = 0) -> np.ndarray:
         outside = cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
         out[np.where(mask, inside, outside) <= ignore_px] = IGNORE
     return out
+
+
+def occluded_ignore(robot_mask: np.ndarray, masked: np.ndarray, thick_px: int) -> np.ndarray:
+    """``(H, W)`` bool: the robot pixels of the render (``robot_mask``) that an occluder rtd does not model may hide.
+
+    Where the render shows the robot and the segmenter's mask (``masked``, bool) does not, either the segmenter
+    missed robot pixels or something in front of the robot (a hand, an instrument, a drape) hides them. Misses
+    along the outline are thin (an eroded edge, a nick) and the render is right there; an occluder leaves a
+    patch. So each connected miss region whose deepest pixel lies ``thick_px`` or more from the nearest pixel
+    outside it (Euclidean; a 1 px wide sliver is 1 deep, a 15 px square 8) counts as occluded, grown by
+    ``thick_px`` within the render (the occluder's own outline is uncertain); thinner misses are left to the
+    render. ``thick_px`` 0: nothing."""
+    render = np.asarray(robot_mask, dtype=bool)
+    miss = render & ~np.asarray(masked, dtype=bool)
+    if thick_px <= 0 or not miss.any():
+        return np.zeros_like(render)
+    from scipy import ndimage
+
+    n, comp = cv2.connectedComponents(miss.astype(np.uint8), connectivity=8)
+    depth = cv2.distanceTransform(miss.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    deepest = np.asarray(ndimage.maximum(depth, comp, np.arange(1, n)), np.float64)
+    thick = np.zeros(n, bool)
+    thick[1:] = deepest >= thick_px
+    if not thick.any():
+        return np.zeros_like(render)
+    disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * thick_px + 1, 2 * thick_px + 1))
+    hidden: np.ndarray = np.asarray(cv2.dilate(thick[comp].astype(np.uint8), disk), dtype=bool) & render
+    return hidden
 
 
 def _write_png(path: Path, img: np.ndarray) -> None:
@@ -213,6 +252,7 @@ def write_labels(
     masks: str | os.PathLike[str] | None = None,
     min_iou: float = DEFAULT_MIN_IOU,
     ignore_px: int = 0,
+    occluded_px: int | None = None,
     occluders: tuple[Occluder, ...] = (),
     force: bool = False,
     progress: ProgressFn | None = None,
@@ -221,13 +261,23 @@ def write_labels(
     the module docstring). The pose comes from ``track`` (a run name under ``seq/tracks/``) or
     ``T_cam_base_static`` (a ``{"T_cam_base": …}`` JSON path, or a 4x4 array), or the labels are the exact
     silhouettes of the ``rtd synth`` folder ``synth`` the sequence was ingested from. ``masks``: a folder of the
-    segmenter's probabilities for the IoU gate. ``progress(done, total)`` after each frame. Refuses an existing
+    segmenter's probabilities for the IoU gate; with them, ``occluded_px`` > 0 (``None``:
+    :data:`DEFAULT_OCCLUDED_PX` with masks, 0 without) marks ignore the robot pixels that an occluder rtd does not
+    model may hide (:func:`occluded_ignore`). ``progress(done, total)`` after each frame. Refuses an existing
     ``out`` unless ``force``; checks that it can write it before rendering."""
     from robotrack_data.masks import mask_iou, open_masks
 
     t0 = time.perf_counter()
     if isinstance(ignore_px, bool) or not isinstance(ignore_px, int | np.integer) or ignore_px < 0:
         raise LabelError(f"ignore_px must be a non-negative integer, got {ignore_px!r}")
+    if occluded_px is None:
+        occluded_px = DEFAULT_OCCLUDED_PX if masks is not None and synth is None else 0
+    if isinstance(occluded_px, bool) or not isinstance(occluded_px, int | np.integer) or occluded_px < 0:
+        raise LabelError(f"occluded_px must be a non-negative integer, got {occluded_px!r}")
+    if occluded_px > 0 and masks is None:
+        raise LabelError("occluded_px needs the segmenter's masks (masks=FOLDER): they show what hides the robot")
+    if occluded_px > 0 and synth is not None:
+        raise LabelError("occluded_px does not apply to synth labels: their silhouettes already hold every occluder")
     if not (np.isfinite(min_iou) and 0.0 <= min_iou <= 1.0):
         raise LabelError(f"min_iou must lie in [0, 1], got {min_iou!r}")
     synth_dir = Path(synth) if synth is not None else None
@@ -258,6 +308,7 @@ def write_labels(
                 elif flags[i] is None and mask_src is None and synth_dir is None:
                     reason = "unflagged"
                 silhouettes: dict[str, np.ndarray] = {}
+                hidden: dict[str, np.ndarray] = {}
                 if valid[i]:
                     scene = _scene(robot, q[i], occluders) if synth_dir is None else None
                     for v in VIEWS:
@@ -270,13 +321,18 @@ def write_labels(
                         if mask_src is not None:
                             prob = mask_src.read(v, i, (cams[v].width, cams[v].height))
                             ious[v] = mask_iou(silhouettes[v], prob, MASK_THRESHOLD)
+                            if occluded_px > 0:
+                                hidden[v] = occluded_ignore(silhouettes[v], prob > MASK_THRESHOLD, int(occluded_px))
                     if reason is None and any(x is not None and x < min_iou for x in ious.values()):
                         reason = "low_iou"
                 for v in VIEWS:
                     rel = None
                     if reason is None:
                         rel = f"{v}/{i:06d}.png"
-                        _write_png(tmp / rel, label_image(silhouettes[v], int(ignore_px)))
+                        img = label_image(silhouettes[v], int(ignore_px))
+                        if v in hidden:
+                            img[hidden[v]] = IGNORE
+                        _write_png(tmp / rel, img)
                     rows[f"label_{v}"].append(rel)
                     rows[f"iou_{v}"].append(ious[v])
                 rows["reason"].append(reason)
@@ -315,6 +371,7 @@ def write_labels(
                     "min_iou": float(min_iou),
                     "mask_threshold": MASK_THRESHOLD,
                     "ignore_px": int(ignore_px),
+                    "occluded_px": int(occluded_px),
                     "values": {"background": BACKGROUND, "robot": ROBOT, "ignore": IGNORE},
                     "robot": {"name": robot.name, "source": robot.source, "ee_link": robot.ee_link},
                     "occluders": [o.describe() for o in occluders],

@@ -55,6 +55,14 @@ from robotrack_data.cli.common import (
     help="Mark pixels within this many pixels of the silhouette's boundary 255 (ignore); 0: no band.",
 )
 @click.option(
+    "--occluded-px",
+    type=click.IntRange(min=0),
+    default=None,
+    help="With --masks: where the render shows the robot and the masks do not, in a patch at least this many "
+    "pixels deep (something rtd does not model may hide the robot there: a hand, an instrument), mark 255 "
+    "(ignore); thinner misses along the outline keep the render's label. 0: off.  [default: 3 with --masks]",
+)
+@click.option(
     "--out",
     type=click.Path(path_type=Path, file_okay=False),
     default=None,
@@ -74,6 +82,7 @@ def label(
     masks: Path | None,
     min_iou: float,
     ignore_px: int,
+    occluded_px: int | None,
     out: Path | None,
     tag_plate: Path | None,
     plate_size: float,
@@ -104,6 +113,8 @@ def label(
 
     if sum(x is not None for x in (run, static, synth)) != 1:
         raise click.UsageError("give one pose source: --track RUN, --static FILE or --synth RAW")
+    if occluded_px and masks is None:
+        raise click.UsageError("--occluded-px needs --masks (the masks show what hides the robot)")
     seq = Sequence.open(seqdir)
     if run is not None:
         model = track_robot(ctx, seq.path / "tracks" / run, robot, urdf, ee_link, package_paths)
@@ -122,6 +133,7 @@ def label(
             masks=masks,
             min_iou=min_iou,
             ignore_px=ignore_px,
+            occluded_px=occluded_px,
             occluders=occluders,
             force=force,
             progress=progress,

@@ -18,26 +18,31 @@ def _size(text: str, what: str) -> tuple[int, int]:
 
 
 def _label_folders(paths: tuple[Path, ...], labels: str | None) -> list[Path]:
-    """Labels folders from DATA: a folder with labels.parquet; a sequence, whose labels/*/ (or labels/LABELS/)
-    are taken; or a folder of sequences (a dataset's sequences/, or the dataset itself)."""
+    """Labels folders from DATA: a folder with labels.parquet; a sequence, whose labels/*/ (or labels/LABELS/,
+    LABELS a comma-separated list of names or globs) are taken; or a folder of sequences (a dataset's sequences/,
+    or the dataset itself). Each folder once, in the order found."""
+    patterns = [x.strip() for x in labels.split(",") if x.strip()] if labels else ["*"]
     folders: list[Path] = []
     for p in paths:
         if (p / "labels.parquet").is_file():
-            folders.append(p)
+            folders.extend([p] if p not in folders else [])
             continue
         root = p / "sequences" if (p / "sequences").is_dir() else p
         seqs = [root] if (root / "labels").is_dir() else sorted(d for d in root.iterdir() if (d / "labels").is_dir())
         found = [
-            d for s in seqs for d in sorted((s / "labels").glob(labels or "*")) if (d / "labels.parquet").is_file()
+            d
+            for s in seqs
+            for d in sorted({d for pat in patterns for d in (s / "labels").glob(pat)})
+            if (d / "labels.parquet").is_file()
         ]
         if not found:
-            which = f"labels/{labels}/" if labels else "labels/*/"
+            which = " or ".join(f"labels/{pat}/" for pat in patterns)
             raise click.BadParameter(
                 f"{p} holds no labels: it is no labels folder (labels.parquet), no sequence with {which} and no "
                 "folder of such sequences (write them with rtd label)",
                 param_hint="DATA",
             )
-        folders.extend(found)
+        folders.extend(d for d in found if d not in folders)
     return folders
 
 
@@ -58,7 +63,8 @@ def _label_folders(paths: tuple[Path, ...], labels: str | None) -> list[Path]:
 @click.option(
     "--labels",
     default=None,
-    help="For sequences and datasets in DATA and --val: take only labels/LABELS/ (a name or a glob; default all).",
+    help="For sequences and datasets in DATA and --val: take only labels/LABELS/ (a name or a glob, or several "
+    "separated by commas: selftrain-r0,synth; default all).",
 )
 @click.option(
     "--init",
