@@ -177,6 +177,11 @@ def occluded_ignore(robot_mask: np.ndarray, masked: np.ndarray, thick_px: int) -
     return hidden
 
 
+def _check_pixels(value: object, name: str) -> None:
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 0:
+        raise LabelError(f"{name} must be a non-negative integer, got {value!r}")
+
+
 def _write_png(path: Path, img: np.ndarray) -> None:
     ok, png = cv2.imencode(".png", img)
     if not ok:
@@ -268,12 +273,10 @@ def write_labels(
     from robotrack_data.masks import mask_iou, open_masks
 
     t0 = time.perf_counter()
-    if isinstance(ignore_px, bool) or not isinstance(ignore_px, int | np.integer) or ignore_px < 0:
-        raise LabelError(f"ignore_px must be a non-negative integer, got {ignore_px!r}")
+    _check_pixels(ignore_px, "ignore_px")
     if occluded_px is None:
         occluded_px = DEFAULT_OCCLUDED_PX if masks is not None and synth is None else 0
-    if isinstance(occluded_px, bool) or not isinstance(occluded_px, int | np.integer) or occluded_px < 0:
-        raise LabelError(f"occluded_px must be a non-negative integer, got {occluded_px!r}")
+    _check_pixels(occluded_px, "occluded_px")
     if occluded_px > 0 and masks is None:
         raise LabelError("occluded_px needs the segmenter's masks (masks=FOLDER): they show what hides the robot")
     if occluded_px > 0 and synth is not None:

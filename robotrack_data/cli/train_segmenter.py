@@ -25,7 +25,8 @@ def _label_folders(paths: tuple[Path, ...], labels: str | None) -> list[Path]:
     folders: list[Path] = []
     for p in paths:
         if (p / "labels.parquet").is_file():
-            folders.extend([p] if p not in folders else [])
+            if p not in folders:
+                folders.append(p)
             continue
         root = p / "sequences" if (p / "sequences").is_dir() else p
         seqs = [root] if (root / "labels").is_dir() else sorted(d for d in root.iterdir() if (d / "labels").is_dir())
