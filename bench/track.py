@@ -68,14 +68,11 @@ sys.path.insert(0, str(REPO))
 from robotrack_data.camera import zed2i_like  # noqa: E402
 from robotrack_data.geometry import axis_angle_to_matrix, make_T, rotation_angle_deg  # noqa: E402
 from robotrack_data.masks import open_masks  # noqa: E402
-from robotrack_data.render.raster import project_points  # noqa: E402
 from robotrack_data.robot import RobotModel, load_robot  # noqa: E402
 from robotrack_data.synth import SynthConfig, synthesize  # noqa: E402
 from robotrack_data.tables import column_matrices, read_table  # noqa: E402
-from tracking import _edges  # noqa: E402
 from tracking.config import ABLATIONS, PAPER, REALTIME, TRACKER_DEFAULTS  # noqa: E402
 from tracking.occluders import tag_plate  # noqa: E402
-from tracking.silhouette import Roi, coverage, shift_intrinsics  # noqa: E402
 from tracking.tracker import StereoTracker, TrackerConfig  # noqa: E402
 
 sys.path.insert(0, str(REPO / "bench"))
@@ -199,50 +196,6 @@ def _static_frame(tmp: Path, width: int, height: int) -> tuple[Path, dict[str, A
     return seq, json.loads((seq / "synth.json").read_text())
 
 
-def _best_ms(fn, reps: int = 40) -> float:
-    best = float("inf")
-    for _ in range(reps):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return 1000 * best
-
-
-def view_breakdown(tracker: StereoTracker, T: np.ndarray, seg: np.ndarray) -> dict[str, float]:
-    """Where one view's evaluation goes (best of 40, one thread): the whole compiled call, and its two big
-    parts timed through the library's stand-alone kernels on the same window (z-buffer: projection, triangle
-    setup, rasterising; boundary: finding the boundary pairs and their silhouette crossings)."""
-    objective = tracker.objective
-    M = np.ascontiguousarray(T[:3, :])
-    total = _best_ms(lambda: objective._one("left", M, seg, float(seg.sum()), True))
-    render = objective._one("left", M, seg, float(seg.sum()), True)
-    roi = Roi(*(int(x) for x in render[4]))
-    cam = tracker.rig.left
-    verts = np.ascontiguousarray(objective._verts @ T[:3, :3].T + T[:3, 3])
-    K_roi = shift_intrinsics(cam.K, roi.u0, roi.v0)
-    topo = objective._topology
-    zbuffer = _best_ms(
-        lambda: coverage(verts, topo.faces, K_roi, roi.width, roi.height, cull_backfaces=objective._cull)
-    )
-    fid = render[3]
-    uv = project_points(verts, K_roi)
-    usable = verts[:, 2] >= 1e-3
-
-    def boundary() -> None:
-        pairs = _edges.boundary_pairs(fid >= 0)
-        image = (fid >= 0).reshape(-1).astype(np.float64)
-        _edges.antialias_forward(image, fid.reshape(-1), roi.width, pairs, topo.faces, topo.nbr, uv, usable)
-
-    edges = _best_ms(boundary)
-    return {
-        "window_px": roi.width * roi.height,
-        "view_ms": round(total, 3),
-        "zbuffer_ms": round(zbuffer, 3),
-        "boundary_ms": round(edges, 3),
-        "rest_ms (coverage sums, loss, gradient)": round(max(total - zbuffer - edges, 0.0), 3),
-    }
-
-
 def _use_outline(tracker: StereoTracker, outline: bool) -> None:
     """Switch the tracker's objective between the outline renderer and the z-buffer alone (same scene)."""
     obj = tracker.objective
@@ -265,16 +218,16 @@ def speed_one(
     tracker = StereoTracker(robot, rig, perturbed(T0, np.random.default_rng(0)), replace(PAPER, iters=iters))
     for _ in range(3):  # the first frames JIT-compile
         tracker.step(*segs, q)
-    # rounds of the z-buffer (the default) and of the outline renderer, interleaved
+    # rounds of the outline renderer (the default) and of the z-buffer of every triangle, interleaved
     by_renderer: dict[bool, list[float]] = {True: [], False: []}
     for _ in range(rounds):
         for outline in (True, False):
             _use_outline(tracker, outline)
             tracker.step(*segs, q)
             by_renderer[outline].append(float(np.median([tracker.step(*segs, q).ms for _ in range(frames)])))
-    medians = by_renderer[False]
-    o_best, o_worst = min(by_renderer[True]), max(by_renderer[True])
-    breakdown = view_breakdown(tracker, tracker.T_ref, segs[0])
+    _use_outline(tracker, True)
+    medians = by_renderer[True]
+    z_best, z_worst = min(by_renderer[False]), max(by_renderer[False])
     view_phases = track_speed.view_phases(tracker.objective, tracker.T_ref, segs[0]) if phases else None
     best, worst = min(medians), max(medians)
     profiler = cProfile.Profile()
@@ -302,11 +255,10 @@ def speed_one(
         "frames_per_s": round(1000 / best, 2),
         "stereo_iterations_per_s": round(1000 * iters / best, 1),
         "worst_round_stereo_iterations_per_s": round(1000 * iters / worst, 1),
-        "outline_round_medians_ms_per_frame": [round(m, 2) for m in by_renderer[True]],
-        "outline_stereo_iterations_per_s": round(1000 * iters / o_best, 1),
-        "outline_worst_round_stereo_iterations_per_s": round(1000 * iters / o_worst, 1),
+        "zbuffer_round_medians_ms_per_frame": [round(m, 2) for m in by_renderer[False]],
+        "zbuffer_stereo_iterations_per_s": round(1000 * iters / z_best, 1),
+        "zbuffer_worst_round_stereo_iterations_per_s": round(1000 * iters / z_worst, 1),
         "profile_one_frame": profile,
-        "one_view_breakdown": breakdown,
         **({"one_view_phases": view_phases} if view_phases else {}),
     }
 
@@ -336,9 +288,9 @@ def speed(args: argparse.Namespace, tmp: Path) -> list[dict[str, Any]]:
             print(
                 f"{label:22s} {r['faces']:6d} faces {width}x{height}: {r['ms_per_frame']:7.1f} ms/frame, "
                 f"{r['stereo_iterations_per_s']:6.1f} stereo it/s "
-                f"(worst round {r['worst_round_stereo_iterations_per_s']:.1f}); outline renderer "
-                f"{r['outline_stereo_iterations_per_s']:.1f} "
-                f"(worst {r['outline_worst_round_stereo_iterations_per_s']:.1f})",
+                f"(worst round {r['worst_round_stereo_iterations_per_s']:.1f}); z-buffer of every triangle "
+                f"{r['zbuffer_stereo_iterations_per_s']:.1f} "
+                f"(worst {r['zbuffer_worst_round_stereo_iterations_per_s']:.1f})",
                 flush=True,
             )
             if "one_view_phases" in r:
@@ -346,7 +298,7 @@ def speed(args: argparse.Namespace, tmp: Path) -> list[dict[str, Any]]:
                 parts = ", ".join(f"{k} {v:.2f}" for k, v in ph["phases_ms"].items())
                 print(
                     f"{'':22s} one view (ms): {parts}; sum {ph['sum_of_phases_ms']:.2f} vs view_loss "
-                    f"{ph['view_loss_ms']:.2f} (with the outline renderer {ph['view_loss_outline_ms']:.2f})",
+                    f"{ph['view_loss_ms']:.2f} (with the z-buffer of every triangle {ph['view_loss_zbuffer_ms']:.2f})",
                     flush=True,
                 )
     return out

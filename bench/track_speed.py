@@ -7,10 +7,12 @@ same inputs and in the same order as the fused call, each the library's own kern
 repeats is taken; their sum is reported beside the median of the fused call, and the phases' loss and gradient
 are checked against the fused call's.
 
-The ``outline`` phase is the outline renderer (:mod:`tracking._outline`), an exact alternative to the two
-z-buffer phases (``triangle_setup``, ``rasterise``): the sum of phases counts the z-buffer's, and
-``outline_phases_sum_ms`` the outline's instead; ``view_loss_outline_ms`` is the fused call with it (checked
-equal to the z-buffer's loss and gradient).
+The ``outline`` phase is the outline renderer (:mod:`tracking._outline`, the objective's default), timed at a
+pose its anchor already holds (as every iteration but a frame's first); ``triangle_setup`` and ``rasterise`` are
+the z-buffer of every triangle that it stands in for. The sum of phases counts the outline's, and
+``zbuffer_phases_sum_ms`` the z-buffer's instead; ``view_loss_zbuffer_ms`` is the fused call with the z-buffer
+(checked equal to the outline's loss and gradient). ``outline_anchor_ms`` is the outline renderer's full pass
+that makes a new anchor (a frame's first evaluation when the joints moved).
 
 :func:`subdivided` builds a model with more triangles and the same surface (midpoint subdivision of whole link
 meshes: the silhouette is unchanged).
@@ -31,7 +33,7 @@ from robotrack_data.render.kernels import setup_triangles
 from robotrack_data.robot import RobotModel
 from robotrack_data.robot.model import LinkMesh
 from tracking._edges import antialias_forward
-from tracking._outline import NO_OUTLINE, mesh_tables, outline_window, scene_tables
+from tracking._outline import NO_OUTLINE, forget_anchor, mesh_tables, outline_window, view_state
 from tracking._view_loss import (
     hard_coverage,
     pose_gradient,
@@ -47,9 +49,9 @@ from tracking.silhouette import _NEAR, ROI_MARGIN_PX
 PHASES = (
     ("project", "pose and project the vertices (project_view)"),
     ("window", "ROI and the window's pixel coordinates (window_coordinates)"),
-    ("triangle_setup", "cull, clip, project, orient, bound (setup_triangles)"),
-    ("rasterise", "z-buffer allocation and rasterising (rasterise_window)"),
-    ("outline", "the same face ids from the outline edges, instead of the two phases above (outline_window)"),
+    ("outline", "the face ids from the outline edges, at an anchored pose (outline_window)"),
+    ("triangle_setup", "instead of the outline: cull, clip, project, orient, bound (setup_triangles)"),
+    ("rasterise", "instead of the outline: z-buffer allocation and rasterising (rasterise_window)"),
     ("coverage_sums", "hard coverage, |M| and |M S| (hard_coverage)"),
     ("boundary_pairs", "boundary pairs (window_pairs)"),
     ("antialias", "boundary crossings and blending (antialias_forward)"),
@@ -74,31 +76,24 @@ def _interleaved_medians(calls: dict[str, Any], reps: int, rounds: int = 5) -> d
     return {name: 1000 * float(np.median(t)) for name, t in times.items()}
 
 
-def _outline_tables(objective: Any) -> tuple[np.ndarray, ...]:
-    """The outline renderer's tables of the objective's scene (whether or not the objective uses them)."""
-    verts, faces = objective._verts, objective._topology.faces
-    return scene_tables(mesh_tables(verts, faces, objective._n_silhouette_faces), verts, faces)
-
-
 def view_phases(objective: Any, M: np.ndarray, seg: np.ndarray, reps: int = 100) -> dict[str, Any]:
-    """Median ms of each phase of one left-view ``view_loss`` (with the gradient) and of the fused call."""
+    """Median ms of each phase of one left-view ``view_loss`` (with the gradient) and of the fused call, with the
+    outline renderer (the default) and with the z-buffer of every triangle."""
     seg = np.ascontiguousarray(seg, dtype=np.float64)
     seg_sum = float(seg.sum())
     args = objective._scene_args("left", seg, seg_sum)
     width, height, faces, nbr, n_sil, cull, _, seg, seg_sum, alpha, beta, eps = args
-    outline = _outline_tables(objective)
+    mesh = mesh_tables(faces)
+    outline = view_state(mesh, n_sil)
     verts, K = objective._verts, objective._K["left"]
     M = np.ascontiguousarray(M[:3, :], dtype=np.float64)
 
-    def fused(tables: tuple[np.ndarray, ...] = NO_OUTLINE) -> Any:
+    def fused(tables: tuple[np.ndarray, ...]) -> Any:
         return view_loss(verts, M, K, width, height, faces, nbr, n_sil, cull, tables, seg, seg_sum, alpha, beta, eps,
                          True, _NEAR, ROI_MARGIN_PX)  # fmt: skip
 
-    def fused_outline() -> Any:
-        return fused(outline)
-
-    loss_ref, grad_ref, *_ = fused()
-    loss_o, grad_o, *_, outlined = fused_outline()
+    loss_ref, grad_ref, *_ = fused(NO_OUTLINE)
+    loss_o, grad_o, *_, outlined = fused(outline)
     if loss_o != loss_ref or not np.array_equal(grad_o, grad_ref):
         raise AssertionError(f"the outline renderer disagrees with the z-buffer: loss {loss_o} vs {loss_ref}")
     # one pass through the phases, keeping each one's output as the next one's input
@@ -109,7 +104,14 @@ def view_phases(objective: Any, M: np.ndarray, seg: np.ndarray, reps: int = 100)
     setup_args = (cam, uv, faces, fx, skew, cx - u0, fy, cy - v0, _NEAR, w, h, cull, False)
     txy, tbox, tface, tbary, n_tri = setup_triangles(*setup_args)
     fid2 = rasterise_window(txy, tbox, tface, tbary, n_tri, w, h)
-    outline_args = (cam, uv, M, K, u0, v0, w, h, faces, nbr, n_sil, cull, _NEAR, *outline)
+    outline_args = (cam, uv, M, K, u0, v0, w, h, faces, n_sil, cull, _NEAR, *outline)
+
+    fresh = view_state(mesh, n_sil)
+
+    def new_anchor() -> Any:
+        forget_anchor(fresh)
+        return outline_window(cam, uv, M, K, u0, v0, w, h, faces, n_sil, cull, _NEAR, *fresh)
+
     mask0, m_sum, tp, s_hidden = hard_coverage(fid2, u0, v0, n_sil, seg)
     fid = fid2.reshape(-1)
     pairs = window_pairs(fid2)
@@ -141,11 +143,15 @@ def view_phases(objective: Any, M: np.ndarray, seg: np.ndarray, reps: int = 100)
             verts, cam, K, w, u0, v0, seg, pix, ia, ib, dt, ok, state, denom, tp1, alpha, beta
         ),
     }
-    medians = _interleaved_medians({**calls, "view_loss": fused, "view_loss_outline": fused_outline}, reps)
+    calls["view_loss"] = lambda: fused(outline)
+    calls["view_loss_zbuffer"] = lambda: fused(NO_OUTLINE)
+    calls["anchor"] = new_anchor
+    medians = _interleaved_medians(calls, reps)
     total = medians.pop("view_loss")
-    total_o = medians.pop("view_loss_outline")
+    total_z = medians.pop("view_loss_zbuffer")
+    anchor = medians.pop("anchor")
     phases = {name: round(ms, 4) for name, ms in medians.items()}
-    summed = sum(v for k, v in phases.items() if k != "outline")
+    summed = sum(v for k, v in phases.items() if k not in ("triangle_setup", "rasterise"))
     return {
         "outlined": bool(outlined),
         "faces": int(n_sil),
@@ -158,8 +164,9 @@ def view_phases(objective: Any, M: np.ndarray, seg: np.ndarray, reps: int = 100)
         "sum_of_phases_ms": round(summed, 3),
         "view_loss_ms": round(total, 3),
         "sum_over_view_loss": round(summed / total, 3),
-        "view_loss_outline_ms": round(total_o, 3),
-        "outline_phases_sum_ms": round(summed - phases["triangle_setup"] - phases["rasterise"] + phases["outline"], 3),
+        "view_loss_zbuffer_ms": round(total_z, 3),
+        "zbuffer_phases_sum_ms": round(summed - phases["outline"] + phases["triangle_setup"] + phases["rasterise"], 3),
+        "outline_anchor_ms": round(anchor, 3),
     }
 
 
@@ -215,12 +222,16 @@ def plot(scaling: list[dict[str, Any]], phases: dict[str, dict[str, Any]], path:
     bottom = np.zeros(len(labels))
     colours = plt.get_cmap("tab10")
     for k, (name, _) in enumerate(PHASES):
+        if name in ("triangle_setup", "rasterise"):  # the z-buffer's, instead of the outline: its line below
+            continue
         values = np.array([phases[r]["phases_ms"][name] for r in labels])
         ax1.bar(labels, values, bottom=bottom, label=name, color=colours(k))
         bottom += values
     for i, r in enumerate(labels):
         ax1.plot([i - 0.4, i + 0.4], [phases[r]["view_loss_ms"]] * 2, "k--", lw=1)
+        ax1.plot([i - 0.4, i + 0.4], [phases[r]["view_loss_zbuffer_ms"]] * 2, "r:", lw=1.5)
     ax1.plot([], [], "k--", lw=1, label="one view_loss call")
+    ax1.plot([], [], "r:", lw=1.5, label="the same with the z-buffer")
     ax1.set_ylabel("ms per view (median, one thread)")
     ax1.set_title(f"phases of one view, real Med 7 ({phases[labels[0]]['faces']} triangles)")
     ax1.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))

@@ -13,8 +13,8 @@ from robotrack_data.robot import load_robot
 from tests.test_tracking_render import _ellipsoid
 from tracking._contour import view_contour
 from tracking._edges import boundary_pairs
-from tracking._outline import NO_OUTLINE, edge_table, mesh_tables, outline_window, scene_tables
-from tracking._view_loss import project_view, view_loss, window_coordinates
+from tracking._outline import ANCHOR_RADIUS_M, NO_OUTLINE, edge_table, mesh_tables, view_state
+from tracking._view_loss import view_loss
 from tracking.occluders import tag_plate
 from tracking.silhouette import _NEAR, ROI_MARGIN_PX, neighbours
 from tracking.tracker import StereoTracker
@@ -119,7 +119,8 @@ def test_open_non_manifold_and_degenerate_meshes():
     rng = np.random.default_rng(2)
     seg = rng.random((H, W))
     verts_base = np.ascontiguousarray(verts)
-    tables = scene_tables(mesh_tables(verts_base, topo.faces, len(f)), verts_base, topo.faces)
+    mesh = mesh_tables(topo.faces)
+    tables = {cull: view_state(mesh, len(f)) for cull in (False, True)}  # one anchor per scene (culling)
     for _ in range(6):
         a = rng.normal(size=3)
         R = _rotation(a / np.linalg.norm(a) * rng.uniform(0, np.pi))
@@ -128,7 +129,7 @@ def test_open_non_manifold_and_degenerate_meshes():
         for cull in (np.zeros(len(f), bool), np.ones(len(f), bool)):
             args = (W, H, topo.faces, topo.nbr, len(f), cull)
             ref = view_loss(verts_base, M, K, *args, NO_OUTLINE, seg, seg.sum(), 0.5, 0.5, 1e-6, True, _NEAR, 2)
-            new = view_loss(verts_base, M, K, *args, tables, seg, seg.sum(), 0.5, 0.5, 1e-6, True, _NEAR, 2)
+            new = view_loss(verts_base, M, K, *args, tables[cull[0]], seg, seg.sum(), 0.5, 0.5, 1e-6, True, _NEAR, 2)
             assert new[5]
             np.testing.assert_array_equal(ref[3] >= 0, new[3] >= 0)
             assert new[0] == ref[0] and np.array_equal(new[1], ref[1])
@@ -146,7 +147,7 @@ def test_behind_the_near_plane_the_zbuffer_renders():
     topo = neighbours(f)
     K = np.array([[500.0, 0.0, 479.5], [0.0, 500.0, 269.5], [0.0, 0.0, 1.0]])
     verts = np.ascontiguousarray(p + np.array([0.0, 0.0, 0.05]))  # the ellipsoid reaches behind the camera
-    tables = scene_tables(mesh_tables(verts, topo.faces, len(f)), verts, topo.faces)
+    tables = view_state(mesh_tables(topo.faces), len(f))
     seg = np.full((H, W), 0.5)
     M = np.ascontiguousarray(np.eye(4)[:3])
     args = (W, H, topo.faces, topo.nbr, len(f), np.zeros(len(f), bool))
@@ -191,17 +192,61 @@ def test_tracked_poses_are_the_zbuffers():
         np.testing.assert_array_equal(a, b)
 
 
-def test_outline_window_reports_the_walks_it_could_not_make():
-    """``outline_window``'s third value counts the boundary pixels whose face came from the blocks; on a smooth
-    closed mesh every face is reached by a walk."""
-    p, f = _ellipsoid(24, 36)
-    topo = neighbours(f)
-    verts = np.ascontiguousarray(p + np.array([0.0, 0.0, 0.6]))
-    K = np.array([[500.0, 0.0, 479.5], [0.0, 500.0, 269.5], [0.0, 0.0, 1.0]])
-    M = np.ascontiguousarray(np.eye(4)[:3])
-    cam, uv, _, _ = project_view(verts, M, K, _NEAR)
-    u0, v0, w, h = window_coordinates(cam, uv, uv, K, W, H, _NEAR, ROI_MARGIN_PX)
-    tables = scene_tables(mesh_tables(verts, topo.faces, len(f)), verts, topo.faces)
-    cull = np.ones(len(f), bool)
-    ok, fid2, n_block = outline_window(cam, uv, M, K, u0, v0, w, h, topo.faces, topo.nbr, len(f), cull, _NEAR, *tables)
-    assert ok and n_block == 0 and (fid2 >= 0).sum() > 1000
+def test_the_anchor_retests_few_faces_and_stays_exact_along_a_walk(model="real"):
+    """Small steps of the camera (the iterations of a frame): after the first full pass, only the faces near
+    the camera centre's path are tested again, and the render stays the z-buffer's, including steps where faces
+    turn from front to back; a step beyond the anchor's radius makes a new anchor."""
+    if not MED7.is_file():
+        pytest.skip("the real Med 7 description is not here")
+    robot = load_robot(str(MED7))
+    rig = zed2i_like(W, H)
+    T_ee_tag = np.eye(4)
+    T_ee_tag[2, 3] = 0.01
+    tracker = StereoTracker(robot, rig, np.eye(4), occluders=[tag_plate(T_ee_tag, robot.ee_link)])
+    tracker.set_joints(np.array([0.3, 0.5, -0.2, -1.2, 0.4, 0.8, 0.1]))
+    obj = tracker.objective
+    obj.outline = True
+    obj.set_scene(obj._verts, obj._topology, obj._n_silhouette_faces, tracker.cull_faces)
+    rng = np.random.default_rng(3)
+    seg = rng.random((H, W)) * 0.5
+    T = _random_view(np.random.default_rng(11))
+    info = obj._outline["left"][7]
+    flips = anchors = 0
+    for step in range(24):
+        d = np.eye(4)
+        d[:3, :3] = _rotation(rng.normal(0, 0.002, 3))
+        d[:3, 3] = rng.normal(0, 0.003 if step != 12 else 2 * ANCHOR_RADIUS_M, 3)  # step 12 jumps out of the radius
+        T = d @ T
+        M = np.ascontiguousarray(T[:3, :])
+        args = obj._scene_args("left", seg, float(seg.sum()))
+        sgn_before = obj._outline["left"][8].copy()
+        new = view_loss(obj._verts, M, obj._K["left"], *args, True, _NEAR, ROI_MARGIN_PX)
+        zb = list(args)
+        zb[6] = NO_OUTLINE
+        ref = view_loss(obj._verts, M, obj._K["left"], *zb, True, _NEAR, ROI_MARGIN_PX)
+        assert new[5], "the outline renderer handed over to the z-buffer"
+        np.testing.assert_array_equal(ref[3] >= 0, new[3] >= 0)
+        np.testing.assert_array_equal(ref[3] == -2, new[3] == -2)
+        pairs = boundary_pairs(ref[3] >= 0)
+        np.testing.assert_array_equal(ref[3].reshape(-1)[pairs[:, 0]], new[3].reshape(-1)[pairs[:, 0]])
+        assert new[0] == ref[0] and np.array_equal(new[1], ref[1])
+        if step > 0 and info[3] == anchors:
+            flips += int((obj._outline["left"][8] != sgn_before).sum())
+        anchors = int(info[3])
+        if step == 0:
+            assert anchors == 1 and 0 < info[1] < 0.1 * obj._n_silhouette_faces  # a few per cent to test again
+    assert int(info[3]) == 2, "one new anchor, at the jump"
+    assert flips > 0, "faces turned between anchored steps"
+    # a new joint state is a new scene: the same arrays start afresh; the same joints again keep the anchor
+    state = obj._outline["left"]
+    for q, fresh in (([0.1, 0.7, -0.3, -1.0, 0.2, 0.9, 0.0], True), ([0.1, 0.7, -0.3, -1.0, 0.2, 0.9, 0.0], False)):
+        tracker.set_joints(np.array(q))
+        assert obj._outline["left"] is state and info[0] == (0 if fresh else 1)
+        args = obj._scene_args("left", seg, float(seg.sum()))
+        new = view_loss(obj._verts, M, obj._K["left"], *args, True, _NEAR, ROI_MARGIN_PX)
+        zb = list(args)
+        zb[6] = NO_OUTLINE
+        ref = view_loss(obj._verts, M, obj._K["left"], *zb, True, _NEAR, ROI_MARGIN_PX)
+        assert new[5] and new[0] == ref[0] and np.array_equal(new[1], ref[1])
+        np.testing.assert_array_equal(ref[3] >= 0, new[3] >= 0)
+    assert int(info[3]) == 1, "the new scene's one anchor, kept for the same joints"

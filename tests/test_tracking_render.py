@@ -13,6 +13,7 @@ from robotrack_data.geometry.se3_torch import se3_exp
 from robotrack_data.render.raster import rasterize
 from robotrack_data.robot import load_robot
 from tracking._edges import boundary_pairs, face_neighbours
+from tracking._view_loss import window_pairs
 from tracking.losses import tversky_loss
 from tracking.silhouette import closed_outward, mesh_roi, neighbours, render_silhouette, supersampled_coverage
 
@@ -238,6 +239,17 @@ def test_mesh_roi_render_gives_the_full_image_loss_and_gradient():
         results.append((loss.item(), xi.grad.clone()))
     assert results[0][0] == pytest.approx(results[1][0], abs=1e-12)
     torch.testing.assert_close(results[0][1], results[1][1], rtol=1e-9, atol=1e-12)
+
+
+def test_window_pairs_are_the_boundary_pairs():
+    """The objective's one-pass ``window_pairs`` of a face-id image gives ``boundary_pairs`` of its coverage, in
+    the same order, on random images of every density (its buffer grows past its first guess) and sizes."""
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        h, w = (int(x) for x in rng.integers(1, 60, 2))
+        covered = rng.random((h, w)) < rng.random()
+        fid2 = np.where(covered, rng.integers(0, 5, (h, w)), -1 - rng.integers(0, 2, (h, w))).astype(np.int32)
+        np.testing.assert_array_equal(window_pairs(fid2), boundary_pairs(covered))
 
 
 def test_face_neighbours_and_prepared_topology():

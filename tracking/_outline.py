@@ -1,11 +1,11 @@
-"""Numba kernels of the outline renderer: the window's exact z-buffer coverage from the mesh's outline edges.
+"""Numba kernels of the outline renderer: the window's exact z-buffer face ids from the mesh's outline edges.
 
 The tracker's objective needs three things of a view's render (:mod:`tracking._view_loss`): the coverage of every
 pixel of the robot's window, the visible face at the covered pixel of every boundary pair (where the
 antialiasing walk starts, :func:`tracking._edges.pair_crossing`), and which pixels a known occluder (the tag
 plate) hides. A z-buffer of every triangle gives all three at a cost that grows with the triangle count (the
 real LBR Med 7 has 73k, most of them inside the silhouette or behind it). :func:`outline_window` gives the same
-three, to the pixel, at a cost that grows with the outline:
+three, to the pixel:
 
 * **Coverage from the outline.** The z-buffer covers a pixel centre ``p`` iff some live triangle (in front of the
   near plane, not culled, not degenerate) contains it by the top-left rule, which is the exact test at the point
@@ -15,25 +15,34 @@ three, to the pixel, at a cost that grows with the outline:
   remain: the contour edges between a face drawn and one culled or turned away, and the mesh's open borders.
   Per row, these crossings (found with the z-buffer's own canonical edge functions, so they agree with it bit
   for bit) are sorted and swept from the right: ``N`` for every pixel, covered iff ``N > 0``.
-* **Visible faces on the boundary.** For a boundary pair (covered ``p_in``, uncovered ``p_out``) every live
-  triangle containing ``p_in`` belongs to a surface that ends between the two centres, so it is reached by
-  walking from a crossing edge of the segment back toward ``p_in`` across edges of triangles wound the same
-  way. The walk's finds are checked with the z-buffer's inside test; when they number ``N(p_in)`` they are all,
-  and the nearest by the z-buffer's own float32 depth (the first in face order on a tie) is the face the
-  z-buffer shows. Where the walks fall short (a degenerate sliver in the way, a non-manifold edge), every live
-  face of the blocks whose box holds the pixel is tested instead, with the same count check; where that fails
-  too the caller renders with the z-buffer, so the result is never an approximation.
-* **Occluders.** In the pixel box of the occluders' triangles (one pixel wider), the z-buffer is run on the
-  occluders and on the robot's triangles of the blocks (:func:`block_layout`: up to 64 nearby faces of one
-  rigid part each, :func:`block_spheres`: a bounding sphere per frame) whose projected sphere touches that box:
-  there the face ids are the z-buffer's.
+* **The faces where they are read, by a z-buffer of few triangles.** The pixels whose face the objective reads
+  (the covered pixel of every boundary pair, and the occluders' pixel box, one pixel wider) are marked in a
+  summed-area table; every live robot face whose pixel box meets one of them, and the occluders' faces, are
+  z-buffered in face order. Every triangle that contains such a pixel is among them, so there the depth test
+  sees what the full z-buffer sees and keeps the same face (the first of equal depths). Off the silhouette and
+  the plate, that is about one triangle in seven of those on screen.
+* **Face signs that carry over between iterations.** A face's sign (drawn, and wound which way on screen) can
+  only change when the camera centre crosses the face's plane, or comes so near it that the z-buffer's own
+  float tests could round the other way. Each view keeps an *anchor* (:func:`view_state`): the pose of the
+  last full pass, every face's sign there, the edges' net coefficients, and the faces to test again: those
+  whose plane passes within :data:`ANCHOR_RADIUS_M` of the anchor's camera centre, plus a margin (a thousandfold
+  over the rounding of the facing test, the frame's departure from a rigid motion, and a floor on the screen
+  area, so that slivers are always tested). While the camera centre stays within that radius of the anchor's,
+  only those faces (2-3 % of the real Med 7's) are tested again, and their edges' coefficients updated; further
+  away, for a non-rigid pose or a new culling, a full pass makes a new anchor (:func:`forget_anchor`: a new
+  scene). The face's facing value at the new pose differs from the anchor's by at most ``|n| r`` (``n`` its
+  normal, ``r`` the distance the camera centre moved), and its screen area is ``fx fy`` times the facing
+  value over the product of its vertices' depths, so both keep their signs.
 
-Besides the loops over the vertices, the faces' orientations and the edges' coefficients (a few operations
-each), the work grows with the outline's length, the covered pixels it fills and the occluders' box. Exactness
-holds to the z-buffer's own rules except where a vertex projects exactly onto a pixel row (a tie of measure
-zero).
+The work that still grows with the triangle count is the vertices' projection and one pass that compares each
+face's pixel box with the summed-area table; the rest grows with the outline's length, the covered pixels and the
+occluders' box. Where it cannot vouch for a pixel (a count it cannot explain, a face the small z-buffer does not
+confirm) it returns ``ok = False`` and the caller renders with the z-buffer, so the result is never an
+approximation. Exactness holds to the z-buffer's own rules except where a vertex projects exactly onto a pixel
+row (a tie of measure zero).
 
-Conventions as in :mod:`tracking._view_loss`: window pixel coordinates, pixel centres at integers.
+Conventions as in :mod:`tracking._view_loss`: window pixel coordinates, pixel centres at integers; camera
+matrices ``M`` ``(3, 4)`` map base-frame points into the view's camera (OpenCV optical frame).
 """
 
 from __future__ import annotations
@@ -44,41 +53,57 @@ import numba
 import numpy as np
 
 from robotrack_data.render.kernels import _edge_setup, _pixel_box, _signed_area, raster_band, setup_triangles
-from tracking._edges import _exit_edge, shared_edge
 
 __all__ = [
-    "BLOCK_FACES",
+    "ANCHOR_RADIUS_M",
     "NO_OUTLINE",
     "OutlineTables",
-    "block_layout",
-    "block_spheres",
     "edge_table",
+    "forget_anchor",
     "mesh_tables",
     "outline_window",
-    "scene_tables",
+    "view_state",
 ]
 
-#: the outline renderer's tables of one scene: :func:`edge_table`'s four arrays, :func:`block_layout`'s two and
-#: the frame's :func:`block_spheres` (:func:`scene_tables`)
-OutlineTables = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+#: the outline renderer's tables of one view of one scene: :func:`mesh_tables`' six arrays and the eight of
+#: :func:`view_state` (the anchor's pose, its counts, the face signs, the faces to test again, the edges' net
+#: coefficients, the contour edges, their places in that list, and the culling the anchor was made with)
+OutlineTables = tuple[
+    np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+    np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+]  # fmt: skip
 
-#: the tables that switch the outline renderer off (:func:`tracking._view_loss.render_window`: the z-buffer alone)
+#: how far (metres) a view's camera centre may move from its anchor's before a full pass makes a new anchor
+ANCHOR_RADIUS_M = 0.03
+#: the least screen area (px², twice the triangle's) of a face the anchor may vouch for: a thousandfold over
+#: the rounding of the z-buffer's area test in window coordinates
+_AREA_FLOOR_PX2 = 1e-6
+#: relative rounding margin of a face's facing test (a thousandfold over float64's)
+_FACING_ROUNDING = 1e-12
+
+# the slots of view_state's info array: an anchor is held; faces to test again; contour edges; anchors made
+# for this scene
+_VALID, _N_RETEST, _N_CONTOUR, _N_ANCHORS = 0, 1, 2, 3
+
+
 NO_OUTLINE: OutlineTables = (
     np.zeros((0, 2), dtype=np.int64),
     np.zeros(1, dtype=np.int64),
     np.zeros(0, dtype=np.int64),
     np.zeros(0, dtype=np.int8),
-    np.zeros(1, dtype=np.int64),
+    np.zeros((0, 3), dtype=np.int64),
+    np.zeros((0, 3), dtype=np.int8),
+    np.zeros((3, 4)),
+    np.zeros(4, dtype=np.int64),
+    np.zeros(0, dtype=np.int8),
     np.zeros(0, dtype=np.int64),
-    np.zeros((0, 4)),
+    np.zeros(0, dtype=np.int64),
+    np.zeros(0, dtype=np.int64),
+    np.zeros(0, dtype=np.int64),
+    np.zeros(0, dtype=np.bool_),
 )
-
-#: the most faces in a block of :func:`block_layout`
-BLOCK_FACES = 64
-#: faces a boundary walk may cross from a crossing edge back to the covered pixel
-_WALK_STEPS = 32
-#: faces that may contain one pixel centre before the walk gives up (the caller falls back)
-_MAX_LAYERS = 16
+"""The tables that switch the outline renderer off (:func:`tracking._view_loss.render_window`: the z-buffer
+alone)."""
 
 
 def edge_table(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -88,110 +113,80 @@ def edge_table(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, n
     into ``face`` ``(3F,)`` int64 and ``direction`` ``(3F,)`` int8 (+1 where the face runs ``a -> b``, -1 where it
     runs ``b -> a``). Every face of an edge is listed (non-manifold edges too).
     """
-    f = np.ascontiguousarray(faces, dtype=np.int64)
-    n = f.shape[0]
-    a = f.reshape(-1)
-    b = f[:, [1, 2, 0]].reshape(-1)
-    lo = np.minimum(a, b)
-    hi = np.maximum(a, b)
-    key = lo * (int(f.max(initial=0)) + 1) + hi
-    order = np.argsort(key, kind="stable")
-    ks = key[order]
-    start = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]]) if n else np.zeros(0, dtype=np.int64)
-    edges = np.stack([lo[order][start], hi[order][start]], axis=1) if n else np.zeros((0, 2), dtype=np.int64)
-    ptr = np.append(start, 3 * n).astype(np.int64)
+    return _edge_table(*_half_edge_order(np.ascontiguousarray(faces, dtype=np.int64)))
+
+
+def _edge_table(
+    a: np.ndarray, b: np.ndarray, order: np.ndarray, start: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`edge_table` from :func:`_half_edge_order`'s arrays."""
+    lo = np.minimum(a, b)[order][start]
+    hi = np.maximum(a, b)[order][start]
+    edges = np.stack([lo, hi], axis=1) if len(order) else np.zeros((0, 2), dtype=np.int64)
+    ptr = np.append(start, len(order)).astype(np.int64)
     face = (order // 3).astype(np.int64)
     direction = np.where(a[order] < b[order], 1, -1).astype(np.int8)
     return np.ascontiguousarray(edges, dtype=np.int64), ptr, face, direction
 
 
-def block_layout(verts: np.ndarray, faces: np.ndarray, n_faces: int) -> tuple[np.ndarray, np.ndarray]:
-    """Blocks of at most :data:`BLOCK_FACES` nearby faces among the first ``n_faces`` of ``faces`` ``(F, 3)``, each
-    within one connected part of the mesh (rigid in every pose: a link's mesh moves as one), in the order of the
-    Morton code of their centroids in ``verts`` ``(V, 3)`` (any pose). Returns ``(ptr (B + 1,), face (n_faces,))``
-    int64: block ``b`` is ``face[ptr[b]:ptr[b + 1]]``."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
-    f = np.asarray(faces[:n_faces], dtype=np.int64)
-    if n_faces == 0:
-        return np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int64)
-    n_v = int(f.max()) + 1
-    rows = np.repeat(np.arange(n_faces), 3)
-    graph = coo_matrix((np.ones(3 * n_faces), (rows, f.reshape(-1))), shape=(n_faces, n_v)).tocsr()
-    _, label = connected_components(graph @ graph.T, directed=False)
-    centre = np.asarray(verts, dtype=np.float64)[f].mean(axis=1)
-    code = np.zeros(n_faces, dtype=np.int64)
-    for part in np.unique(label):
-        sel = np.flatnonzero(label == part)
-        c = centre[sel]
-        lo, span = c.min(axis=0), np.ptp(c, axis=0).max()
-        q = np.clip(((c - lo) / (span if span > 0 else 1.0) * 1023).astype(np.int64), 0, 1023)
-        m = np.zeros(len(sel), dtype=np.int64)
-        for bit in range(10):
-            for axis in range(3):
-                m |= ((q[:, axis] >> bit) & 1) << (3 * bit + axis)
-        code[sel] = m
-    order = np.lexsort((code, label))
-    starts = [0]
-    lab = label[order]
-    for i in range(1, n_faces + 1):
-        if i == n_faces or lab[i] != lab[i - 1] or i - starts[-1] == BLOCK_FACES:
-            starts.append(i)
-    return np.asarray(starts, dtype=np.int64), order.astype(np.int64)
+def _half_edge_order(f: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The ``3F`` half-edges of ``f`` (face ``i``'s edge ``k`` runs from vertex ``k`` to ``k + 1``, flattened as
+    ``3 i + k``): their ends ``a``, ``b``, the stable order that groups them by undirected edge, and where each
+    group starts in that order."""
+    a = f.reshape(-1)
+    b = f[:, [1, 2, 0]].reshape(-1)
+    lo = np.minimum(a, b)
+    key = lo * (int(f.max(initial=0)) + 1) + np.maximum(a, b)
+    order = np.argsort(key, kind="stable")
+    ks = key[order]
+    start = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]]) if len(ks) else np.zeros(0, dtype=np.int64)
+    return a, b, order, start
 
 
-@numba.njit(cache=True, nogil=True)
-def block_spheres(verts: np.ndarray, faces: np.ndarray, ptr: np.ndarray, face: np.ndarray) -> np.ndarray:
-    """``(B, 4)``: per block of :func:`block_layout`, a sphere ``(x, y, z, r)`` holding its faces' vertices
-    ``verts`` ``(V, 3)`` (the centre of their box, the largest distance, widened by a relative 1e-9)."""
-    nb = ptr.shape[0] - 1
-    out = np.zeros((nb, 4))
-    for b in range(nb):
-        lo = np.full(3, np.inf)
-        hi = np.full(3, -np.inf)
-        for j in range(ptr[b], ptr[b + 1]):
-            f = face[j]
-            for k in range(3):
-                i = faces[f, k]
-                for c in range(3):
-                    lo[c] = min(lo[c], verts[i, c])
-                    hi[c] = max(hi[c], verts[i, c])
-        cx = 0.5 * (lo[0] + hi[0])
-        cy = 0.5 * (lo[1] + hi[1])
-        cz = 0.5 * (lo[2] + hi[2])
-        r2 = 0.0
-        for j in range(ptr[b], ptr[b + 1]):
-            f = face[j]
-            for k in range(3):
-                i = faces[f, k]
-                dx = verts[i, 0] - cx
-                dy = verts[i, 1] - cy
-                dz = verts[i, 2] - cz
-                r2 = max(r2, dx * dx + dy * dy + dz * dz)
-        out[b, 0] = cx
-        out[b, 1] = cy
-        out[b, 2] = cz
-        out[b, 3] = math.sqrt(r2) * (1.0 + 1e-9) + 1e-9
-    return out
+def mesh_tables(faces: np.ndarray) -> tuple[np.ndarray, ...]:
+    """What the outline renderer needs of a mesh ``faces`` ``(F, 3)`` once: :func:`edge_table`'s four arrays, and
+    per face its three edges ``(F, 3)`` int64 (edge ``k`` joins vertices ``k`` and ``k + 1``, an index into
+    ``edges``) and the face's direction along each ``(F, 3)`` int8 (as ``direction``)."""
+    a, b, order, start = _half_edge_order(np.ascontiguousarray(faces, dtype=np.int64))
+    edges, ptr, face, direction = _edge_table(a, b, order, start)
+    flags = np.zeros(len(order), dtype=np.int64)
+    flags[start] = 1
+    face_edge = np.empty(len(order), dtype=np.int64)
+    face_edge[order] = np.cumsum(flags) - 1
+    face_dir = np.where(a < b, 1, -1).astype(np.int8)
+    return edges, ptr, face, direction, face_edge.reshape(-1, 3), face_dir.reshape(-1, 3)
 
 
-def mesh_tables(verts: np.ndarray, faces: np.ndarray, n_faces: int) -> tuple[np.ndarray, ...]:
-    """What the outline renderer needs of a mesh once: :func:`edge_table` of ``faces`` and :func:`block_layout`
-    of its first ``n_faces`` (the robot's; ``verts`` any pose of it)."""
-    return (*edge_table(faces), *block_layout(verts, faces, n_faces))
+def view_state(mesh: tuple[np.ndarray, ...], n_faces: int) -> OutlineTables:
+    """The outline renderer's tables of one view of one scene: the :func:`mesh_tables` ``mesh`` and a fresh anchor
+    for the robot's ``n_faces`` faces (see the module docstring), filled in by the first :func:`outline_window`.
+    The anchor belongs to one posed scene (vertices and faces): make a new one when they change."""
+    edges = mesh[0]
+    n_e = edges.shape[0]
+    return (
+        *mesh,
+        np.zeros((3, 4)),
+        np.zeros(4, dtype=np.int64),
+        np.zeros(n_faces, dtype=np.int8),
+        np.zeros(n_faces, dtype=np.int64),
+        np.zeros(n_e, dtype=np.int64),
+        np.zeros(n_e, dtype=np.int64),
+        np.full(n_e, -1, dtype=np.int64),
+        np.zeros(n_faces, dtype=np.bool_),
+    )  # type: ignore[return-value]
 
 
-def scene_tables(mesh: tuple[np.ndarray, ...], verts: np.ndarray, faces: np.ndarray) -> OutlineTables:
-    """The outline renderer's tables of one frame: the :func:`mesh_tables` and the blocks' spheres for the posed
-    vertices ``verts`` ``(V, 3)``."""
-    edges, ptr, face, direction, block_ptr, block_face = mesh
-    return edges, ptr, face, direction, block_ptr, block_face, block_spheres(verts, faces, block_ptr, block_face)
+def forget_anchor(tables: OutlineTables) -> None:
+    """Make :func:`view_state`'s tables start afresh (for a new posed scene of the same mesh and robot faces): the
+    next :func:`outline_window` makes a new anchor, filling every array again (the count of anchors starts again)."""
+    tables[7][:] = 0
 
 
 @numba.njit(cache=True, nogil=True)
-def _culled(cam: np.ndarray, faces: np.ndarray, f: int) -> bool:
-    """:func:`~robotrack_data.render.kernels.setup_triangles`'s back-face test of face ``f`` (same operations)."""
+def _facing(cam: np.ndarray, faces: np.ndarray, f: int) -> tuple[float, float, float, float]:
+    """Face ``f``'s facing value as :func:`~robotrack_data.render.kernels.setup_triangles`' back-face test computes
+    it (same operations: culled where it is >= 0); the squared length of its normal; the L1 lengths (bounds on
+    the lengths) of its edges from vertex 0, summed, and their product."""
     i0 = faces[f, 0]
     i1 = faces[f, 1]
     i2 = faces[f, 2]
@@ -206,27 +201,188 @@ def _culled(cam: np.ndarray, faces: np.ndarray, f: int) -> bool:
     ny = ez * gx - ex * gz
     nz = ex * gy - ey * gx
     facing: float = nx * cam[i0, 0] + ny * cam[i0, 1] + nz * z0
-    return facing >= 0.0
+    le = abs(ex) + abs(ey) + abs(ez)
+    lg = abs(gx) + abs(gy) + abs(gz)
+    return facing, nx * nx + ny * ny + nz * nz, le + lg, le * lg
 
 
 @numba.njit(cache=True, nogil=True)
-def _face_signs(cam: np.ndarray, uv: np.ndarray, faces: np.ndarray, n_faces: int, cull: np.ndarray) -> np.ndarray:
-    """Per face ``f < n_faces``: +1 / -1 by the sign of its screen area as the z-buffer computes it, 0 where the
-    z-buffer skips it (culled as facing away by :func:`~robotrack_data.render.kernels.setup_triangles`'s test, or
-    degenerate). All vertices are in front of the near plane."""
-    sgn = np.zeros(n_faces, dtype=np.int8)
+def _face_sign(cam: np.ndarray, uv: np.ndarray, faces: np.ndarray, f: int, cull: np.ndarray) -> int:
+    """+1 / -1 by the sign of face ``f``'s screen area as the z-buffer computes it, 0 where the z-buffer skips it
+    (culled as facing away, or degenerate). Every vertex is in front of the near plane."""
+    if cull[f] and _facing(cam, faces, f)[0] >= 0.0:
+        return 0
+    i0 = faces[f, 0]
+    i1 = faces[f, 1]
+    i2 = faces[f, 2]
+    area = _signed_area(uv[i0, 0], uv[i0, 1], uv[i1, 0], uv[i1, 1], uv[i2, 0], uv[i2, 1])
+    if area > 0.0:
+        return 1
+    if area < 0.0:
+        return -1
+    return 0
+
+
+@numba.njit(cache=True, nogil=True)
+def _rigid_error(M: np.ndarray) -> float:
+    """The largest entry of ``R R^T - I`` of ``M``'s rotation block."""
+    err = 0.0
+    for i in range(3):
+        for j in range(3):
+            d = M[i, 0] * M[j, 0] + M[i, 1] * M[j, 1] + M[i, 2] * M[j, 2] - (1.0 if i == j else 0.0)
+            err = max(err, abs(d))
+    return err
+
+
+@numba.njit(cache=True, nogil=True)
+def _centre_shift(M: np.ndarray, anchor: np.ndarray) -> float:
+    """How far (metres) the camera centre of ``M`` lies from the anchor camera's (both ``(3, 4)`` rigid)."""
+    # the centre in the base frame, c = -R^T t, then in the anchor camera's frame
+    c = np.empty(3)
+    for i in range(3):
+        c[i] = -(M[0, i] * M[0, 3] + M[1, i] * M[1, 3] + M[2, i] * M[2, 3])
+    r2 = 0.0
+    for i in range(3):
+        d = anchor[i, 0] * c[0] + anchor[i, 1] * c[1] + anchor[i, 2] * c[2] + anchor[i, 3]
+        r2 += d * d
+    return math.sqrt(r2)
+
+
+@numba.njit(cache=True, nogil=True)
+def _set_coefficient(e: int, value: int, coef: np.ndarray, contour: np.ndarray, pos: np.ndarray, n_c: int) -> int:
+    """Set edge ``e``'s net coefficient, keeping ``contour[:n_c]`` the edges whose coefficient is nonzero
+    (``pos``: each one's place in it, -1 for the others); returns the new ``n_c``."""
+    old = coef[e]
+    coef[e] = value
+    if old == 0 and value != 0:
+        contour[n_c] = e
+        pos[e] = n_c
+        return n_c + 1
+    if old != 0 and value == 0:
+        last = contour[n_c - 1]
+        contour[pos[e]] = last
+        pos[last] = pos[e]
+        pos[e] = -1
+        return n_c - 1
+    return n_c
+
+
+@numba.njit(cache=True, nogil=True)
+def _anchor(
+    cam: np.ndarray,
+    uv: np.ndarray,
+    M: np.ndarray,
+    K: np.ndarray,
+    faces: np.ndarray,
+    n_faces: int,
+    cull: np.ndarray,
+    face_edge: np.ndarray,
+    face_dir: np.ndarray,
+    anchor: np.ndarray,
+    info: np.ndarray,
+    sgn: np.ndarray,
+    retest: np.ndarray,
+    coef: np.ndarray,
+    contour: np.ndarray,
+    pos: np.ndarray,
+    anchor_cull: np.ndarray,
+) -> None:
+    """A full pass at the pose ``M``: every face's sign, the faces to test again while the camera centre stays
+    within :data:`ANCHOR_RADIUS_M`, and every edge's net coefficient (the module docstring)."""
+    radius = ANCHOR_RADIUS_M
+    det = abs(K[0, 0] * K[1, 1])
+    reach = np.empty(cam.shape[0])  # an upper bound (L1) on each vertex's distance from the camera centre
+    for i in range(cam.shape[0]):
+        reach[i] = abs(cam[i, 0]) + abs(cam[i, 1]) + abs(cam[i, 2])
+    n_re = 0
     for f in range(n_faces):
+        facing, n2, l_sum, l_prod = _facing(cam, faces, f)
         i0 = faces[f, 0]
         i1 = faces[f, 1]
         i2 = faces[f, 2]
-        if cull[f] and _culled(cam, faces, f):
-            continue
-        area = _signed_area(uv[i0, 0], uv[i0, 1], uv[i1, 0], uv[i1, 1], uv[i2, 0], uv[i2, 1])
-        if area > 0.0:
-            sgn[f] = 1
-        elif area < 0.0:
-            sgn[f] = -1
-    return sgn
+        s = 0
+        if not (cull[f] and facing >= 0.0):
+            area = _signed_area(uv[i0, 0], uv[i0, 1], uv[i1, 0], uv[i1, 1], uv[i2, 0], uv[i2, 1])
+            s = 1 if area > 0.0 else (-1 if area < 0.0 else 0)
+        sgn[f] = s
+        # the margin the facing value must keep: the tests' rounding, the frame's non-rigidity, the area floor;
+        # stable: |facing| - 2 tau > |n| radius, compared squared
+        far = 1.0 + reach[i0] + radius
+        z_far = max(reach[i0], reach[i1], reach[i2]) + radius
+        tau = max(
+            _FACING_ROUNDING * far * far * (l_sum + l_prod) + 1e-8 * l_prod * far,
+            _AREA_FLOOR_PX2 * z_far * z_far * z_far / det,
+        )
+        margin = abs(facing) - 2.0 * tau
+        if not (margin > 0.0 and margin * margin > n2 * (radius * radius) * (1.0 + 1e-8)):
+            retest[n_re] = f
+            n_re += 1
+    coef[:] = 0
+    pos[:] = -1
+    for f in range(n_faces):
+        s = sgn[f]
+        if s != 0:
+            for k in range(3):
+                coef[face_edge[f, k]] += s * face_dir[f, k]
+    n_c = 0
+    for e in range(coef.shape[0]):
+        if coef[e] != 0:
+            contour[n_c] = e
+            pos[e] = n_c
+            n_c += 1
+    anchor[:, :] = M
+    anchor_cull[:] = cull[:n_faces]
+    info[_VALID] = 1
+    info[_N_RETEST] = n_re
+    info[_N_CONTOUR] = n_c
+    info[_N_ANCHORS] += 1
+
+
+@numba.njit(cache=True, nogil=True)
+def _update_signs(
+    cam: np.ndarray,
+    uv: np.ndarray,
+    M: np.ndarray,
+    K: np.ndarray,
+    faces: np.ndarray,
+    n_faces: int,
+    cull: np.ndarray,
+    face_edge: np.ndarray,
+    face_dir: np.ndarray,
+    anchor: np.ndarray,
+    info: np.ndarray,
+    sgn: np.ndarray,
+    retest: np.ndarray,
+    coef: np.ndarray,
+    contour: np.ndarray,
+    pos: np.ndarray,
+    anchor_cull: np.ndarray,
+) -> None:
+    """Bring the view's face signs and contour edges to the pose ``M``: only the anchor's faces to test again,
+    where its camera centre is near enough (and the scene's culling the anchor's); a new anchor otherwise."""
+    fresh = info[_VALID] == 0 or _rigid_error(M) > 1e-10 or _rigid_error(anchor) > 1e-10
+    if not fresh:
+        fresh = _centre_shift(M, anchor) + 1e-9 > ANCHOR_RADIUS_M
+    if not fresh:
+        for f in range(n_faces):
+            if anchor_cull[f] != cull[f]:
+                fresh = True
+                break
+    if fresh:
+        _anchor(cam, uv, M, K, faces, n_faces, cull, face_edge, face_dir, anchor, info, sgn, retest, coef,
+                contour, pos, anchor_cull)  # fmt: skip
+        return
+    n_c = info[_N_CONTOUR]
+    for j in range(info[_N_RETEST]):
+        f = retest[j]
+        s = _face_sign(cam, uv, faces, f, cull)
+        d = s - sgn[f]
+        if d != 0:
+            sgn[f] = s
+            for k in range(3):
+                e = face_edge[f, k]
+                n_c = _set_coefficient(e, coef[e] + d * face_dir[f, k], coef, contour, pos, n_c)
+    info[_N_CONTOUR] = n_c
 
 
 @numba.njit(cache=True, nogil=True)
@@ -234,64 +390,6 @@ def _left_of(px: float, py: float, dxc: float, dyc: float, x: float, y: float) -
     """Whether ``(x, y) + (ε, ε²)`` lies left of the canonical edge (``dyc != 0``), by the z-buffer's edge function."""
     w: float = dxc * (y - py) - dyc * (x - px)
     return w > 0.0 if dyc > 0.0 else w < 0.0
-
-
-@numba.njit(cache=True, nogil=True)
-def _raster_depth(
-    cam: np.ndarray, uv: np.ndarray, faces: np.ndarray, f: int, x: float, y: float
-) -> tuple[bool, np.float32]:
-    """Whether the z-buffer's triangle of face ``f`` (every vertex in front of the near plane) covers the pixel
-    centre ``(x, y)``, and its float32 depth there, computed as :func:`~robotrack_data.render.kernels.raster_band`
-    does (same vertex order, edge setup and operations)."""
-    i0 = faces[f, 0]
-    i1 = faces[f, 1]
-    i2 = faces[f, 2]
-    area = _signed_area(uv[i0, 0], uv[i0, 1], uv[i1, 0], uv[i1, 1], uv[i2, 0], uv[i2, 1])
-    if area < 0.0:
-        i1, i2 = i2, i1
-    ax, ay, za = uv[i0, 0], uv[i0, 1], 1.0 / cam[i0, 2]
-    bx, by, zb = uv[i1, 0], uv[i1, 1], 1.0 / cam[i1, 2]
-    cx, cy, zc = uv[i2, 0], uv[i2, 1], 1.0 / cam[i2, 2]
-    p0x, p0y, d0x, d0y, s0, o0 = _edge_setup(bx, by, cx, cy)
-    p1x, p1y, d1x, d1y, s1, o1 = _edge_setup(cx, cy, ax, ay)
-    p2x, p2y, d2x, d2y, s2, o2 = _edge_setup(ax, ay, bx, by)
-    r0 = d0x * (y - p0y)
-    r1 = d1x * (y - p1y)
-    r2 = d2x * (y - p2y)
-    w0 = s0 * (r0 - d0y * (x - p0x))
-    w1 = s1 * (r1 - d1y * (x - p1x))
-    w2 = s2 * (r2 - d2y * (x - p2x))
-    inside = ((w0 > 0.0) | ((w0 == 0.0) & o0)) & ((w1 > 0.0) | ((w1 == 0.0) & o1)) & ((w2 > 0.0) | ((w2 == 0.0) & o2))
-    if not inside:
-        return False, np.float32(np.inf)
-    q0 = w0 * za
-    q1 = w1 * zb
-    q2 = w2 * zc
-    qs = q0 + q1 + q2
-    return True, np.float32((w0 + w1 + w2) / qs)
-
-
-@numba.njit(cache=True, nogil=True)
-def _contour_edges(
-    edges: np.ndarray, ptr: np.ndarray, face: np.ndarray, direction: np.ndarray, sgn: np.ndarray, n_faces: int
-) -> tuple[np.ndarray, np.ndarray, int]:
-    """The edges with a nonzero net coefficient ``Σ sgn(f) dir(f, e)`` over their faces (``f < n_faces``), and
-    their coefficients; ``(index, coefficient, count)``."""
-    n_e = edges.shape[0]
-    idx = np.empty(n_e, dtype=np.int64)
-    coef = np.empty(n_e, dtype=np.int64)
-    n = 0
-    for e in range(n_e):
-        c = 0
-        for j in range(ptr[e], ptr[e + 1]):
-            f = face[j]
-            if f < n_faces:
-                c += sgn[f] * direction[j]
-        if c != 0:
-            idx[n] = e
-            coef[n] = c
-            n += 1
-    return idx, coef, n
 
 
 @numba.njit(cache=True, nogil=True)
@@ -316,16 +414,15 @@ def _crossing_offsets(uv: np.ndarray, edges: np.ndarray, idx: np.ndarray, n_c: i
 @numba.njit(cache=True, nogil=True)
 def _row_crossings(
     uv: np.ndarray, edges: np.ndarray, idx: np.ndarray, coef: np.ndarray, n_c: int, w: int, h: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Every crossing of a contour edge with a pixel row, as ``(row_ptr (h + 1,), col, value, edge)`` sorted by row
-    and, within a row, by column: ``col`` is the last column whose centre lies left of the crossing (the pair
-    ``(col, col + 1)`` straddles it; -1 if none in the window), ``value`` what it adds to ``N`` of the pixels
-    ``u <= col`` of the row, ``edge`` the edge's index."""
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every crossing of a contour edge ``idx[:n_c]`` (net coefficients ``coef`` per edge) with a pixel row, as
+    ``(row_ptr (h + 1,), col, value)`` sorted by row and, within a row, by column: ``col`` is the last column
+    whose centre lies left of the crossing (the pair ``(col, col + 1)`` straddles it; -1 if none in the window),
+    ``value`` what it adds to ``N`` of the pixels ``u <= col`` of the row."""
     count = _crossing_offsets(uv, edges, idx, n_c, 1, h)
     n = count[h]
     col = np.empty(n, dtype=np.int64)
     val = np.empty(n, dtype=np.int64)
-    eid = np.empty(n, dtype=np.int64)
     fill = count[:h].copy()
     for i in range(n_c):
         e = idx[i]
@@ -335,7 +432,7 @@ def _row_crossings(
         if ay == by:
             continue
         px, py, dxc, dyc, _, _ = _edge_setup(ax, ay, bx, by)
-        value = coef[i] if by > ay else -coef[i]
+        value = coef[e] if by > ay else -coef[e]
         r0 = max(math.ceil(min(ay, by)), 0)
         r1 = min(math.ceil(max(ay, by)) - 1, h - 1)
         slope = (bx - ax) / (by - ay)
@@ -354,41 +451,35 @@ def _row_crossings(
             while k > count[v] and col[k - 1] > u:
                 col[k] = col[k - 1]
                 val[k] = val[k - 1]
-                eid[k] = eid[k - 1]
                 k -= 1
             col[k] = u
             val[k] = value
-            eid[k] = e
-    return count, col, val, eid
+    return count, col, val
 
 
 @numba.njit(cache=True, nogil=True)
-def _column_crossings(
-    uv: np.ndarray, edges: np.ndarray, idx: np.ndarray, n_c: int, w: int, h: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Every crossing of a contour edge with a pixel column, as ``(col_ptr (w + 1,), row, edge)`` grouped by column:
-    ``row`` is ``floor`` of the crossing's ``y`` (candidates only: the walks check what they find)."""
-    count = _crossing_offsets(uv, edges, idx, n_c, 0, w)
-    row = np.empty(count[w], dtype=np.int64)
-    eid = np.empty(count[w], dtype=np.int64)
-    fill = count[:w].copy()
-    for i in range(n_c):
-        e = idx[i]
-        a = edges[e, 0]
-        b = edges[e, 1]
-        ax, ay, bx, by = uv[a, 0], uv[a, 1], uv[b, 0], uv[b, 1]
-        if ax == bx:
-            continue
-        c0 = max(math.ceil(min(ax, bx)), 0)
-        c1 = min(math.ceil(max(ax, bx)) - 1, w - 1)
-        slope = (by - ay) / (bx - ax)
-        for x in range(c0, c1 + 1):
-            ys = ay + (float(x) - ax) * slope
-            k = fill[x]
-            fill[x] += 1
-            row[k] = math.floor(ys) if abs(ys) < 1e9 else -2
-            eid[k] = e
-    return count, row, eid
+def _coverage_sweep(row_ptr: np.ndarray, col: np.ndarray, val: np.ndarray, w: int, h: int, fid2: np.ndarray) -> bool:
+    """Mark into ``fid2`` (all -1) the pixels with ``N > 0`` as 0, sweeping each row's crossings from the right;
+    False where a count goes negative or a row's crossings do not sum to zero (the window does not hold the whole
+    outline, or the count cannot be explained)."""
+    for v in range(h):
+        k = row_ptr[v + 1] - 1
+        n = 0
+        u_hi = w - 1
+        while k >= row_ptr[v]:
+            c = col[k]
+            if n < 0:
+                return False
+            if n > 0:
+                for u in range(c + 1, u_hi + 1):
+                    fid2[v, u] = 0
+            while k >= row_ptr[v] and col[k] == c:
+                n += val[k]
+                k -= 1
+            u_hi = c
+        if n != 0:
+            return False
+    return True
 
 
 @numba.njit(cache=True, nogil=True)
@@ -402,7 +493,7 @@ def _occluder_box(
         i0 = faces[f, 0]
         i1 = faces[f, 1]
         i2 = faces[f, 2]
-        if cull[f] and _culled(cam, faces, f):
+        if cull[f] and _facing(cam, faces, f)[0] >= 0.0:
             continue
         u0, u1, v0, v1 = _pixel_box(uv[i0, 0], uv[i0, 1], uv[i1, 0], uv[i1, 1], uv[i2, 0], uv[i2, 1], w, h)
         if u0 > u1 or v0 > v1:
@@ -417,222 +508,60 @@ def _occluder_box(
 
 
 @numba.njit(cache=True, nogil=True)
-def _block_boxes(blocks: np.ndarray, M: np.ndarray, K: np.ndarray, u0w: int, v0w: int, near: float) -> np.ndarray:
-    """``(B, 4)``: a window pixel box ``(u_lo, u_hi, v_lo, v_hi)`` (floats, one pixel wider) holding each block's
-    projected sphere (``M``: base frame -> the view's camera); unbounded where the sphere reaches the near plane."""
-    fx, skew, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2] - u0w, K[1, 1], K[1, 2] - v0w
-    out = np.empty((blocks.shape[0], 4))
-    for b in range(blocks.shape[0]):
-        sx, sy, sz, r = blocks[b, 0], blocks[b, 1], blocks[b, 2], blocks[b, 3]
-        X = M[0, 0] * sx + M[0, 1] * sy + M[0, 2] * sz + M[0, 3]
-        Y = M[1, 0] * sx + M[1, 1] * sy + M[1, 2] * sz + M[1, 3]
-        Z = M[2, 0] * sx + M[2, 1] * sy + M[2, 2] * sz + M[2, 3]
-        if Z - r > near:
-            xl = min((X - r) / (Z - r), (X - r) / (Z + r))
-            xh = max((X + r) / (Z - r), (X + r) / (Z + r))
-            yl = min((Y - r) / (Z - r), (Y - r) / (Z + r))
-            yh = max((Y + r) / (Z - r), (Y + r) / (Z + r))
-            out[b, 0] = fx * xl + min(skew * yl, skew * yh) + cx - 1.0
-            out[b, 1] = fx * xh + max(skew * yl, skew * yh) + cx + 1.0
-            out[b, 2] = fy * yl + cy - 1.0
-            out[b, 3] = fy * yh + cy + 1.0
-        else:
-            out[b, 0] = -np.inf
-            out[b, 1] = np.inf
-            out[b, 2] = -np.inf
-            out[b, 3] = np.inf
-    return out
-
-
-@numba.njit(cache=True, nogil=True)
-def _occluder_region(
-    cam: np.ndarray,
-    uv: np.ndarray,
-    K: np.ndarray,
-    u0w: int,
-    v0w: int,
-    faces: np.ndarray,
-    n_silhouette_faces: int,
-    cull: np.ndarray,
-    boxes: np.ndarray,
-    block_ptr: np.ndarray,
-    block_face: np.ndarray,
-    near: float,
-    box: tuple[int, int, int, int],
-    fid2: np.ndarray,
-) -> None:
-    """Z-buffer the occluders and the robot's faces of the blocks whose ``boxes`` (:func:`_block_boxes`) meet
-    ``box`` (window pixels, inclusive) into ``fid2``'s ``box``, exactly as
-    :func:`tracking._view_loss.rasterise_window` would there."""
+def _needed_table(fid2: np.ndarray, box: tuple[int, int, int, int]) -> tuple[np.ndarray, np.ndarray, int]:
+    """The pixels whose face the objective reads: the covered pixel of every boundary pair of ``fid2``'s coverage
+    (0 covered, -1 not) and every pixel of ``box``. Returns their ``(h + 1, w + 1)`` int32 summed-area table, and
+    their flat indices ``(n,)`` in raster order."""
     h, w = fid2.shape
     bu0, bu1, bv0, bv1 = box
-    fx, skew, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2] - u0w, K[1, 1], K[1, 2] - v0w
-    n_occ = faces.shape[0] - n_silhouette_faces
+    sat = np.zeros((h + 1, w + 1), dtype=np.int32)
+    where = np.empty(h * w, dtype=np.int64)
+    n = 0
+    for v in range(h):
+        run = 0
+        for u in range(w):
+            need = bv0 <= v <= bv1 and bu0 <= u <= bu1
+            if not need and fid2[v, u] >= 0:
+                need = (
+                    (u > 0 and fid2[v, u - 1] < 0)
+                    or (u < w - 1 and fid2[v, u + 1] < 0)
+                    or (v > 0 and fid2[v - 1, u] < 0)
+                    or (v < h - 1 and fid2[v + 1, u] < 0)
+                )
+            if need:
+                run += 1
+                where[n] = v * w + u
+                n += 1
+            sat[v + 1, u + 1] = sat[v, u + 1] + run
+    return sat, where, n
+
+
+@numba.njit(cache=True, nogil=True)
+def _selected_faces(
+    uv: np.ndarray, faces: np.ndarray, sgn: np.ndarray, n_silhouette_faces: int, sat: np.ndarray
+) -> tuple[np.ndarray, int]:
+    """The faces, in face order, that can contain a needed pixel: the live robot faces whose pixel box meets one
+    (``sat``, :func:`_needed_table`), then every occluder face. Returns ``(face, count)``."""
+    h = sat.shape[0] - 1
+    w = sat.shape[1] - 1
     pick = np.empty(faces.shape[0], dtype=np.int64)
     n = 0
-    for b in range(boxes.shape[0]):
-        if boxes[b, 1] < bu0 or boxes[b, 0] > bu1 or boxes[b, 3] < bv0 or boxes[b, 2] > bv1:
+    for f in range(n_silhouette_faces):
+        if sgn[f] == 0:
             continue
-        for j in range(block_ptr[b], block_ptr[b + 1]):
-            pick[n] = block_face[j]
+        i0 = faces[f, 0]
+        i1 = faces[f, 1]
+        i2 = faces[f, 2]
+        u0, u1, v0, v1 = _pixel_box(uv[i0, 0], uv[i0, 1], uv[i1, 0], uv[i1, 1], uv[i2, 0], uv[i2, 1], w, h)
+        if u0 > u1 or v0 > v1:
+            continue
+        if sat[v1 + 1, u1 + 1] - sat[v0, u1 + 1] - sat[v1 + 1, u0] + sat[v0, u0] > 0:
+            pick[n] = f
             n += 1
-    pick[:n] = np.sort(pick[:n])  # the z-buffer's order: ties of depth go to the first face
-    for j in range(n_occ):
-        pick[n] = n_silhouette_faces + j
+    for f in range(n_silhouette_faces, faces.shape[0]):
+        pick[n] = f
         n += 1
-    sub = np.empty((n, 3), dtype=np.int64)
-    sub_cull = np.empty(n, dtype=np.bool_)
-    for i in range(n):
-        for k in range(3):
-            sub[i, k] = faces[pick[i], k]
-        sub_cull[i] = cull[pick[i]]
-    txy, tbox, tface, tbary, n_tri = setup_triangles(cam, uv, sub, fx, skew, cx, fy, cy, near, w, h, sub_cull, False)
-    for t in range(n_tri):
-        tbox[t, 0] = max(tbox[t, 0], bu0)
-        tbox[t, 1] = min(tbox[t, 1], bu1)
-        tbox[t, 2] = max(tbox[t, 2], bv0)
-        tbox[t, 3] = min(tbox[t, 3], bv1)
-        tface[t] = pick[tface[t]]
-    depth = np.empty((h, w), dtype=np.float32)
-    for v in range(bv0, bv1 + 1):
-        for u in range(bu0, bu1 + 1):
-            depth[v, u] = np.inf
-            fid2[v, u] = -1
-    no_bary = np.zeros((1, 1, 3), dtype=np.float32)
-    raster_band(txy, tbox, tface, tbary, n_tri, 0, 1, False, depth, fid2, no_bary)
-
-
-@numba.njit(cache=True, nogil=True)
-def _visible_in_blocks(
-    cam: np.ndarray,
-    uv: np.ndarray,
-    faces: np.ndarray,
-    sgn: np.ndarray,
-    boxes: np.ndarray,
-    block_ptr: np.ndarray,
-    block_face: np.ndarray,
-    x: float,
-    y: float,
-    need: int,
-) -> int:
-    """The face the z-buffer shows at the centre ``(x, y)``, from every live face of the blocks whose box holds it
-    (all the faces that can contain it); -1 unless exactly ``need`` contain it."""
-    best = -1
-    z_best = np.float32(np.inf)
-    n = 0
-    for b in range(boxes.shape[0]):
-        if not (boxes[b, 0] <= x <= boxes[b, 1] and boxes[b, 2] <= y <= boxes[b, 3]):
-            continue
-        for j in range(block_ptr[b], block_ptr[b + 1]):
-            f = block_face[j]
-            if sgn[f] == 0:
-                continue
-            inside, z = _raster_depth(cam, uv, faces, f, x, y)
-            if inside:
-                n += 1
-                if z < z_best or (z == z_best and f < best):  # of equal depths the z-buffer keeps the first face
-                    z_best = z
-                    best = f
-    return best if n == need else -1
-
-
-@numba.njit(cache=True, nogil=True)
-def _row_count(row_ptr: np.ndarray, col: np.ndarray, val: np.ndarray, v: int, u: int) -> int:
-    """``N`` at pixel ``(u, v)``: the values of row ``v``'s crossings right of it."""
-    n = 0
-    for k in range(row_ptr[v], row_ptr[v + 1]):
-        if col[k] >= u:
-            n += val[k]
-    return n
-
-
-@numba.njit(cache=True, nogil=True)
-def _resolve(
-    p_in: int,
-    p_out: int,
-    axis: int,
-    w: int,
-    cam: np.ndarray,
-    uv: np.ndarray,
-    faces: np.ndarray,
-    nbr: np.ndarray,
-    sgn: np.ndarray,
-    n_silhouette_faces: int,
-    edges: np.ndarray,
-    ptr: np.ndarray,
-    face: np.ndarray,
-    row_ptr: np.ndarray,
-    col: np.ndarray,
-    val: np.ndarray,
-    reid: np.ndarray,
-    col_ptr: np.ndarray,
-    crow: np.ndarray,
-    ceid: np.ndarray,
-    need: int,
-    found: np.ndarray,
-) -> int:
-    """The face the z-buffer shows at the covered centre ``p_in`` of a boundary pair (see the module docstring),
-    or -1 if the walks do not find all ``need`` (``N(p_in)``) faces that contain it."""
-    if need <= 0 or need > _MAX_LAYERS:
-        return -1
-    x_in = float(p_in % w)
-    y_in = float(p_in // w)
-    x_out = float(p_out % w)
-    y_out = float(p_out // w)
-    n_found = 0
-    best = -1
-    z_best = np.float32(np.inf)
-    if axis == 0:
-        v = p_in // w
-        c = min(p_in % w, p_out % w)
-        k0, k1 = row_ptr[v], row_ptr[v + 1]
-    else:
-        c = min(p_in // w, p_out // w)
-        x = p_in % w
-        k0, k1 = col_ptr[x], col_ptr[x + 1]
-    for k in range(k0, k1):
-        if axis == 0:
-            if col[k] != c:
-                continue
-            e = reid[k]
-        else:
-            if abs(crow[k] - c) > 1:
-                continue
-            e = ceid[k]
-        ea = edges[e, 0]
-        eb = edges[e, 1]
-        for j in range(ptr[e], ptr[e + 1]):
-            g = face[j]
-            if g >= n_silhouette_faces or sgn[g] == 0:
-                continue
-            s = sgn[g]
-            skip = shared_edge(faces, g, ea, eb)
-            f = g
-            for _ in range(_WALK_STEPS):
-                inside, z = _raster_depth(cam, uv, faces, f, x_in, y_in)
-                if inside:
-                    dup = False
-                    for i in range(n_found):
-                        if found[i] == f:
-                            dup = True
-                    if not dup:
-                        if n_found == _MAX_LAYERS:
-                            return -1
-                        found[n_found] = f
-                        n_found += 1
-                        if z < z_best or (z == z_best and f < best):  # the z-buffer keeps the first of equals
-                            z_best = z
-                            best = f
-                    break
-                kx, _t = _exit_edge(uv, faces, f, float(s), x_out, y_out, x_in, y_in, skip)
-                if kx < 0:
-                    break
-                g2 = nbr[f, kx]
-                if g2 < 0 or g2 >= n_silhouette_faces or sgn[g2] != s:
-                    break
-                skip = shared_edge(faces, g2, faces[f, kx], faces[f, (kx + 1) % 3])
-                f = g2
-    return best if n_found == need else -1
+    return pick, n
 
 
 @numba.njit(cache=True, nogil=True)
@@ -646,7 +575,6 @@ def outline_window(
     w: int,
     h: int,
     faces: np.ndarray,
-    nbr: np.ndarray,
     n_silhouette_faces: int,
     cull: np.ndarray,
     near: float,
@@ -654,102 +582,63 @@ def outline_window(
     ptr: np.ndarray,
     face: np.ndarray,
     direction: np.ndarray,
-    block_ptr: np.ndarray,
-    block_face: np.ndarray,
-    blocks: np.ndarray,
-) -> tuple[bool, np.ndarray, int]:
+    face_edge: np.ndarray,
+    face_dir: np.ndarray,
+    anchor: np.ndarray,
+    info: np.ndarray,
+    sgn: np.ndarray,
+    retest: np.ndarray,
+    coef: np.ndarray,
+    contour: np.ndarray,
+    pos: np.ndarray,
+    anchor_cull: np.ndarray,
+) -> tuple[bool, np.ndarray]:
     """The window's face ids ``(h, w)`` int32 by the outline (see the module docstring): -1 empty, an occluder's
-    face where it is visible, the visible robot face at the covered pixel of every boundary pair and under the
-    occluders' box, and 0 at the other covered pixels (their face is not needed). ``uv``: the window's pixel
-    coordinates; every vertex in front of the near plane; ``block_ptr``, ``block_face``: :func:`block_layout` of
-    the robot's faces, ``blocks`` their spheres in this frame (:func:`block_spheres`). Returns
-    ``(ok, fid2, n_block)``, ``n_block`` the boundary pixels whose face came from the blocks rather than a walk;
-    where ``ok`` is False the caller renders with the z-buffer instead."""
+    face where it is visible, the visible robot face at the covered pixel of every boundary pair and in the
+    occluders' box, and 0 at the other covered pixels (their face is not needed). ``cam``: the camera-frame
+    vertices at the pose ``M`` ``(3, 4)``, ``uv`` the window's pixel coordinates (window ``(u0, v0, w, h)``),
+    every vertex in front of the near plane; the tables: the view's :func:`view_state` (its anchor is updated).
+    Returns ``(ok, fid2)``; where ``ok`` is False the caller renders with the z-buffer instead."""
     fid2 = np.full((h, w), -1, dtype=np.int32)
-    sgn = _face_signs(cam, uv, faces, n_silhouette_faces, cull)
-    idx, coef, n_c = _contour_edges(edges, ptr, face, direction, sgn, n_silhouette_faces)
-    row_ptr, col, val, reid = _row_crossings(uv, edges, idx, coef, n_c, w, h)
-    for v in range(h):
-        k = row_ptr[v + 1] - 1
-        n = 0
-        u_hi = w - 1
-        while k >= row_ptr[v]:
-            c = col[k]
-            if n < 0:
-                return False, fid2, 0
-            if n > 0:
-                for u in range(c + 1, u_hi + 1):
-                    fid2[v, u] = 0
-            while k >= row_ptr[v] and col[k] == c:
-                n += val[k]
-                k -= 1
-            u_hi = c
-        if n != 0:  # every row's crossings sum to zero: the window holds the whole outline
-            return False, fid2, 0
-    boxes = _block_boxes(blocks, M, K, u0, v0, near)
-    bu0, bu1, bv0, bv1 = 1, 0, 1, 0
+    _update_signs(cam, uv, M, K, faces, n_silhouette_faces, cull, face_edge, face_dir, anchor, info, sgn, retest,
+                  coef, contour, pos, anchor_cull)  # fmt: skip
+    row_ptr, col, val = _row_crossings(uv, edges, contour, coef, info[_N_CONTOUR], w, h)
+    if not _coverage_sweep(row_ptr, col, val, w, h, fid2):
+        return False, fid2
+    box = (1, 0, 1, 0)
     if faces.shape[0] > n_silhouette_faces:
-        bu0, bu1, bv0, bv1 = _occluder_box(cam, uv, faces, n_silhouette_faces, cull, w, h)
-        if bu0 <= bu1:
-            _occluder_region(
-                cam,
-                uv,
-                K,
-                u0,
-                v0,
-                faces,
-                n_silhouette_faces,
-                cull,
-                boxes,
-                block_ptr,
-                block_face,
-                near,
-                (bu0, bu1, bv0, bv1),
-                fid2,
-            )
-    col_ptr, crow, ceid = _column_crossings(uv, edges, idx, n_c, w, h)
-    # the pairs that may straddle the outline: each row crossing's, and each column crossing's (a row either side)
-    n_cand = row_ptr[h] + 3 * crow.shape[0]
-    cand = np.empty((n_cand, 3), dtype=np.int64)
-    n = 0
-    for v in range(h):
-        for i in range(row_ptr[v], row_ptr[v + 1]):
-            u = col[i]
-            if 0 <= u < w - 1:
-                cand[n, 0], cand[n, 1], cand[n, 2] = v * w + u, v * w + u + 1, 0
-                n += 1
-    for x in range(w):
-        for i in range(col_ptr[x], col_ptr[x + 1]):
-            for y in range(crow[i] - 1, crow[i] + 2):
-                if 0 <= y < h - 1:
-                    cand[n, 0], cand[n, 1], cand[n, 2] = y * w + x, (y + 1) * w + x, 1
-                    n += 1
-    done = np.zeros(h * w, dtype=np.bool_)
-    found = np.empty(_MAX_LAYERS, dtype=np.int64)
-    fid = fid2.reshape(-1)
-    n_block = 0
+        box = _occluder_box(cam, uv, faces, n_silhouette_faces, cull, w, h)
+    sat, where, n_need = _needed_table(fid2, box)
+    pick, n = _selected_faces(uv, faces, sgn, n_silhouette_faces, sat)
+    sub = np.empty((n, 3), dtype=np.int64)
+    sub_cull = np.empty(n, dtype=np.bool_)
     for i in range(n):
-        p, q = cand[i, 0], cand[i, 1]
-        cp = 0 <= fid[p] < n_silhouette_faces
-        if cp == (0 <= fid[q] < n_silhouette_faces):
-            continue
-        p_in, p_out = (p, q) if cp else (q, p)
-        if done[p_in]:
-            continue
-        done[p_in] = True
-        vi = p_in // w
-        ui = p_in % w
-        if bv0 <= vi <= bv1 and bu0 <= ui <= bu1:
-            continue  # the z-buffer's own face
-        need = _row_count(row_ptr, col, val, vi, ui)
-        f = _resolve(
-            p_in, p_out, cand[i, 2], w, cam, uv, faces, nbr, sgn, n_silhouette_faces, edges, ptr, face,
-            row_ptr, col, val, reid, col_ptr, crow, ceid, need, found,
-        )  # fmt: skip
-        if f < 0:
-            f = _visible_in_blocks(cam, uv, faces, sgn, boxes, block_ptr, block_face, float(ui), float(vi), need)
-            if f < 0:
-                return False, fid2, 0
-            n_block += 1
-        fid[p_in] = f
-    return True, fid2, n_block
+        for k in range(3):
+            sub[i, k] = faces[pick[i], k]
+        sub_cull[i] = cull[pick[i]]
+    fx, skew, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2] - u0, K[1, 1], K[1, 2] - v0
+    txy, tbox, tface, tbary, n_tri = setup_triangles(cam, uv, sub, fx, skew, cx, fy, cy, near, w, h, sub_cull, False)
+    for t in range(n_tri):
+        tface[t] = pick[tface[t]]
+    # only the needed pixels are read: the rest of the buffers is left as it comes (no pass over the window)
+    depth = np.empty((h, w), dtype=np.float32)
+    zfid = np.empty((h, w), dtype=np.int32)
+    depth_flat = depth.reshape(-1)
+    zfid_flat = zfid.reshape(-1)
+    for i in range(n_need):
+        depth_flat[where[i]] = np.inf
+        zfid_flat[where[i]] = -1
+    no_bary = np.zeros((1, 1, 3), dtype=np.float32)
+    raster_band(txy, tbox, tface, tbary, n_tri, 0, 1, False, depth, zfid, no_bary)
+    # the needed pixels take the small z-buffer's face, which must agree with the outline's coverage
+    fid = fid2.reshape(-1)
+    for i in range(n_need):
+        p = where[i]
+        z = zfid_flat[p]
+        if box[2] <= p // w <= box[3] and box[0] <= p % w <= box[1]:
+            if z < n_silhouette_faces and (fid[p] >= 0) != (z >= 0):
+                return False, fid2
+        elif not 0 <= z < n_silhouette_faces:
+            return False, fid2
+        fid[p] = z
+    return True, fid2

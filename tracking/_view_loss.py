@@ -20,7 +20,7 @@ import numba
 import numpy as np
 
 from robotrack_data.render.kernels import raster_band, setup_triangles
-from tracking._edges import _count_pairs, _fill_pairs, antialias_forward
+from tracking._edges import antialias_forward
 from tracking._outline import OutlineTables, outline_window
 
 __all__ = ["seg_stats", "view_loss"]
@@ -182,19 +182,14 @@ def render_window(
     """The robot's window ``(u0, v0, w, h)``, its face ids ``(h, w)`` int32 (-1 empty) and whether the outline
     renderer made them; ``uv`` is changed in place to the window's pixel coordinates.
 
-    ``outline``: the scene's :func:`tracking._outline.scene_tables`, or :data:`tracking._outline.NO_OUTLINE` for
-    the z-buffer alone. The outline
-    renderer (:func:`tracking._outline.outline_window`) is used where every vertex is in front of the near plane;
-    its ids equal the z-buffer's wherever the objective reads them, and where it cannot vouch for that it hands
-    over to the z-buffer.
+    ``outline``: the view's :func:`tracking._outline.view_state`, or :data:`tracking._outline.NO_OUTLINE` for
+    the z-buffer alone. The outline renderer (:func:`tracking._outline.outline_window`) is used where every
+    vertex is in front of the near plane; its ids equal the z-buffer's wherever the objective reads them, and
+    where it cannot vouch for that it hands over to the z-buffer.
     """
     u0, v0, w, h = window_coordinates(cam, uv, uv, K, width, height, near, margin)
-    edges, ptr, face, direction, block_ptr, block_face, blocks = outline
-    if edges.shape[0] > 0 and block_face.shape[0] == n_silhouette_faces > 0 and usable.all():
-        ok, fid2, _ = outline_window(
-            cam, uv, M, K, u0, v0, w, h, faces, nbr, n_silhouette_faces, cull, near, edges, ptr, face, direction,
-            block_ptr, block_face, blocks,
-        )  # fmt: skip
+    if outline[0].shape[0] > 0 and outline[8].shape[0] == n_silhouette_faces > 0 and usable.all():
+        ok, fid2 = outline_window(cam, uv, M, K, u0, v0, w, h, faces, n_silhouette_faces, cull, near, *outline)
         if ok:
             return u0, v0, w, h, fid2, True
     return u0, v0, w, h, zbuffer_window(cam, uv, K, u0, v0, w, h, faces, cull, near), False
@@ -239,12 +234,38 @@ def hard_coverage(
 
 
 @numba.njit(cache=True, nogil=True)
+def _row_pairs(fid: np.ndarray, v: int, w: int, last: bool, out: np.ndarray, n: int) -> int:
+    """Write row ``v``'s boundary pairs (with the row below unless ``last``) into ``out`` from row ``n``; returns
+    the new count (``out`` has room for ``2 w`` more)."""
+    for u in range(w):
+        p = v * w + u
+        c = fid[p] >= 0
+        if u + 1 < w and (fid[p + 1] >= 0) != c:
+            out[n, 0], out[n, 1] = (p, p + 1) if c else (p + 1, p)
+            out[n, 2] = 0
+            n += 1
+        if not last and (fid[p + w] >= 0) != c:
+            out[n, 0], out[n, 1] = (p, p + w) if c else (p + w, p)
+            out[n, 2] = 1
+            n += 1
+    return n
+
+
+@numba.njit(cache=True, nogil=True)
 def window_pairs(fid2: np.ndarray) -> np.ndarray:
-    """The boundary pairs of the covered pixels of ``fid2`` in raster order (:func:`tracking._edges.boundary_pairs`)."""
-    covered = fid2 >= 0
-    pairs = np.empty((_count_pairs(covered), 3), dtype=np.int64)
-    _fill_pairs(covered, pairs)
-    return pairs
+    """The boundary pairs of the covered pixels of ``fid2`` in raster order (:func:`tracking._edges.boundary_pairs`,
+    in one pass)."""
+    h, w = fid2.shape
+    fid = fid2.reshape(-1)
+    out = np.empty((4 * (h + w) + 2 * w, 3), dtype=np.int64)
+    n = 0
+    for v in range(h):
+        if out.shape[0] - n < 2 * w:  # room for a row's pairs
+            grown = np.empty((2 * out.shape[0] + 2 * w, 3), dtype=np.int64)
+            grown[:n] = out[:n]
+            out = grown
+        n = _row_pairs(fid, v, w, v + 1 == h, out, n)
+    return out[:n]
 
 
 @numba.njit(cache=True, nogil=True)

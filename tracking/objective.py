@@ -28,7 +28,7 @@ from robotrack_data.camera import StereoRig
 from robotrack_data.progress import VIEWS
 from robotrack_data.render.raster import cull_faces
 from tracking._contour import CONTOUR_STATS, view_contour
-from tracking._outline import NO_OUTLINE, OutlineTables, mesh_tables, scene_tables
+from tracking._outline import NO_OUTLINE, OutlineTables, forget_anchor, mesh_tables, view_state
 from tracking._view_loss import seg_stats, view_loss
 from tracking.silhouette import _NEAR, ROI_MARGIN_PX, FaceTopology, Roi
 
@@ -102,8 +102,8 @@ class StereoObjective:
     :func:`tracking.silhouette.closed_outward`).
     ``threads``: evaluate the views concurrently when >= 2 (``None``: numba's thread count at each call).
     ``outline``: render with the outline renderer (:mod:`tracking._outline`: the same pixels, loss and gradient
-    as the z-buffer of every triangle). Off by default: on the real 73k-triangle Med 7 it is not yet faster
-    (``bench/track.py --part speed`` measures both).
+    as the z-buffer of every triangle, at a cost that grows with the outline rather than the triangles; on by
+    default). False: the z-buffer of every triangle (``bench/track.py --part speed`` times both).
     """
 
     def __init__(
@@ -114,7 +114,7 @@ class StereoObjective:
         beta: float,
         eps: float,
         threads: int | None = None,
-        outline: bool = False,
+        outline: bool = True,
     ):
         self.rig = rig
         self.outline = bool(outline)
@@ -130,7 +130,7 @@ class StereoObjective:
         self._topology: FaceTopology | None = None
         self._n_silhouette_faces = 0
         self._cull = np.zeros(0, dtype=bool)
-        self._outline: OutlineTables = NO_OUTLINE
+        self._outline: dict[str, OutlineTables] = {view: NO_OUTLINE for view in VIEWS}
         self._mesh_tables: tuple[np.ndarray, ...] = ()
         self._mesh_tables_of: tuple[FaceTopology, int] | None = None
 
@@ -144,17 +144,30 @@ class StereoObjective:
         """The posed vertices ``(V, 3)`` in the robot base frame; the first ``n_silhouette_faces`` faces of
         ``topology`` are the robot's, the rest occluders'. ``cull_backfaces``: a bool for every face or an
         ``(F,)`` bool array, True for faces of closed, outward-wound meshes (skipped when facing away)."""
-        self._verts = np.ascontiguousarray(verts_base, dtype=np.float64)
+        verts = np.array(verts_base, dtype=np.float64, order="C")  # a copy: the anchors belong to these values
+        cull = cull_faces(cull_backfaces, topology.faces.shape[0])
+        same = (
+            self._verts is not None
+            and self._topology is topology
+            and self._n_silhouette_faces == int(n_silhouette_faces)
+            and np.array_equal(self._cull, cull)
+            and np.array_equal(self._verts, verts)
+        )
+        self._verts = verts
         self._topology = topology
         self._n_silhouette_faces = int(n_silhouette_faces)
-        self._cull = cull_faces(cull_backfaces, topology.faces.shape[0])
+        self._cull = cull
         if not self.outline:
-            self._outline = NO_OUTLINE
+            self._outline = {view: NO_OUTLINE for view in VIEWS}
             return
-        if self._mesh_tables_of != (topology, self._n_silhouette_faces):  # once per mesh (the spheres: per frame)
-            self._mesh_tables = mesh_tables(self._verts, topology.faces, self._n_silhouette_faces)
-            self._mesh_tables_of = (topology, self._n_silhouette_faces)
-        self._outline = scene_tables(self._mesh_tables, self._verts, topology.faces)
+        if self._mesh_tables_of != (topology, self._n_silhouette_faces) or self._outline["left"] is NO_OUTLINE:
+            if self._mesh_tables_of != (topology, self._n_silhouette_faces):  # once per mesh
+                self._mesh_tables = mesh_tables(topology.faces)
+                self._mesh_tables_of = (topology, self._n_silhouette_faces)
+            self._outline = {view: view_state(self._mesh_tables, self._n_silhouette_faces) for view in VIEWS}
+        elif not same:  # a new scene of the same mesh: new anchors (the arrays are reused); the same keeps its own
+            for view in VIEWS:
+                forget_anchor(self._outline[view])
 
     @staticmethod
     def seg_stats(seg: np.ndarray) -> tuple[float, int]:
@@ -199,7 +212,7 @@ class StereoObjective:
             self._topology.nbr,
             self._n_silhouette_faces,
             self._cull,
-            self._outline,
+            self._outline[view],
             np.ascontiguousarray(seg, dtype=np.float64),
             float(seg_sum),
             self.alpha,
