@@ -73,6 +73,11 @@ OutlineTables = tuple[
     np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
 ]  # fmt: skip
 
+#: :func:`view_state`'s own eight arrays (the anchor), as the kernels that keep it take them
+AnchorState = tuple[
+    np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray
+]  # fmt: skip
+
 #: how far (metres) a view's camera centre may move from its anchor's before a full pass makes a new anchor
 ANCHOR_RADIUS_M = 0.03
 #: the least screen area (px², twice the triangle's) of a face the anchor may vouch for: a thousandfold over
@@ -278,17 +283,11 @@ def _anchor(
     cull: np.ndarray,
     face_edge: np.ndarray,
     face_dir: np.ndarray,
-    anchor: np.ndarray,
-    info: np.ndarray,
-    sgn: np.ndarray,
-    retest: np.ndarray,
-    coef: np.ndarray,
-    contour: np.ndarray,
-    pos: np.ndarray,
-    anchor_cull: np.ndarray,
+    state: AnchorState,
 ) -> None:
     """A full pass at the pose ``M``: every face's sign, the faces to test again while the camera centre stays
-    within :data:`ANCHOR_RADIUS_M`, and every edge's net coefficient (the module docstring)."""
+    within :data:`ANCHOR_RADIUS_M`, and every edge's net coefficient (the module docstring), into ``state``."""
+    anchor, info, sgn, retest, coef, contour, pos, anchor_cull = state
     radius = ANCHOR_RADIUS_M
     det = abs(K[0, 0] * K[1, 1])
     reach = np.empty(cam.shape[0])  # an upper bound (L1) on each vertex's distance from the camera centre
@@ -349,17 +348,11 @@ def _update_signs(
     cull: np.ndarray,
     face_edge: np.ndarray,
     face_dir: np.ndarray,
-    anchor: np.ndarray,
-    info: np.ndarray,
-    sgn: np.ndarray,
-    retest: np.ndarray,
-    coef: np.ndarray,
-    contour: np.ndarray,
-    pos: np.ndarray,
-    anchor_cull: np.ndarray,
+    state: AnchorState,
 ) -> None:
     """Bring the view's face signs and contour edges to the pose ``M``: only the anchor's faces to test again,
     where its camera centre is near enough (and the scene's culling the anchor's); a new anchor otherwise."""
+    anchor, info, sgn, retest, coef, contour, pos, anchor_cull = state
     fresh = info[_VALID] == 0 or _rigid_error(M) > 1e-10 or _rigid_error(anchor) > 1e-10
     if not fresh:
         fresh = _centre_shift(M, anchor) + 1e-9 > ANCHOR_RADIUS_M
@@ -369,8 +362,7 @@ def _update_signs(
                 fresh = True
                 break
     if fresh:
-        _anchor(cam, uv, M, K, faces, n_faces, cull, face_edge, face_dir, anchor, info, sgn, retest, coef,
-                contour, pos, anchor_cull)  # fmt: skip
+        _anchor(cam, uv, M, K, faces, n_faces, cull, face_edge, face_dir, state)
         return
     n_c = info[_N_CONTOUR]
     for j in range(info[_N_RETEST]):
@@ -600,8 +592,8 @@ def outline_window(
     every vertex in front of the near plane; the tables: the view's :func:`view_state` (its anchor is updated).
     Returns ``(ok, fid2)``; where ``ok`` is False the caller renders with the z-buffer instead."""
     fid2 = np.full((h, w), -1, dtype=np.int32)
-    _update_signs(cam, uv, M, K, faces, n_silhouette_faces, cull, face_edge, face_dir, anchor, info, sgn, retest,
-                  coef, contour, pos, anchor_cull)  # fmt: skip
+    state = (anchor, info, sgn, retest, coef, contour, pos, anchor_cull)
+    _update_signs(cam, uv, M, K, faces, n_silhouette_faces, cull, face_edge, face_dir, state)
     row_ptr, col, val = _row_crossings(uv, edges, contour, coef, info[_N_CONTOUR], w, h)
     if not _coverage_sweep(row_ptr, col, val, w, h, fid2):
         return False, fid2
