@@ -27,7 +27,8 @@ three, to the pixel:
   last full pass, every face's sign there, the edges' net coefficients, and the faces to test again: those
   whose plane passes within :data:`ANCHOR_RADIUS_M` of the anchor's camera centre, plus a margin (a thousandfold
   over the rounding of the facing test, the frame's departure from a rigid motion, and a floor on the screen
-  area, so that slivers are always tested). While the camera centre stays within that radius of the anchor's,
+  area, so that slivers are always tested). While the camera centre stays within that radius of the anchor's (and
+  the window coordinates within twice their size there: the area test's rounding grows with them),
   only those faces (2-3 % of the real Med 7's) are tested again, and their edges' coefficients updated; further
   away, for a non-rigid pose or a new culling, a full pass makes a new anchor (:func:`forget_anchor`: a new
   scene). The face's facing value at the new pose differs from the anchor's by at most ``|n| r`` (``n`` its
@@ -66,7 +67,8 @@ __all__ = [
 ]
 
 #: the outline renderer's tables of one view of one scene: :func:`mesh_tables`' six arrays and the eight of
-#: :func:`view_state` (the anchor's pose, its counts, the face signs, the faces to test again, the edges' net
+#: :func:`view_state` (the anchor's pose ``[:3]`` and the window coordinates' size it vouches within ``[3, 0]``,
+#: its counts, the face signs, the faces to test again, the edges' net
 #: coefficients, the contour edges, their places in that list, and the culling the anchor was made with)
 OutlineTables = tuple[
     np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
@@ -85,6 +87,8 @@ ANCHOR_RADIUS_M = 0.03
 _AREA_FLOOR_PX2 = 1e-6
 #: relative rounding margin of a face's facing test (a thousandfold over float64's)
 _FACING_ROUNDING = 1e-12
+#: the area test's rounding margin per squared window coordinate (px²/px², a thousandfold over float64's)
+_AREA_ROUNDING = 1e-12
 
 # the slots of view_state's info array: an anchor is held; faces to test again; contour edges; anchors made
 # for this scene
@@ -98,7 +102,7 @@ NO_OUTLINE: OutlineTables = (
     np.zeros(0, dtype=np.int8),
     np.zeros((0, 3), dtype=np.int64),
     np.zeros((0, 3), dtype=np.int8),
-    np.zeros((3, 4)),
+    np.zeros((4, 4)),
     np.zeros(4, dtype=np.int64),
     np.zeros(0, dtype=np.int8),
     np.zeros(0, dtype=np.int64),
@@ -170,7 +174,7 @@ def view_state(mesh: tuple[np.ndarray, ...], n_faces: int) -> OutlineTables:
     n_e = edges.shape[0]
     return (
         *mesh,
-        np.zeros((3, 4)),
+        np.zeros((4, 4)),
         np.zeros(4, dtype=np.int64),
         np.zeros(n_faces, dtype=np.int8),
         np.zeros(n_faces, dtype=np.int64),
@@ -230,13 +234,27 @@ def _face_sign(cam: np.ndarray, uv: np.ndarray, faces: np.ndarray, f: int, cull:
 
 @numba.njit(cache=True, nogil=True)
 def _rigid_error(M: np.ndarray) -> float:
-    """The largest entry of ``R R^T - I`` of ``M``'s rotation block."""
+    """The largest entry of ``R R^T - I`` of ``M``'s rotation block; infinite for a reflection (``det R < 0``)."""
     err = 0.0
     for i in range(3):
         for j in range(3):
             d = M[i, 0] * M[j, 0] + M[i, 1] * M[j, 1] + M[i, 2] * M[j, 2] - (1.0 if i == j else 0.0)
             err = max(err, abs(d))
-    return err
+    det = (
+        M[0, 0] * (M[1, 1] * M[2, 2] - M[1, 2] * M[2, 1])
+        - M[0, 1] * (M[1, 0] * M[2, 2] - M[1, 2] * M[2, 0])
+        + M[0, 2] * (M[1, 0] * M[2, 1] - M[1, 1] * M[2, 0])
+    )
+    return err if det > 0.0 else np.inf
+
+
+@numba.njit(cache=True, nogil=True)
+def _coordinate_size(uv: np.ndarray) -> float:
+    """The largest magnitude of the window coordinates ``uv`` ``(V, 2)``."""
+    size = 0.0
+    for i in range(uv.shape[0]):
+        size = max(size, abs(uv[i, 0]), abs(uv[i, 1]))
+    return size
 
 
 @numba.njit(cache=True, nogil=True)
@@ -290,6 +308,10 @@ def _anchor(
     anchor, info, sgn, retest, coef, contour, pos, anchor_cull = state
     radius = ANCHOR_RADIUS_M
     det = abs(K[0, 0] * K[1, 1])
+    # the area test's rounding grows with the square of the window coordinates' size: the anchor vouches while
+    # they stay within twice this pose's (and 1024 px more)
+    coord = 2.0 * _coordinate_size(uv) + 1024.0
+    area_floor = _AREA_FLOOR_PX2 + _AREA_ROUNDING * coord * coord
     reach = np.empty(cam.shape[0])  # an upper bound (L1) on each vertex's distance from the camera centre
     for i in range(cam.shape[0]):
         reach[i] = abs(cam[i, 0]) + abs(cam[i, 1]) + abs(cam[i, 2])
@@ -310,7 +332,7 @@ def _anchor(
         z_far = max(reach[i0], reach[i1], reach[i2]) + radius
         tau = max(
             _FACING_ROUNDING * far * far * (l_sum + l_prod) + 1e-8 * l_prod * far,
-            _AREA_FLOOR_PX2 * z_far * z_far * z_far / det,
+            area_floor * z_far * z_far * z_far / det,
         )
         margin = abs(facing) - 2.0 * tau
         if not (margin > 0.0 and margin * margin > n2 * (radius * radius) * (1.0 + 1e-8)):
@@ -329,7 +351,8 @@ def _anchor(
             contour[n_c] = e
             pos[e] = n_c
             n_c += 1
-    anchor[:, :] = M
+    anchor[:3, :] = M
+    anchor[3, 0] = coord
     anchor_cull[:] = cull[:n_faces]
     info[_VALID] = 1
     info[_N_RETEST] = n_re
@@ -355,7 +378,7 @@ def _update_signs(
     anchor, info, sgn, retest, coef, contour, pos, anchor_cull = state
     fresh = info[_VALID] == 0 or _rigid_error(M) > 1e-10 or _rigid_error(anchor) > 1e-10
     if not fresh:
-        fresh = _centre_shift(M, anchor) + 1e-9 > ANCHOR_RADIUS_M
+        fresh = _centre_shift(M, anchor) + 1e-9 > ANCHOR_RADIUS_M or _coordinate_size(uv) > anchor[3, 0]
     if not fresh:
         for f in range(n_faces):
             if anchor_cull[f] != cull[f]:
