@@ -192,13 +192,14 @@ def test_tracked_poses_are_the_zbuffers():
         np.testing.assert_array_equal(a, b)
 
 
-def test_the_anchor_retests_few_faces_and_stays_exact_along_a_walk(model="real"):
+@pytest.mark.parametrize("model", ["real", "builtin"])
+def test_the_anchor_retests_few_faces_and_stays_exact_along_a_walk(model):
     """Small steps of the camera (the iterations of a frame): after the first full pass, only the faces near
     the camera centre's path are tested again, and the render stays the z-buffer's, including steps where faces
     turn from front to back; a step beyond the anchor's radius makes a new anchor."""
-    if not MED7.is_file():
+    if model == "real" and not MED7.is_file():
         pytest.skip("the real Med 7 description is not here")
-    robot = load_robot(str(MED7))
+    robot = load_robot(str(MED7) if model == "real" else "med7")
     rig = zed2i_like(W, H)
     T_ee_tag = np.eye(4)
     T_ee_tag[2, 3] = 0.01
