@@ -408,20 +408,19 @@ def _left_of(px: float, py: float, dxc: float, dyc: float, x: float, y: float) -
 
 
 @numba.njit(cache=True, nogil=True)
-def _crossing_offsets(uv: np.ndarray, edges: np.ndarray, idx: np.ndarray, n_c: int, axis: int, n: int) -> np.ndarray:
-    """``(n + 1,)`` offsets of the crossings of the contour edges ``idx[:n_c]`` with the pixel rows (``axis`` 1:
-    their ``y``) or columns (``axis`` 0: their ``x``) ``0 … n - 1``, grouped by row or column: the integer lines
-    ``ceil(min) … ceil(max) - 1`` of the edge's end points' coordinate."""
-    count = np.zeros(n + 1, dtype=np.int64)
+def _crossing_offsets(uv: np.ndarray, edges: np.ndarray, idx: np.ndarray, n_c: int, h: int) -> np.ndarray:
+    """``(h + 1,)`` offsets of the crossings of the contour edges ``idx[:n_c]`` with the pixel rows ``0 … h - 1``,
+    grouped by row: an edge crosses the rows ``ceil(min y) … ceil(max y) - 1`` of its end points."""
+    count = np.zeros(h + 1, dtype=np.int64)
     for i in range(n_c):
         e = idx[i]
-        a = uv[edges[e, 0], axis]
-        b = uv[edges[e, 1], axis]
+        a = uv[edges[e, 0], 1]
+        b = uv[edges[e, 1], 1]
         lo = max(math.ceil(min(a, b)), 0)
-        hi = min(math.ceil(max(a, b)) - 1, n - 1)
+        hi = min(math.ceil(max(a, b)) - 1, h - 1)
         for k in range(lo, hi + 1):
             count[k + 1] += 1
-    for k in range(n):
+    for k in range(h):
         count[k + 1] += count[k]
     return count
 
@@ -434,7 +433,7 @@ def _row_crossings(
     ``(row_ptr (h + 1,), col, value)`` sorted by row and, within a row, by column: ``col`` is the last column
     whose centre lies left of the crossing (the pair ``(col, col + 1)`` straddles it; -1 if none in the window),
     ``value`` what it adds to ``N`` of the pixels ``u <= col`` of the row."""
-    count = _crossing_offsets(uv, edges, idx, n_c, 1, h)
+    count = _crossing_offsets(uv, edges, idx, n_c, h)
     n = count[h]
     col = np.empty(n, dtype=np.int64)
     val = np.empty(n, dtype=np.int64)
