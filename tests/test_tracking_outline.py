@@ -13,7 +13,7 @@ from robotrack_data.robot import load_robot
 from tests.test_tracking_render import _ellipsoid
 from tracking._contour import view_contour
 from tracking._edges import boundary_pairs
-from tracking._outline import ANCHOR_RADIUS_M, NO_OUTLINE, edge_table, mesh_tables, view_state
+from tracking._outline import ANCHOR_RADIUS_M, INFO_SLOT, NO_OUTLINE, SIGNS_SLOT, edge_table, mesh_tables, view_state
 from tracking._view_loss import view_loss
 from tracking.occluders import tag_plate
 from tracking.silhouette import _NEAR, ROI_MARGIN_PX, neighbours
@@ -211,7 +211,7 @@ def test_the_anchor_retests_few_faces_and_stays_exact_along_a_walk(model):
     rng = np.random.default_rng(3)
     seg = rng.random((H, W)) * 0.5
     T = _random_view(np.random.default_rng(11))
-    info = obj._outline["left"][7]
+    info = obj._outline["left"][INFO_SLOT]
     flips = anchors = 0
     for step in range(24):
         d = np.eye(4)
@@ -220,7 +220,7 @@ def test_the_anchor_retests_few_faces_and_stays_exact_along_a_walk(model):
         T = d @ T
         M = np.ascontiguousarray(T[:3, :])
         args = obj._scene_args("left", seg, float(seg.sum()))
-        sgn_before = obj._outline["left"][8].copy()
+        sgn_before = obj._outline["left"][SIGNS_SLOT].copy()
         new = view_loss(obj._verts, M, obj._K["left"], *args, True, _NEAR, ROI_MARGIN_PX)
         zb = list(args)
         zb[6] = NO_OUTLINE
@@ -232,7 +232,7 @@ def test_the_anchor_retests_few_faces_and_stays_exact_along_a_walk(model):
         np.testing.assert_array_equal(ref[3].reshape(-1)[pairs[:, 0]], new[3].reshape(-1)[pairs[:, 0]])
         assert new[0] == ref[0] and np.array_equal(new[1], ref[1])
         if step > 0 and info[3] == anchors:
-            flips += int((obj._outline["left"][8] != sgn_before).sum())
+            flips += int((obj._outline["left"][SIGNS_SLOT] != sgn_before).sum())
         anchors = int(info[3])
         if step == 0:
             assert anchors == 1 and 0 < info[1] < 0.1 * obj._n_silhouette_faces  # a few per cent to test again

@@ -57,7 +57,9 @@ from robotrack_data.render.kernels import _edge_setup, _pixel_box, _signed_area,
 
 __all__ = [
     "ANCHOR_RADIUS_M",
+    "INFO_SLOT",
     "NO_OUTLINE",
+    "SIGNS_SLOT",
     "OutlineTables",
     "edge_table",
     "forget_anchor",
@@ -66,14 +68,17 @@ __all__ = [
     "view_state",
 ]
 
-#: the outline renderer's tables of one view of one scene: :func:`mesh_tables`' six arrays and the eight of
+#: the outline renderer's tables of one view of one scene: :func:`mesh_tables`' three arrays and the eight of
 #: :func:`view_state` (the anchor's pose ``[:3]`` and the window coordinates' size it vouches within ``[3, 0]``,
-#: its counts, the face signs, the faces to test again, the edges' net
-#: coefficients, the contour edges, their places in that list, and the culling the anchor was made with)
+#: its counts, the face signs, the faces to test again, the edges' net coefficients, the contour edges, their
+#: places in that list, and the culling the anchor was made with)
 OutlineTables = tuple[
-    np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
-    np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+    np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+    np.ndarray, np.ndarray,
 ]  # fmt: skip
+
+#: where :func:`view_state`'s counts (``info``) and face signs lie in :data:`OutlineTables`
+INFO_SLOT, SIGNS_SLOT = 4, 5
 
 #: :func:`view_state`'s own eight arrays (the anchor), as the kernels that keep it take them
 AnchorState = tuple[
@@ -97,9 +102,6 @@ _VALID, _N_RETEST, _N_CONTOUR, _N_ANCHORS = 0, 1, 2, 3
 
 NO_OUTLINE: OutlineTables = (
     np.zeros((0, 2), dtype=np.int64),
-    np.zeros(1, dtype=np.int64),
-    np.zeros(0, dtype=np.int64),
-    np.zeros(0, dtype=np.int8),
     np.zeros((0, 3), dtype=np.int64),
     np.zeros((0, 3), dtype=np.int8),
     np.zeros((4, 4)),
@@ -153,17 +155,18 @@ def _half_edge_order(f: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray,
 
 
 def mesh_tables(faces: np.ndarray) -> tuple[np.ndarray, ...]:
-    """What the outline renderer needs of a mesh ``faces`` ``(F, 3)`` once: :func:`edge_table`'s four arrays, and
-    per face its three edges ``(F, 3)`` int64 (edge ``k`` joins vertices ``k`` and ``k + 1``, an index into
-    ``edges``) and the face's direction along each ``(F, 3)`` int8 (as ``direction``)."""
+    """What the outline renderer needs of a mesh ``faces`` ``(F, 3)`` once: :func:`edge_table`'s undirected edges
+    ``(E, 2)``, and per face its three edges ``(F, 3)`` int64 (edge ``k`` joins vertices ``k`` and ``k + 1``, an
+    index into the edges) and the face's direction along each ``(F, 3)`` int8 (+1 where it runs from the lower
+    vertex index to the higher)."""
     a, b, order, start = _half_edge_order(np.ascontiguousarray(faces, dtype=np.int64))
-    edges, ptr, face, direction = _edge_table(a, b, order, start)
+    edges = _edge_table(a, b, order, start)[0]
     flags = np.zeros(len(order), dtype=np.int64)
     flags[start] = 1
     face_edge = np.empty(len(order), dtype=np.int64)
     face_edge[order] = np.cumsum(flags) - 1
     face_dir = np.where(a < b, 1, -1).astype(np.int8)
-    return edges, ptr, face, direction, face_edge.reshape(-1, 3), face_dir.reshape(-1, 3)
+    return edges, face_edge.reshape(-1, 3), face_dir.reshape(-1, 3)
 
 
 def view_state(mesh: tuple[np.ndarray, ...], n_faces: int) -> OutlineTables:
@@ -188,7 +191,7 @@ def view_state(mesh: tuple[np.ndarray, ...], n_faces: int) -> OutlineTables:
 def forget_anchor(tables: OutlineTables) -> None:
     """Make :func:`view_state`'s tables start afresh (for a new posed scene of the same mesh and robot faces): the
     next :func:`outline_window` makes a new anchor, filling every array again (the count of anchors starts again)."""
-    tables[7][:] = 0
+    tables[INFO_SLOT][:] = 0
 
 
 @numba.njit(cache=True, nogil=True)
@@ -216,20 +219,22 @@ def _facing(cam: np.ndarray, faces: np.ndarray, f: int) -> tuple[float, float, f
 
 
 @numba.njit(cache=True, nogil=True)
-def _face_sign(cam: np.ndarray, uv: np.ndarray, faces: np.ndarray, f: int, cull: np.ndarray) -> int:
-    """+1 / -1 by the sign of face ``f``'s screen area as the z-buffer computes it, 0 where the z-buffer skips it
-    (culled as facing away, or degenerate). Every vertex is in front of the near plane."""
-    if cull[f] and _facing(cam, faces, f)[0] >= 0.0:
-        return 0
+def _area_sign(uv: np.ndarray, faces: np.ndarray, f: int) -> int:
+    """+1 / -1 by the sign of face ``f``'s screen area as the z-buffer computes it, 0 where it is degenerate."""
     i0 = faces[f, 0]
     i1 = faces[f, 1]
     i2 = faces[f, 2]
     area = _signed_area(uv[i0, 0], uv[i0, 1], uv[i1, 0], uv[i1, 1], uv[i2, 0], uv[i2, 1])
-    if area > 0.0:
-        return 1
-    if area < 0.0:
-        return -1
-    return 0
+    return 1 if area > 0.0 else (-1 if area < 0.0 else 0)
+
+
+@numba.njit(cache=True, nogil=True)
+def _face_sign(cam: np.ndarray, uv: np.ndarray, faces: np.ndarray, f: int, cull: np.ndarray) -> int:
+    """:func:`_area_sign`, 0 where the z-buffer skips the face (culled as facing away, or degenerate). Every vertex
+    is in front of the near plane."""
+    if cull[f] and _facing(cam, faces, f)[0] >= 0.0:
+        return 0
+    return _area_sign(uv, faces, f)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -321,11 +326,7 @@ def _anchor(
         i0 = faces[f, 0]
         i1 = faces[f, 1]
         i2 = faces[f, 2]
-        s = 0
-        if not (cull[f] and facing >= 0.0):
-            area = _signed_area(uv[i0, 0], uv[i0, 1], uv[i1, 0], uv[i1, 1], uv[i2, 0], uv[i2, 1])
-            s = 1 if area > 0.0 else (-1 if area < 0.0 else 0)
-        sgn[f] = s
+        sgn[f] = 0 if cull[f] and facing >= 0.0 else _area_sign(uv, faces, f)
         # the margin the facing value must keep: the tests' rounding, the frame's non-rigidity, the area floor;
         # stable: |facing| - 2 tau > |n| radius, compared squared
         far = 1.0 + reach[i0] + radius
@@ -376,7 +377,8 @@ def _update_signs(
     """Bring the view's face signs and contour edges to the pose ``M``: only the anchor's faces to test again,
     where its camera centre is near enough (and the scene's culling the anchor's); a new anchor otherwise."""
     anchor, info, sgn, retest, coef, contour, pos, anchor_cull = state
-    fresh = info[_VALID] == 0 or _rigid_error(M) > 1e-10 or _rigid_error(anchor) > 1e-10
+    rigid = _rigid_error(M) <= 1e-10
+    fresh = info[_VALID] == 0 or not rigid
     if not fresh:
         fresh = _centre_shift(M, anchor) + 1e-9 > ANCHOR_RADIUS_M or _coordinate_size(uv) > anchor[3, 0]
     if not fresh:
@@ -386,6 +388,8 @@ def _update_signs(
                 break
     if fresh:
         _anchor(cam, uv, M, K, faces, n_faces, cull, face_edge, face_dir, state)
+        if not rigid:  # an anchor at a non-rigid pose vouches for no other
+            info[_VALID] = 0
         return
     n_c = info[_N_CONTOUR]
     for j in range(info[_N_RETEST]):
@@ -593,9 +597,6 @@ def outline_window(
     cull: np.ndarray,
     near: float,
     edges: np.ndarray,
-    ptr: np.ndarray,
-    face: np.ndarray,
-    direction: np.ndarray,
     face_edge: np.ndarray,
     face_dir: np.ndarray,
     anchor: np.ndarray,

@@ -21,7 +21,7 @@ import numpy as np
 
 from robotrack_data.render.kernels import raster_band, setup_triangles
 from tracking._edges import antialias_forward
-from tracking._outline import OutlineTables, outline_window
+from tracking._outline import SIGNS_SLOT, OutlineTables, outline_window
 
 __all__ = ["seg_stats", "view_loss"]
 
@@ -188,7 +188,7 @@ def render_window(
     where it cannot vouch for that it hands over to the z-buffer.
     """
     u0, v0, w, h = window_coordinates(cam, uv, uv, K, width, height, near, margin)
-    if outline[0].shape[0] > 0 and outline[8].shape[0] == n_silhouette_faces > 0 and usable.all():
+    if outline[0].shape[0] > 0 and outline[SIGNS_SLOT].shape[0] == n_silhouette_faces > 0 and usable.all():
         ok, fid2 = outline_window(cam, uv, M, K, u0, v0, w, h, faces, n_silhouette_faces, cull, near, *outline)
         if ok:
             return u0, v0, w, h, fid2, True
