@@ -12,9 +12,9 @@ the render resolution: synth.json's ``mask_edge_bias_px`` is in px of the masks'
 timings, and the stillness check's numbers (the static frames must pass). Then the stillness check on
 moved frames: (a) calibrating from the last static frame and the first frame after it where the truth has
 the base moved by at least 1 cm (the synthetic motion's direction, reported in the left camera frame), and
-(b) the last static frames with one frame's masks moved as a 1 cm base move sideways (a shift of
-``fx · 1 cm / z``) or towards the camera (a scale of ``z / (z - 1 cm)`` about the outline's centre) would move
-them: is each refused?
+(b) the last static frames with one frame's masks and left image moved as a 1 cm base move sideways (a shift
+of ``fx · 1 cm / z``) or towards the camera (a scale of ``z / (z - 1 cm)`` about the outline's centre) would
+move them: is each refused?
 
 ``--part basic``: the built-in robot, ``--kinds`` sequences (registered depth on), topic and stereo depth,
 default masks: the errors after the global start, ICP and the refinement.
@@ -209,6 +209,8 @@ def _stillness_row(still: Any) -> dict[str, Any]:
     d = still.to_dict()
     return {
         "still": d["still"],
+        "image_shift_px": [r["shift_px"] for r in d["image_motion"]],
+        "image_scale": [r["scale"] for r in d["image_motion"]],
         "shift_px": [r["shift_px"] for r in d["mask_motion"]],
         "scale": [r["scale"] for r in d["mask_motion"]],
         "max_shift_px": [r["max_shift_px"] for r in d["mask_motion"]],
@@ -217,12 +219,16 @@ def _stillness_row(still: Any) -> dict[str, Any]:
     }
 
 
-def _moved_masks(segs: dict[str, np.ndarray], kind: str, z_m: float, fx: float) -> dict[str, np.ndarray]:
-    """One frame's masks moved as a 1 cm base move would move them: ``side`` (a shift of ``fx · 1 cm / z``) or
-    ``depth`` (towards the camera: a scale of ``z / (z - 1 cm)`` about each mask's centre of mass)."""
+def _moved_frame(
+    segs: dict[str, np.ndarray], left: np.ndarray, kind: str, z_m: float, fx: float
+) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """One frame's masks and left image moved as a 1 cm base move would move them: ``side`` (a shift of
+    ``fx · 1 cm / z``) or ``depth`` (towards the camera: a scale of ``z / (z - 1 cm)`` about each mask's centre
+    of mass). In the image only the robot moves: its warped pixels (the moved left mask, 1 px wider) are laid
+    over the frame's own background."""
     import cv2
 
-    out = {}
+    out, warps = {}, {}
     for view, seg in segs.items():
         if kind == "side":
             A = np.float32([[1, 0, fx * 0.01 / z_m], [0, 1, 0]])
@@ -232,7 +238,10 @@ def _moved_masks(segs: dict[str, np.ndarray], kind: str, z_m: float, fx: float) 
             cx, cy = m["m10"] / m["m00"], m["m01"] / m["m00"]
             A = np.float32([[s, 0, (1 - s) * cx], [0, s, (1 - s) * cy]])
         out[view] = cv2.warpAffine(seg.astype(np.float32), A, seg.shape[::-1], flags=cv2.INTER_LINEAR).astype(float)
-    return out
+        warps[view] = A
+    robot = cv2.dilate((out["left"] > 0.5).astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    warped = cv2.warpAffine(left, warps["left"], left.shape[1::-1], flags=cv2.INTER_LINEAR)
+    return out, np.where(robot[..., None], warped, left)
 
 
 def _moved_checks(seq: Sequence, masks: Path, robot: Any, T_truth: np.ndarray, frames: list[int]) -> list[dict]:
@@ -266,11 +275,11 @@ def _moved_checks(seq: Sequence, masks: Path, robot: Any, T_truth: np.ndarray, f
     lefts = [seq.frame(i).left for i in frames]
     q = seq.joint_positions_for(robot.joint_names)[frames]
     for kind in ("side", "depth"):
-        moved = [*segs[:-1], _moved_masks(segs[-1], kind, float(T0[2, 3]), rig.left.fx)]
-        still = check_stillness(frames, moved, lefts, q)
+        seg_moved, left_moved = _moved_frame(segs[-1], lefts[-1], kind, float(T0[2, 3]), rig.left.fx)
+        still = check_stillness(frames, [*segs[:-1], seg_moved], [*lefts[:-1], left_moved], q)
         rows.append(
             {
-                "case": f"masks moved 1 cm ({kind})",
+                "case": f"robot moved 1 cm ({kind})",
                 "frames": frames,
                 "refused": not still.still,
                 **_stillness_row(still),

@@ -7,6 +7,10 @@ and cameras move faster. Each :data:`CONDITIONS` entry varies one of these (``ha
 synthetic stereo sequences of the **real** LBR Med 7 (73k triangles, ``$RTD_MED7_DIR``), rendered and tracked
 with its meshes, at 960x540 and 10 Hz (60 frames: 9 static, 42 moving, 9 static).
 
+:data:`PROBES` are conditions beyond the suite's (larger edge biases, a coarser and softer warp, faster motion,
+quarter-resolution masks, noise independent from frame to frame, clutter), tracked the same way
+(``bench/track.py --part probes``): how the defaults carry over to data they were not chosen on.
+
 :func:`build_suite` synthesises the sequences (masks only: no bag and no camera images) into a cache folder
 (reused while the configuration is unchanged); :func:`track_suite` tracks each from its first frame's true
 pose forward and from its last frame's true pose in reverse, and :func:`summarise` reports the paper's
@@ -35,6 +39,7 @@ from robotrack_data.masks import open_masks
 from robotrack_data.robot import RobotModel, load_robot
 from robotrack_data.score.summary import pooled_stats
 from robotrack_data.synth import MOTION_PRESETS, MaskNoise, SynthConfig, mask_preset, synthesize
+from robotrack_data.synth.motion import MotionProfile
 from robotrack_data.tables import column_matrices, read_table
 from tracking.occluders import tag_plate
 from tracking.tracker import StereoTracker, TrackerConfig
@@ -47,14 +52,15 @@ SIZE = (WIDTH, HEIGHT)
 
 @dataclass(frozen=True)
 class Condition:
-    """One stress condition: what moves, the occlusion, the mask noise and the motion profile."""
+    """One stress condition: what moves, the occlusion, the mask noise and the motion profile (a preset's name
+    or a profile)."""
 
     name: str
     description: str
     kind: str = "robot"
     occlusion: str = "none"
     mask: MaskNoise = field(default_factory=MaskNoise)
-    motion: str = "default"
+    motion: str | MotionProfile = "default"
 
 
 CONDITIONS: tuple[Condition, ...] = (
@@ -91,6 +97,47 @@ CONDITIONS: tuple[Condition, ...] = (
 )
 
 
+#: off-suite probes (``bench/track.py --part probes``): segmentations and motion beyond the suite's, to see how
+#: its defaults carry over to data they were not chosen on. Only ``dilated-1.5`` informed a default (the width of
+#: the edge-bias prior, tracking.tracker._BIAS_PRIOR_FLOOR); the others were never tuned on.
+PROBES: tuple[Condition, ...] = (
+    Condition("dilated-1.5", "masks dilated by 1.5 px, robot moves", "robot", mask=MaskNoise(edge_bias_px=(1.5, 1.5))),
+    Condition(
+        "eroded-1.5", "masks eroded by 1.5 px, camera moves", "camera", mask=MaskNoise(edge_bias_px=(-1.5, -1.5))
+    ),
+    Condition(
+        "warped",
+        "edges warped by 2 px at a 48 px scale and 2.5 px soft, both move",
+        "both",
+        mask=MaskNoise(edge_jitter_px=2.0, edge_jitter_scale_px=48.0, edge_softness_px=2.5),
+    ),
+    Condition(
+        "faster",
+        "peaks of 1.2 m/s and 120°/s, both move",
+        "both",
+        motion=MotionProfile(fast_fraction=0.12, peak_speed_mps=1.2, peak_rate_dps=120.0),
+    ),
+    Condition(
+        "quarter",
+        "masks made at 240x135, bias drawn in -0.5..0.5 px there, upsampled",
+        "robot",
+        mask=MaskNoise(resolution=(240, 135), edge_bias_px=(-0.5, 0.5), edge_jitter_px=0.4, edge_softness_px=0.5),
+    ),
+    Condition(
+        "independent",
+        "noise independent from frame to frame, dilated by 0.4 px, camera moves",
+        "camera",
+        mask=MaskNoise(temporal_coherence=0.0, edge_bias_px=(0.4, 0.4)),
+    ),
+    Condition(
+        "clutter",
+        "6 false-positive blobs and 4 holes a frame, both move",
+        "both",
+        mask=MaskNoise(fp_blobs=6.0, holes=4.0),
+    ),
+)
+
+
 @dataclass(frozen=True)
 class SuiteSequence:
     condition: str
@@ -108,7 +155,7 @@ def _config(cond: Condition, seed: int, frames: int, urdf: Path) -> SynthConfig:
         seed=seed,
         robot=str(urdf),
         mask=cond.mask,
-        motion=MOTION_PRESETS[cond.motion],
+        motion=MOTION_PRESETS[cond.motion] if isinstance(cond.motion, str) else cond.motion,
         images=False,
     )
 
@@ -133,7 +180,7 @@ def build_suite(
     if not urdf.is_file():
         raise SystemExit(f"the stress suite needs the real LBR Med 7 description: {urdf} is missing (set RTD_MED7_DIR)")
     out, todo = [], []
-    names = [c.name for c in CONDITIONS]
+    names = [c.name for c in CONDITIONS + PROBES]  # a condition's seeds follow from its place here
     for cond in conditions:
         c = names.index(cond.name) if cond.name in names else len(names)
         for s in range(seeds):
@@ -310,6 +357,7 @@ def config_dict(config: TrackerConfig) -> dict[str, Any]:
 
 __all__ = [
     "CONDITIONS",
+    "PROBES",
     "Condition",
     "SuiteSequence",
     "build_suite",

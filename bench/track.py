@@ -20,6 +20,11 @@ silhouettes; the paper's metrics per condition and pooled. JSON and a markdown t
 ``bench/results/`` (``stress.json``, ``stress.md``); the synthesised sequences are cached in
 ``bench/results/stress_cache/`` and reused while their configuration is unchanged.
 
+Probes (``--part probes``): the same settings (not the exact silhouettes) on ``stress.PROBES``, conditions beyond
+the suite's (edge biases of ±1.5 px, a coarser and softer warp, 1.2 m/s and 120°/s, quarter-resolution masks,
+noise independent from frame to frame, clutter) x ``--stress-seeds``, cached with the suite's sequences
+(``probes.json``, ``probes.md``): how the defaults carry over to data they were not chosen on.
+
 Ablation (``--part ablation``): the stress suite with each part of the robust tracker switched off alone
 (``tracking.config.ABLATIONS``), and the paper's tracker (``tracking.config.PAPER``), pooled and worst
 condition (``ablation.json``, ``ablation.md``).
@@ -40,7 +45,7 @@ best and worst round, and the growth of the time per iteration from the fewest t
 ``bench/results/track_speed_scaling.png``. ``--no-speed-phases``, ``--no-speed-scaling`` (no 150k model) and
 ``--no-speed-rates`` (no frame rates) skip parts.
 
-    .venv/bin/python bench/track.py [--part accuracy|bias|speed|stress|ablation|all] [--resolution 960x540]
+    .venv/bin/python bench/track.py [--part accuracy|bias|speed|stress|probes|ablation|all] [--resolution 960x540]
         [--frames 40] [--seeds 3] [--modes adaptive,fixed,fixed-aggressive] [--predict none] [--alpha 0.7 --beta 0.3]
         [--no-plate] [--no-speed-phases] [--no-speed-scaling] [--no-speed-rates] [--out bench/results/track.json]
 """
@@ -398,21 +403,24 @@ def frame_rates(args: argparse.Namespace, tmp: Path) -> list[dict[str, Any]]:
     return out
 
 
-def _stress_runs(args: argparse.Namespace) -> tuple[list, Any]:
+def _stress_runs(args: argparse.Namespace, conditions: Any = stress_suite.CONDITIONS) -> tuple[list, Any]:
     cache = args.out.parent / "stress_cache"
     t0 = time.perf_counter()
-    suite = stress_suite.build_suite(cache, seeds=args.stress_seeds, frames=args.stress_frames)
+    suite = stress_suite.build_suite(cache, seeds=args.stress_seeds, frames=args.stress_frames, conditions=conditions)
     print(f"stress suite: {len(suite)} sequences ({time.perf_counter() - t0:.0f} s to synthesise or reuse)", flush=True)
     return suite, stress_suite.real_med7()
 
 
-def stress(args: argparse.Namespace) -> dict[str, Any]:
-    """Every stress setting, plus the default tracker on the exact silhouettes; tables into stress.md."""
-    suite, robot = _stress_runs(args)
-    out: dict[str, Any] = {"conditions": {c.name: c.description for c in stress_suite.CONDITIONS}, "settings": {}}
+def stress(args: argparse.Namespace, *, probes: bool = False) -> dict[str, Any]:
+    """Every stress setting, plus the default tracker on the exact silhouettes; tables into stress.md. With
+    ``probes``: the off-suite probes (``stress.PROBES``) with the stress settings; tables into probes.md."""
+    conditions = stress_suite.PROBES if probes else stress_suite.CONDITIONS
+    suite, robot = _stress_runs(args, conditions)
+    out: dict[str, Any] = {"conditions": {c.name: c.description for c in conditions}, "settings": {}}
     md = []
     settings = [(name, cfg, "masks") for name, cfg in STRESS_SETTINGS.items()]
-    settings.append(("exact-silhouettes", TRACKER_DEFAULTS, "silhouettes"))
+    if not probes:
+        settings.append(("exact-silhouettes", TRACKER_DEFAULTS, "silhouettes"))
     for name, cfg, masks in settings:
         t0 = time.perf_counter()
         print(f"stress: {name}", flush=True)
@@ -426,7 +434,7 @@ def stress(args: argparse.Namespace) -> dict[str, Any]:
         }
         md.append(stress_suite.table_markdown(summary, f"{name} ({masks}, forward + reverse)"))
         print(md[-1], flush=True)
-    (args.out.parent / "stress.md").write_text("\n".join(md))
+    (args.out.parent / ("probes.md" if probes else "stress.md")).write_text("\n".join(md))
     return out
 
 
@@ -472,7 +480,9 @@ def ablation(args: argparse.Namespace) -> dict[str, Any]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--part", choices=["accuracy", "bias", "speed", "stress", "ablation", "all"], default="all")
+    parser.add_argument(
+        "--part", choices=["accuracy", "bias", "speed", "stress", "probes", "ablation", "all"], default="all"
+    )
     parser.add_argument("--stress-frames", type=int, default=60, help="frames per stress sequence")
     parser.add_argument("--stress-seeds", type=int, default=2, help="sequences per stress condition")
     parser.add_argument("--settings", default=None, help="--part ablation: only these (comma-separated), merged")
@@ -504,7 +514,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=None, help="default: bench/results/<part or track>.json")
     args = parser.parse_args()
     if args.out is None:
-        stem = args.part if args.part in ("stress", "ablation") else "track"
+        stem = args.part if args.part in ("stress", "probes", "ablation") else "track"
         args.out = Path(f"bench/results/{stem}.json")
     results: dict[str, Any] = {
         "benchmark": "track",
@@ -526,6 +536,8 @@ def main() -> None:
                 results["frame_rates"] = frame_rates(args, Path(tmp))
         if args.part in ("stress", "all"):
             results["stress"] = stress(args)
+        if args.part == "probes":
+            results["probes"] = stress(args, probes=True)
         if args.part == "ablation":
             results["ablation"] = ablation(args)
     args.out.parent.mkdir(parents=True, exist_ok=True)

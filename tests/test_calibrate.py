@@ -254,7 +254,9 @@ def test_frames_where_the_base_moved_are_refused_unless_told(sequence_with_depth
     assert not out.exists()
     # these masks' edges are steady (edge noise at the 0.25 px floor): the thresholds shrink to a fifth, 0.3 px
     # and 0.24 %; the move shifts the outline by ~0.4 px and shrinks it by ~0.7 %
-    loose = ["--still-mask-shift-px", "5", "--still-mask-scale", "0.05"]
+    # the robot in the left image moved by 0.43 px
+    loose = ["--still-mask-shift-px", "5", "--still-mask-scale", "0.05", "--still-image-shift-px", "5"]
+    loose += ["--still-image-scale", "0.05"]
     res = CliRunner().invoke(cli, [*args, *loose])
     assert res.exit_code == 0, res.output
     assert json.loads(out.read_text())["stillness"]["still"] is True
@@ -287,14 +289,66 @@ def test_stillness_checks_on_still_moved_and_shifted_frames(sequence_with_depth,
     assert still.still and not still.warnings and still.mask_iou[1]["left"] > 0.98
     assert still.mask_motion[1]["left"].shift < 0.1 and abs(still.mask_motion[1]["right"].scale) < 0.001
     assert still.background_shift_px[1] < 0.05
+    image = still.image_motion[1]
+    assert image is not None and image.shift < 0.05 and abs(image.scale) < 3e-4 and image.correlation > 0.99
     moved = check_stillness(frames, segs, lefts, q)
-    assert not moved.still and len(moved.errors) == 1 and "frame 2" in moved.errors[0]
+    assert not moved.still and all("frame 2" in e for e in moved.errors)
+    assert any("in its left image moved" in e for e in moved.errors), "the images say so, not only the masks"
     other_joints = q.copy()
     other_joints[2] += 0.1  # another configuration: its silhouette is not compared
     assert check_stillness(frames, segs, lefts, other_joints).still
     shifted = np.roll(lefts[0], 3, axis=1)  # the camera turned: the whole image moved by 3 px
     camera = check_stillness(frames[:2], segs[:2], [lefts[0], shifted], q[:2])
     assert camera.background_shift_px[1] == pytest.approx(3.0, abs=0.3) and "did the camera move" in camera.warnings[0]
+
+
+def _robot_image(scale: float = 1.0, dx: float = 0.0, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """A 320x240 BGR image of a shaded robot-like shape on a textured background, the shape scaled about its
+    centre and shifted by ``dx`` px (the background stays), with sensor noise; and the shape's mask."""
+    import cv2
+
+    rng = np.random.default_rng(seed)
+    yy, xx = np.mgrid[0:240, 0:320].astype(np.float32)
+    background = 90 + 20 * np.sin(xx / 7.0) * np.cos(yy / 11.0)
+    shape = np.zeros((240, 320), np.float32)
+    cv2.ellipse(shape, (160, 70), (40, 28), 0, 0, 360, 1.0, -1)
+    cv2.rectangle(shape, (140, 70), (180, 200), 1.0, -1)
+    shading = 200 - 0.3 * (yy - 70) + 25 * np.cos((xx - 160) / 12.0)
+    A = np.float32([[scale, 0, (1 - scale) * 160 + dx], [0, scale, (1 - scale) * 130]])
+    shape = cv2.warpAffine(shape, A, (320, 240), flags=cv2.INTER_LINEAR)
+    shading = cv2.warpAffine(shading, A, (320, 240), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    gray = shape * shading + (1 - shape) * background + rng.normal(0, 1.5, (240, 320))
+    img = np.clip(np.rint(gray), 0, 255).astype(np.uint8)
+    return cv2.cvtColor(img, cv2.COLOR_GRAY2BGR), shape
+
+
+def test_image_motion_sees_what_the_masks_cannot():
+    """The robot's image scaled by 0.5 % (a 1 cm move of the base towards the camera at 1.5-2 m) or shifted by
+    0.5 px is measured to within 30 % (the static background in the region's outer band pulls it towards 0, more
+    so behind this test's strong texture), over ten times the difference of two noisy images of a still
+    robot (0.03 px and 0.02 %); and
+    check_stillness refuses the scaled frame even where its masks are the reference's (masks too noisy to show
+    it)."""
+    import cv2
+
+    from tracking.calibrate.stillness import check_stillness, image_motion
+
+    (ref, mask), (same, _) = _robot_image(), _robot_image(seed=1)
+    region = cv2.dilate((mask > 0.5).astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
+    gray = [cv2.cvtColor(x, cv2.COLOR_BGR2GRAY) for x in (ref, same)]
+    still = image_motion(gray[0], gray[1], region)
+    assert still is not None and still.shift < 0.03 and abs(still.scale) < 2e-4
+    grown, _ = _robot_image(scale=1.005, seed=2)
+    m = image_motion(gray[0], cv2.cvtColor(grown, cv2.COLOR_BGR2GRAY), region)
+    assert m is not None and 0.0035 < m.scale < 0.0055 and m.shift < 0.15
+    shifted, _ = _robot_image(dx=0.5, seed=3)
+    m = image_motion(gray[0], cv2.cvtColor(shifted, cv2.COLOR_BGR2GRAY), region)
+    assert m is not None and 0.35 < m.shift_px[0] < 0.65  # (the affine map also takes some of it as a scale)
+    assert image_motion(np.zeros((240, 320)), np.zeros((240, 320)), region) is None, "no structure: cannot say"
+    segs = [{v: mask.astype(float) for v in ("left", "right")}] * 2
+    res = check_stillness([0, 1], segs, [ref, grown], np.zeros((2, 7)))
+    assert not res.still and "left image changed size by +" in res.errors[0] and not res.mask_motion[1]["left"].scale
+    assert check_stillness([0, 1], segs, [ref, same], np.zeros((2, 7))).still
 
 
 def test_mask_motion_measures_a_known_shift_and_scale():

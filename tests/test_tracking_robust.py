@@ -9,6 +9,7 @@ from dataclasses import replace
 import cv2
 import numpy as np
 import pytest
+import torch
 
 from robotrack_data.camera import zed2i_like
 from robotrack_data.geometry import axis_angle_to_matrix, make_T
@@ -160,6 +161,51 @@ def test_the_bias_estimate_recovers_a_synthetic_dilation(tmp_path):
     fixed = EdgeBias(0.3, adapt=False)
     fixed.update_joint(0.5, 100.0)
     assert fixed.px == 0.3, "a bias that is not adapted stays put"
+
+
+def test_a_large_bias_is_measured_on_the_first_frame_not_put_into_the_pose(still):
+    """Masks dilated by 1 px at 480 px wide (2 px at 960), exact otherwise, tracked from the truth: the first
+    frame's joint solve takes the bias into its estimate instead of bringing the robot nearer (with the former
+    0.2 px floor on the bias prior it took 0.49 px and moved the robot 1 cm)."""
+    *_, q, T, sil, _masks = still
+    segs = [network_view(sil[v], None, 1.0).astype(np.float64) for v in ("left", "right")]
+    r = _tracker(still, T[0]).step(*segs, q)
+    assert r.edge_bias_px == pytest.approx(1.0, abs=0.1)
+    assert np.linalg.norm(r.T_cam_base[:3, 3] - T[0][:3, 3]) < 0.002
+
+
+def test_a_new_joint_configuration_is_a_new_view_for_the_edge_bias():
+    """A segmenter's errors persist while the robot's image does: an update counts once the robot moved
+    against the camera, or once its joints moved a point of its surface, by 1.5 cm."""
+    T = np.eye(4)
+    points = np.array([[0.0, 0.0, 0.5], [0.3, 0.0, 1.0]])
+    bias = EdgeBias()
+    assert bias.is_new_view(T, points), "the first frame counts"
+    bias.seen(T, points)
+    assert not bias.is_new_view(T, points)
+    assert not bias.is_new_view(T, points + np.array([0.0, 0.0, 0.01])), "1 cm is the same view"
+    bent = points.copy()
+    bent[1] += np.array([0.0, 0.02, 0.0])  # the arm turned at a joint: its far end moved 2 cm, the base did not
+    assert bias.is_new_view(T, bent)
+    assert not bias.is_new_view(T), "without the points only the pose is compared"
+    assert bias.is_new_view(make_T(np.eye(3), [0.02, 0.0, 0.0]), points), "the robot moved against the camera"
+    assert bias.is_new_view(make_T(axis_angle_to_matrix(np.deg2rad([0.0, 2.0, 0.0])), [0, 0, 0]), points)
+
+
+def test_the_tracker_updates_the_edge_bias_when_only_the_joints_move(still):
+    """A still camera and base, an arm that moves: every new joint configuration is evidence for the bias."""
+    *_, q, T, sil, _masks = still
+    tracker = _tracker(still, T[0])
+    tracker.step(sil["left"].astype(float), sil["right"].astype(float), q)
+    tracker.step(sil["left"].astype(float), sil["right"].astype(float), q)
+    assert tracker.edge_bias.updates == 1, "the same view twice is one piece of evidence"
+    bent = np.array(q, dtype=float)
+    bent[1] += np.deg2rad(10.0)
+    tracker.set_joints(bent)
+    views, _ = tracker.render(torch.as_tensor(T[0]))
+    segs = [tracker.full_image(*views[v], v) for v in ("left", "right")]
+    tracker.step(*segs, bent)
+    assert tracker.edge_bias.updates == 2
 
 
 def test_thin_structures_are_opened_away_but_not_near_the_render():

@@ -135,7 +135,8 @@ class EdgeBias:
 
     A segmentation's errors persist while the robot's image stays put: frames that show the robot as the last
     update saw it are not new evidence, so :meth:`is_new_view` lets an update count only once the robot moved
-    against the camera by ``new_view_m`` or ``new_view_deg`` since the last one (the first frame counts).
+    against the camera by ``new_view_m`` or ``new_view_deg`` since the last one, or its joints moved a point of
+    its surface by ``new_view_m`` (the first frame counts).
     Every update moves the estimate by at most ``max_step_px``."""
 
     MAX_INFO = 1.0 / 0.05**2
@@ -146,7 +147,7 @@ class EdgeBias:
         *,
         adapt: bool = True,
         gain: float = 1.0,
-        max_step_px: float = 1.0,
+        max_step_px: float = 2.0,
         new_view_m: float = 0.015,
         new_view_deg: float = 1.5,
     ) -> None:
@@ -159,20 +160,29 @@ class EdgeBias:
         self.new_view_m = float(new_view_m)
         self.new_view_deg = float(new_view_deg)
         self._last_view: np.ndarray | None = None
+        self._last_points: np.ndarray | None = None
 
-    def is_new_view(self, T_cam_base: np.ndarray) -> bool:
-        """Whether ``T_cam_base`` (4, 4) shows the robot differently enough from the last update's pose."""
+    def is_new_view(self, T_cam_base: np.ndarray, points_base: np.ndarray | None = None) -> bool:
+        """Whether ``T_cam_base`` (4, 4) shows the robot differently enough from the last update's pose, or the
+        robot's shape changed: ``points_base`` ``(N, 3)``, points of its surface posed at this frame's joints
+        (base frame, the same points at every frame), moved by ``new_view_m`` or more since the last update."""
         last = self._last_view
         if last is None:
             return True
         dR = last[:3, :3].T @ T_cam_base[:3, :3]
         angle = np.degrees(np.arccos(np.clip((np.trace(dR) - 1.0) / 2.0, -1.0, 1.0)))
         moved = float(np.linalg.norm(T_cam_base[:3, 3] - last[:3, 3]))
-        return moved >= self.new_view_m or angle >= self.new_view_deg
+        if moved >= self.new_view_m or angle >= self.new_view_deg:
+            return True
+        seen = self._last_points
+        if points_base is None or seen is None or seen.shape != np.shape(points_base):
+            return False
+        return bool(np.max(np.linalg.norm(np.asarray(points_base) - seen, axis=1)) >= self.new_view_m)
 
-    def seen(self, T_cam_base: np.ndarray) -> None:
-        """Record the pose of an update (for :meth:`is_new_view`)."""
+    def seen(self, T_cam_base: np.ndarray, points_base: np.ndarray | None = None) -> None:
+        """Record the pose (and the surface points, see :meth:`is_new_view`) of an update."""
         self._last_view = np.array(T_cam_base, dtype=np.float64, copy=True)
+        self._last_points = None if points_base is None else np.array(points_base, dtype=np.float64, copy=True)
 
     def _move(self, step: float) -> None:
         step = float(np.clip(step, -self.max_step_px, self.max_step_px))

@@ -40,7 +40,8 @@ tracker, :data:`tracking.config.PAPER`, is steps 1, 3 without the extra starts, 
 7. **Quality** of the kept pose: ``lost`` (IoU below ``lost_iou`` in every view with a segmentation),
    ``lagging`` (IoU below the sequence's typical IoU by more than ``lag_iou_drop`` or four times its
    frame-to-frame spread, or iterations ran out while the loss still fell), ``converged``. A converged frame
-   that shows the robot from a new enough view updates the edge-bias estimate
+   that shows the robot from a new enough view (or in a new enough joint configuration) updates the edge-bias
+   estimate
    (:meth:`tracking.edge_bias.EdgeBias.is_new_view`).
 """
 
@@ -82,10 +83,15 @@ from tracking.thin_structures import suppress_thin
 MIN_SEGMENTED_PX = 20
 _NOISE_START = 0.003  # the frame-to-frame IoU noise assumed before a sequence has shown its own
 _NOISE_FLOOR = 0.002
-_MAX_BETA_PX = 1.0  # the most a frame's joint solve may move the edge bias from the sequence's estimate
+_MAX_BETA_PX = 2.0  # the most a frame's joint solve may move the edge bias from the sequence's estimate
 _CORRELATION = 10.0  # neighbouring contour pairs share their noise: their information counts this many times less
+_SHAPE_POINTS = 512  # surface points sampled to tell a new joint configuration (a new view for the edge bias)
 _SHIFT_MARGIN_PX = 96  # how far (at 960 px wide) the image-shift start looks around the start's render
-_BIAS_PRIOR_FLOOR = 1.0 / 0.2**2  # a frame's bias estimate starts from the sequence's with at least σ = 0.2 px
+# a frame's bias estimate starts from the sequence's with at least σ = 1 px: before a sequence has shown its bias,
+# the range of real segmenters' (a dilation or erosion of up to 1-2 px); a narrower floor (0.2 px, until
+# 2026-12-24) held the first frames' estimate near 0, so masks dilated by 1.5 px put 8 cm into the first frame's
+# depth (bench/track.py --part probes, dilated-1.5), while the stress suite gives the same with either
+_BIAS_PRIOR_FLOOR = 1.0 / 1.0**2
 
 
 @dataclass(frozen=True)
@@ -191,6 +197,7 @@ class StereoTracker:
         self._q: np.ndarray | None = None
         self._verts_base: torch.Tensor | None = None
         self._centre_base = np.zeros(3)
+        self._shape_points: np.ndarray | None = None  # a sample of the posed surface (base frame), for new views
         self._topology: FaceTopology | None = None
         self._n_robot_faces = 0
         self._prev_seg: np.ndarray | None = None
@@ -216,6 +223,7 @@ class StereoTracker:
         verts, all_faces, self._n_robot_faces = posed_with_occluders(self.robot, q, self.occluders)
         self._verts_base = torch.as_tensor(verts, dtype=torch.float64)
         self._centre_base = verts.mean(axis=0)
+        self._shape_points = verts[:: max(1, len(verts) // _SHAPE_POINTS)].copy()  # the same points at every q
         if self._topology is None or not np.array_equal(self._topology.faces, all_faces):
             self._topology = neighbours(all_faces)
         self.objective.set_scene(verts, self._topology, self._n_robot_faces, self.cull_faces)
@@ -579,9 +587,9 @@ class StereoTracker:
         ious = {v: self._hard_iou(views[v], segs[v], stats[v][1]) for v in VIEWS}
         quality = self._assess(min(ious[v] for v in present), iou_start, ran_out or held)
         if system is not None:
-            if quality == "converged" and self.edge_bias.is_new_view(T_best):
+            if quality == "converged" and self.edge_bias.is_new_view(T_best, self._shape_points):
                 self.edge_bias.update_joint(beta, _bias_information(system))
-                self.edge_bias.seen(T_best)
+                self.edge_bias.seen(T_best, self._shape_points)
         elif quality == "converged" and self.regime == "stable" and cfg.mode == "adaptive" and self.edge_bias.adapt:
             self.edge_bias.update_residual([self._residual(views[v], segs[v]) for v in present])
         return FrameResult(

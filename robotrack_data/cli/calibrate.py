@@ -116,10 +116,27 @@ _STEPS = {"depth": "depth", "global": "global start", "icp": "ICP", "refine": "r
     "--still-check/--no-still-check",
     default=True,
     show_default=True,
-    help="Refuse frames whose robot masks show that the camera or the base moved between them (frames with "
-    "equal joints: the coherent shift of the mask outline beyond --still-mask-shift-px, or its scale change "
-    "beyond --still-mask-scale); --no-still-check only reports it. A shifted background (> --still-shift-px: "
-    "did the camera move?) is reported either way.",
+    help="Refuse frames whose left image or robot masks show that the camera or the base moved between them "
+    "(frames with equal joints: the robot's image shifted beyond --still-image-shift-px or scaled beyond "
+    "--still-image-scale; the coherent shift of the mask outline beyond --still-mask-shift-px, or its scale "
+    "change beyond --still-mask-scale); --no-still-check only reports it. A shifted background "
+    "(> --still-shift-px: did the camera move?) is reported either way.",
+)
+@click.option(
+    "--still-image-shift-px",
+    type=click.FloatRange(min=0.0, min_open=True),
+    default=0.25,
+    show_default=True,
+    help="Largest shift (px) of the robot in the left image between frames with equal joints (an affine fit of "
+    "the images around the robot's masks; still frames: about 0.02 px, a 1 cm base move sideways: ~3 px).",
+)
+@click.option(
+    "--still-image-scale",
+    type=click.FloatRange(min=0.0, min_open=True),
+    default=0.0015,
+    show_default=True,
+    help="Largest relative scale change of the robot in the left image between frames with equal joints "
+    "(0.0015 = 0.15 %; still frames: about 0.01 %, a 1 cm base move towards the camera at 1.5 m: ~0.5 %).",
 )
 @click.option(
     "--still-mask-shift-px",
@@ -180,6 +197,8 @@ def calibrate(
     plate_thickness: float,
     out: Path | None,
     still_check: bool,
+    still_image_shift_px: float,
+    still_image_scale: float,
     still_mask_shift_px: float,
     still_mask_scale: float,
     still_iou: float | None,
@@ -196,9 +215,9 @@ def calibrate(
     (Levenberg-Marquardt on robust contour distances; the bias taken out of the masks and the fit redone
     until it settles); --refiner torch keeps the older differentiable-rendering refinement.
 
-    The frames must show a still camera and robot base: among frames with equal joints the robot masks'
-    outline must not shift or change size coherently (else the run stops, unless --no-still-check), and the
-    left background must not shift.
+    The frames must show a still camera and robot base: among frames with equal joints neither the robot in
+    the left image nor the robot masks' outline may shift or change size coherently (else the run stops,
+    unless --no-still-check), and the left background must not shift.
 
     Writes JSON {"T_cam_base": 4x4, "edge_bias_px": …}: the ICP pose and residuals, per-view IoU with the
     bias taken out, the frames, the method, the stillness checks, every parameter and timings. Use it as
@@ -234,6 +253,8 @@ def calibrate(
         depth_term=depth_term,  # type: ignore[arg-type]
         check_still=still_check,
         still=StillOptions(
+            max_image_shift_px=still_image_shift_px,
+            max_image_scale=still_image_scale,
             max_shift_px=still_mask_shift_px,
             max_scale=still_mask_scale,
             min_iou=still_iou,

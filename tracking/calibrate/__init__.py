@@ -32,7 +32,15 @@ from tracking.calibrate.stage import (
     resolve_frames,
     write_calibration,
 )
-from tracking.calibrate.stillness import MaskMotion, Stillness, StillOptions, check_stillness, mask_motion
+from tracking.calibrate.stillness import (
+    ImageMotion,
+    MaskMotion,
+    Stillness,
+    StillOptions,
+    check_stillness,
+    image_motion,
+    mask_motion,
+)
 
 __all__ = [
     "CalibrationConfig",
@@ -45,6 +53,7 @@ __all__ = [
     "GlobalResult",
     "IcpOptions",
     "IcpResult",
+    "ImageMotion",
     "MaskMotion",
     "ModelSurface",
     "Observation",
@@ -63,6 +72,7 @@ __all__ = [
     "decode_depth",
     "global_start",
     "icp",
+    "image_motion",
     "inlier_matches",
     "mask_motion",
     "parse_edge_bias",

@@ -89,7 +89,8 @@ class CalibrationConfig:
     at the robot's edges: it serves the initialisation only). ``refine_depth_points``: depth matches per frame
     kept for that term.
 
-    ``check_still``: refuse frames whose robot masks show that the camera or the base moved between them
+    ``check_still``: refuse frames whose left image or robot masks show that the camera or the base moved
+    between them
     (:mod:`tracking.calibrate.stillness`, thresholds in ``still``); with ``False`` the checks' findings are
     only recorded.
     """

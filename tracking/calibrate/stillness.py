@@ -1,7 +1,17 @@
 """Are the frames of a static calibration still? Camera and robot base must not move between them.
 
 A calibration fits one ``T_cam_base`` to all its frames; if the camera or the base moved in between, it fits
-none of them. Two checks, on the frames' segmentations and left images, before any fitting:
+none of them. Three checks, on the frames' segmentations and left images, before any fitting:
+
+* **The robot's image** — frames whose joints equal the reference frame's (the first one) must show the robot
+  where the reference shows it, in the *camera image*, whose frame-to-frame noise is the sensor's and not the
+  segmenter's. :func:`image_motion` fits a 2-D affine map of the left image onto the reference's inside the
+  robot's pixels (both frames' masks, dilated by 3 px so that the outline against the background is in:
+  that is where the gradients are), with OpenCV's ECC (invariant to a change of brightness and contrast),
+  and reports the shift of the region's centroid and the scale change. Between still frames of rtd's
+  synthetic recordings (H.264 decoded back) they stay within 0.02 px and 0.01 %; a 1 cm move of the base
+  shifts the robot by ~3 px sideways or scales it by ~0.5 % towards the camera, and a 1 mm move already
+  shows (0.1–0.36 px). The frames are refused beyond ``max_image_shift_px`` or ``max_image_scale``.
 
 * **Robot masks** — frames whose joints equal the reference frame's (the first one) must show the robot's
   silhouette where the reference shows it. A real segmenter's masks are noisy from frame to frame (edges that
@@ -20,7 +30,9 @@ none of them. Two checks, on the frames' segmentations and left images, before a
   :func:`thresholds`); frames with other joints (several configurations, Hydra-style) are not compared. The
   mask IoU is reported, and refuses only with ``min_iou``. The limit is the masks' noise: its coherent part
   between two frames (0.5 px of shift, 0.4 % of scale typically with the hard preset at 960x540) hides a 1 cm
-  move of the base along the line of sight (0.55 % of scale), not one sideways (3 px).
+  move of the base along the line of sight (0.55 % of scale), not one sideways (3 px); the image check above
+  does not have that limit, this one also holds where the images cannot say (a robot without texture or
+  outline in view, images that differ for other reasons).
 * **Background** — the shift of the left image's background against the reference (phase correlation with a
   Hann window, the robot's pixels of every frame, dilated, replaced by the background's mean). A camera that
   moved shifts it (0.4–0.75 px on rtd's synthetic camera motion, 0.01 px between still frames); a base that
@@ -46,11 +58,13 @@ from robotrack_data.progress import VIEWS
 from tracking.calibrate.errors import CalibrationError
 
 __all__ = [
+    "ImageMotion",
     "MaskMotion",
     "StillOptions",
     "Stillness",
     "background_shifts",
     "check_stillness",
+    "image_motion",
     "mask_iou",
     "mask_motion",
     "thresholds",
@@ -61,6 +75,8 @@ MIN_SCALE_PX = 0.25  # floor of the robust residual scale of the outline fit
 MIN_COMPONENT = 0.02  # components smaller than this share of the largest one are dropped
 MIN_POINTS = 20  # an outline with fewer points cannot say how it moved
 TUKEY_C = 4.685  # Tukey's constant, in units of the robust scale
+IMAGE_REGION_PX = 3  # the robot's pixels, dilated by this much: the region of the image check
+MIN_IMAGE_PIXELS = 200  # a region with fewer pixels cannot say how the robot's image moved
 
 
 @dataclass(frozen=True)
@@ -72,7 +88,9 @@ class StillOptions:
     outlines differ by ``noise_ref_px`` or more between still frames (the fit's robust residual scale, the
     "edge noise"); for cleaner masks they shrink in proportion, to ``min_factor`` of themselves at most, so
     that a good segmenter's masks catch smaller motions. ``min_iou``: optionally also refuse a mask IoU
-    below it (``None``: reported only); ``max_background_shift_px``: the background shift beyond which a
+    below it (``None``: reported only); ``max_image_shift_px`` / ``max_image_scale``: the same for the robot's
+    image in the left camera image (:func:`image_motion`; still frames: 0.02 px and 0.01 %);
+    ``max_background_shift_px``: the background shift beyond which a
     camera motion is reported; ``joint_tolerance_rad``: joints that differ by more are another
     configuration (not compared)."""
 
@@ -81,11 +99,15 @@ class StillOptions:
     noise_ref_px: float = 1.5
     min_factor: float = 0.2
     min_iou: float | None = None
+    max_image_shift_px: float = 0.25
+    max_image_scale: float = 0.0015
     max_background_shift_px: float = 0.25
     joint_tolerance_rad: float = 1e-3
 
     def __post_init__(self) -> None:
         if not (self.max_shift_px > 0 and self.max_scale > 0 and self.max_background_shift_px >= 0):
+            raise CalibrationError(f"bad stillness thresholds {self}")
+        if not (self.max_image_shift_px > 0 and self.max_image_scale > 0):
             raise CalibrationError(f"bad stillness thresholds {self}")
         if not (self.noise_ref_px > 0 and 0 < self.min_factor <= 1):
             raise CalibrationError(f"bad stillness thresholds {self}")
@@ -114,6 +136,22 @@ class MaskMotion:
 
 
 @dataclass(frozen=True)
+class ImageMotion:
+    """The coherent motion of the robot in the left image against the reference's (image pixels): ``shift_px``
+    ``(dx, dy)`` of the region's centroid, ``scale`` (0.01 = 1 % larger), ``rotation_deg``, and ``correlation``,
+    the fit's enhanced correlation coefficient (1: the images agree)."""
+
+    shift_px: tuple[float, float]
+    scale: float
+    rotation_deg: float
+    correlation: float
+
+    @property
+    def shift(self) -> float:
+        return float(np.hypot(*self.shift_px))
+
+
+@dataclass(frozen=True)
 class Stillness:
     """The checks' numbers for each frame against ``reference_frame``, and what they found."""
 
@@ -122,8 +160,9 @@ class Stillness:
     mask_motion: dict[int, dict[str, MaskMotion | None]]  # the same frames: outline motion per view
     background_shift_px: dict[int, float]  # every frame: the left background's shift
     options: StillOptions
-    errors: list[str] = field(default_factory=list)  # a moved camera or base, from the masks
+    errors: list[str] = field(default_factory=list)  # a moved camera or base, from the robot's image or masks
     warnings: list[str] = field(default_factory=list)  # a moved background
+    image_motion: dict[int, ImageMotion | None] = field(default_factory=dict)  # the robot's image (left)
 
     @property
     def still(self) -> bool:
@@ -156,8 +195,19 @@ class Stillness:
                     **{v: motion(views.get(v)) for v in VIEWS},
                 }
             )
+        images = [
+            {
+                "frame_index": i,
+                "shift_px": None if m is None else [round(m.shift_px[0], 4), round(m.shift_px[1], 4)],
+                "scale": None if m is None else round(m.scale, 6),
+                "rotation_deg": None if m is None else round(m.rotation_deg, 4),
+                "correlation": None if m is None else round(m.correlation, 5),
+            }
+            for i, m in self.image_motion.items()
+        ]
         return {
             "reference_frame": self.reference_frame,
+            "image_motion": images,
             "mask_motion": rows,
             "mask_iou": [{"frame_index": i, **v} for i, v in self.mask_iou.items()],
             "background_shift_px": [  # null: the robot masks fill the view, no background to compare
@@ -289,6 +339,40 @@ def thresholds(views: dict[str, MaskMotion | None], options: StillOptions) -> tu
     return options.max_shift_px * factor, options.max_scale * factor
 
 
+def image_motion(reference: np.ndarray, gray: np.ndarray, region: np.ndarray) -> ImageMotion | None:
+    """How the robot moved in grey image ``gray`` against ``reference`` (both ``(H, W)``, the same size): the
+    2-D affine map of ECC (:func:`cv2.findTransformECC`) inside ``region`` ``(H, W)`` bool, the robot's pixels;
+    None when the region is too small or the fit does not converge (images without structure there)."""
+    vs, us = np.nonzero(region)
+    if len(us) < MIN_IMAGE_PIXELS:
+        return None
+    h, w = region.shape
+    pad = 8  # the crop's margin around the region (ECC's gradient filter reaches past it)
+    u0, v0 = max(0, int(us.min()) - pad), max(0, int(vs.min()) - pad)
+    u1, v1 = min(w, int(us.max()) + pad + 1), min(h, int(vs.max()) + pad + 1)
+    a = np.ascontiguousarray(reference[v0:v1, u0:u1], dtype=np.float32)
+    b = np.ascontiguousarray(gray[v0:v1, u0:u1], dtype=np.float32)
+    mask = region[v0:v1, u0:u1].astype(np.uint8)
+    warp = np.eye(2, 3, dtype=np.float32)
+    criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 200, 1e-7)
+    try:
+        correlation, found = cv2.findTransformECC(a, b, warp, cv2.MOTION_AFFINE, criteria, mask, 3)
+    except cv2.error:  # no structure to align, or it did not converge
+        return None
+    fit = np.asarray(found, dtype=np.float64)
+    A, t = fit[:, :2], fit[:, 2]
+    if not (np.isfinite(A).all() and np.isfinite(t).all()):
+        return None
+    centre = np.array([us.mean() - u0, vs.mean() - v0])
+    shift = A @ centre + t - centre  # where the reference's centroid is found in ``gray``
+    return ImageMotion(
+        shift_px=(float(shift[0]), float(shift[1])),
+        scale=float(np.sqrt(abs(np.linalg.det(A))) - 1.0),
+        rotation_deg=float(np.degrees(np.arctan2(A[1, 0] - A[0, 1], A[0, 0] + A[1, 1]))),
+        correlation=float(correlation),
+    )
+
+
 def background_shifts(grays: Sequence[np.ndarray], robot: np.ndarray) -> list[float]:
     """The shift (px) of each grey image's background against the first one's; ``robot`` (H, W) bool: the
     pixels left out (filled with the background's mean, so that they carry no structure)."""
@@ -335,6 +419,24 @@ def _mask_errors(
     return [f"frame {i} has the joints of frame {ref} but its robot silhouette {' and '.join(found)}: {moved}"]
 
 
+def _image_errors(i: int, ref: int, m: ImageMotion | None, o: StillOptions) -> list[str]:
+    """Why frame ``i``'s left image says that the camera or the base moved since frame ``ref`` (empty: it does
+    not, or it cannot say)."""
+    if m is None:
+        return []
+    found = []
+    if m.shift > o.max_image_shift_px:
+        found.append(f"moved by {m.shift:.2f} px (> {o.max_image_shift_px:g})")
+    if abs(m.scale) > o.max_image_scale:
+        found.append(f"changed size by {100 * m.scale:+.2f} % (beyond ±{100 * o.max_image_scale:g} %)")
+    if not found:
+        return []
+    return [
+        f"frame {i} has the joints of frame {ref} but the robot in its left image {' and '.join(found)}: "
+        "the camera or the robot base moved"
+    ]
+
+
 def check_stillness(
     frames: Sequence[int],
     segs: Sequence[dict[str, np.ndarray]],
@@ -350,10 +452,16 @@ def check_stillness(
     ref = frames[0]
     ious: dict[int, dict[str, float]] = {}
     motions: dict[int, dict[str, MaskMotion | None]] = {}
+    images: dict[int, ImageMotion | None] = {}
     errors: list[str] = []
+    grays = [cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) for img in left_images]
+    near = np.ones((2 * IMAGE_REGION_PX + 1,) * 2, np.uint8)
     for k, i in enumerate(frames[1:], start=1):
         if np.abs(np.asarray(joints[k]) - np.asarray(joints[0])).max() > o.joint_tolerance_rad:
             continue  # another configuration: its silhouette differs anyway
+        region = cv2.dilate(((segs[0]["left"] > 0.5) | (segs[k]["left"] > 0.5)).astype(np.uint8), near) > 0
+        images[i] = image_motion(grays[0], grays[k], region)
+        errors.extend(_image_errors(i, ref, images[i], o))
         ious[i] = {v: mask_iou(segs[0][v], segs[k][v]) for v in VIEWS}
         motions[i] = {v: mask_motion(segs[0][v], segs[k][v]) for v in VIEWS}
         errors.extend(_mask_errors(i, ref, motions[i], ious[i], o))
@@ -361,7 +469,6 @@ def check_stillness(
     for s in segs:
         robot |= s["left"] > 0.1
     robot = cv2.dilate(robot.astype(np.uint8), np.ones((2 * DILATE_PX + 1,) * 2, np.uint8)) > 0
-    grays = [cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) for img in left_images]
     shifts = dict(zip(frames, background_shifts(grays, robot), strict=True))
     warnings = [
         f"the background of frame {i} is shifted by {s:.2f} px against frame {ref} (> {o.max_background_shift_px:g}): "
@@ -369,4 +476,4 @@ def check_stillness(
         for i, s in shifts.items()
         if np.isfinite(s) and s > o.max_background_shift_px
     ]
-    return Stillness(ref, ious, motions, shifts, o, errors, warnings)
+    return Stillness(ref, ious, motions, shifts, o, errors, warnings, images)
