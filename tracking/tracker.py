@@ -85,6 +85,11 @@ _NOISE_START = 0.003  # the frame-to-frame IoU noise assumed before a sequence h
 _NOISE_FLOOR = 0.002
 _MAX_BETA_PX = 2.0  # the most a frame's joint solve may move the edge bias from the sequence's estimate
 _CORRELATION = 10.0  # neighbouring contour pairs share their noise: their information counts this many times less
+# the contour alignment has converged when its step is below 0.2 mm and 0.011° (and 0.02 px of bias): steps
+# that small are a twentieth of the noise floor of real masks, and evaluating them took 22 % of the frame's
+# contour systems (stress suite, one seed: 8.4 a frame at 2e-5, 6.6 at 2e-4, the same figures to 0.01 cm)
+_STEP_TOL = 2e-4
+_BETA_TOL = 2e-2
 _SHAPE_POINTS = 512  # surface points sampled to tell a new joint configuration (a new view for the edge bias)
 _SHIFT_MARGIN_PX = 96  # how far (at 960 px wide) the image-shift start looks around the start's render
 # a frame's bias estimate starts from the sequence's with at least σ = 1 px: before a sequence has shown its bias,
@@ -442,7 +447,11 @@ class StereoTracker:
             rhs[6] += prior * beta
             step = -np.linalg.solve(A, rhs)
             delta = step[:6]
-            if np.linalg.norm(delta[:3]) < 2e-5 and np.linalg.norm(delta[3:]) < 2e-5 and abs(step[6]) < 2e-3:
+            if (
+                np.linalg.norm(delta[:3]) < _STEP_TOL
+                and np.linalg.norm(delta[3:]) < _STEP_TOL
+                and abs(step[6]) < _BETA_TOL
+            ):
                 # converged at this scale: re-estimate it (when it was wide), and go on if it shrank
                 if rescales >= 2 or max(scales.values()) <= 1.5:
                     break
