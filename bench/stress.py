@@ -208,6 +208,80 @@ def _silhouette(path: Path) -> np.ndarray:
     return (labels > 0).astype(np.float64)
 
 
+@dataclass(frozen=True)
+class _Truth:
+    """A suite sequence's truth: ``T_cam_base`` (N, 4, 4), ``T_cam_tag`` (N, 4, 4) (left camera optical frame),
+    the tag centre in the base frame, the joints, the true edge bias (px at 960 px wide), the tag plate."""
+
+    T_cam_base: np.ndarray
+    T_cam_tag: np.ndarray
+    p_base_tag: np.ndarray
+    q: np.ndarray
+    edge_bias_px: float
+    plate: Any
+
+    def tag_error(self, T: np.ndarray, i: int) -> np.ndarray:
+        """The tag centre's error (3,) m of a pose ``T`` of frame ``i``, in the left camera frame."""
+        return (T[:3, :3] @ self.p_base_tag + T[:3, 3]) - self.T_cam_tag[i][:3, 3]
+
+
+def _truth(seq: SuiteSequence, robot: RobotModel) -> _Truth:
+    meta = json.loads((seq.path / "synth.json").read_text())
+    truth = read_table(seq.path / "truth.parquet", "truth")
+    T_true = column_matrices(truth, "T_cam_base")
+    T_cam_tag = column_matrices(truth, "T_cam_tag")
+    mask_width = (meta.get("mask_resolution") or [WIDTH])[0]
+    return _Truth(
+        T_cam_base=T_true,
+        T_cam_tag=T_cam_tag,
+        p_base_tag=(np.linalg.inv(T_true[0]) @ T_cam_tag[0])[:3, 3],  # the tag centre in the base frame
+        q=np.array(meta["joint_positions_rad"]),
+        edge_bias_px=float(meta["mask_edge_bias_px"]) * WIDTH / mask_width,
+        plate=tag_plate(np.array(meta["T_ee_tag"]), robot.ee_link),
+    )
+
+
+def fit_floor(seq: SuiteSequence, robot: RobotModel, config: TrackerConfig) -> dict[str, Any]:
+    """Where each frame's masks put the robot on their own: every frame fitted once by a fresh tracker from its
+    TRUE pose, with the TRUE edge bias taken out and held, and no held start (``config`` otherwise). No
+    tracking lag and no bias to estimate: what is left is the masks' own optimum, the floor under any tracker
+    that fits each frame to its masks. A run dict as :func:`track_one`'s (``direction`` ``per-frame``)."""
+    truth = _truth(seq, robot)
+    config = replace(config, edge_bias_px=truth.edge_bias_px, adapt_edge_bias=False, start_sigma_m=None)
+    rig = zed2i_like(WIDTH, HEIGHT)
+    source = open_masks(seq.path / "masks")
+    n = len(truth.T_cam_base)
+    err = np.zeros((n, 3))
+    rot, ms, flags = [], [], []
+    for i in range(n):
+        tracker = StereoTracker(robot, rig, truth.T_cam_base[i], config, occluders=[truth.plate])
+        r = tracker.step(source.read("left", i), source.read("right", i), truth.q)
+        err[i] = truth.tag_error(r.T_cam_base, i)
+        rot.append(rotation_angle_deg(r.T_cam_base[:3, :3], truth.T_cam_base[i][:3, :3]))
+        ms.append(r.ms)
+        flags.append(r.quality)
+    source.close()
+    last = truth.T_cam_base[-1]
+    return {
+        "condition": seq.condition,
+        "seed": seq.seed,
+        "direction": "per-frame",
+        "frame_index": list(range(n)),
+        "tag_error_m": err.tolist(),
+        "endpoint": {
+            "tag_cm": 100 * float(np.linalg.norm(err[-1])),
+            "trans_cm": 100 * float(np.linalg.norm(r.T_cam_base[:3, 3] - last[:3, 3])),
+            "rot_deg": rot[-1],
+        },
+        "mean_rot_deg": float(np.mean(rot)),
+        "iterations_mean": float(config.cap),
+        "optimise_ms_mean": float(np.mean(ms)),
+        "frames_per_s": n / sum(ms) * 1000.0,
+        "seconds": sum(ms) / 1000.0,
+        "quality": flags,
+    }
+
+
 def track_one(
     seq: SuiteSequence,
     robot: RobotModel,
@@ -218,14 +292,9 @@ def track_one(
     tracker_factory: Callable[..., StereoTracker] = StereoTracker,
 ) -> dict[str, Any]:
     """Track one suite sequence in one direction from its true start; per-frame errors against the truth."""
-    meta = json.loads((seq.path / "synth.json").read_text())
-    truth = read_table(seq.path / "truth.parquet", "truth")
-    T_true = column_matrices(truth, "T_cam_base")
-    T_cam_tag = column_matrices(truth, "T_cam_tag")
-    p_base_tag = (np.linalg.inv(T_true[0]) @ T_cam_tag[0])[:3, 3]  # the tag centre in the base frame
-    q = np.array(meta["joint_positions_rad"])
+    truth = _truth(seq, robot)
+    T_true, q, plate = truth.T_cam_base, truth.q, truth.plate
     rig = zed2i_like(WIDTH, HEIGHT)
-    plate = tag_plate(np.array(meta["T_ee_tag"]), robot.ee_link)
     order = list(range(len(T_true)))[::-1] if reverse else list(range(len(T_true)))
     tracker = tracker_factory(robot, rig, T_true[order[0]], config, occluders=[plate])
     source = open_masks(seq.path / "masks") if masks == "masks" else None
@@ -239,7 +308,7 @@ def track_one(
             segs = tuple(_silhouette(seq.path / "silhouettes" / v / f"{i:06d}.png") for v in ("left", "right"))
         r = tracker.step(segs[0], segs[1], q)
         T = r.T_cam_base
-        err[k] = (T[:3, :3] @ p_base_tag + T[:3, 3]) - T_cam_tag[i][:3, 3]
+        err[k] = truth.tag_error(T, i)
         trans.append(float(np.linalg.norm(T[:3, 3] - T_true[i][:3, 3])))
         rot.append(rotation_angle_deg(T[:3, :3], T_true[i][:3, :3]))
         iters.append(r.iterations)
@@ -362,6 +431,7 @@ __all__ = [
     "SuiteSequence",
     "build_suite",
     "config_dict",
+    "fit_floor",
     "real_med7",
     "replace",
     "summarise",

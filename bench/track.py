@@ -25,6 +25,11 @@ the suite's (edge biases of ±1.5 px, a coarser and softer warp, 1.2 m/s and 120
 noise independent from frame to frame, clutter) x ``--stress-seeds``, cached with the suite's sequences
 (``probes.json``, ``probes.md``): how the defaults carry over to data they were not chosen on.
 
+Floor (``--part floor``): where each frame's masks put the robot on their own (:func:`stress.fit_floor`): every
+frame of the stress suite fitted once from its true pose with its true edge bias, no held start, by the default
+tracker otherwise: no lag and no bias to estimate, the floor under any tracker that fits each frame to its masks
+(``floor.json``, ``floor.md``).
+
 Ablation (``--part ablation``): the stress suite with each part of the robust tracker switched off alone
 (``tracking.config.ABLATIONS``), and the paper's tracker (``tracking.config.PAPER``), pooled and worst
 condition (``ablation.json``, ``ablation.md``).
@@ -45,7 +50,7 @@ best and worst round, and the growth of the time per iteration from the fewest t
 ``bench/results/track_speed_scaling.png``. ``--no-speed-phases``, ``--no-speed-scaling`` (no 150k model) and
 ``--no-speed-rates`` (no frame rates) skip parts.
 
-    .venv/bin/python bench/track.py [--part accuracy|bias|speed|stress|probes|ablation|all] [--resolution 960x540]
+    .venv/bin/python bench/track.py [--part accuracy|bias|speed|stress|probes|floor|ablation|all] [--resolution 960x540]
         [--frames 40] [--seeds 3] [--modes adaptive,fixed,fixed-aggressive] [--predict none] [--alpha 0.7 --beta 0.3]
         [--no-plate] [--no-speed-phases] [--no-speed-scaling] [--no-speed-rates] [--out bench/results/track.json]
 """
@@ -438,6 +443,24 @@ def stress(args: argparse.Namespace, *, probes: bool = False) -> dict[str, Any]:
     return out
 
 
+def floor(args: argparse.Namespace) -> dict[str, Any]:
+    """Each stress frame fitted from its truth with its true bias (:func:`stress.fit_floor`); table into floor.md."""
+    suite, robot = _stress_runs(args)
+    runs = []
+    for seq in suite:
+        run = stress_suite.fit_floor(seq, robot, TRACKER_DEFAULTS)
+        e = np.linalg.norm(run["tag_error_m"], axis=1) * 100
+        print(f"  {seq.path.name:14s} per frame: mean {e.mean():5.2f} cm, <1 cm {100 * np.mean(e < 1):5.1f} %")
+        runs.append(run)
+    summary = stress_suite.summarise(runs)
+    title = "floor (masks; each frame from its true pose, true edge bias, no held start)"
+    md = stress_suite.table_markdown(summary, title)
+    print(md, flush=True)
+    (args.out.parent / "floor.md").write_text(md)
+    config = replace(TRACKER_DEFAULTS, adapt_edge_bias=False, start_sigma_m=None)
+    return {"config": stress_suite.config_dict(config), "summary": summary}
+
+
 ABLATION_SETTINGS = {"default": TRACKER_DEFAULTS, **ABLATIONS, "paper": PAPER}
 
 
@@ -481,7 +504,9 @@ def ablation(args: argparse.Namespace) -> dict[str, Any]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
-        "--part", choices=["accuracy", "bias", "speed", "stress", "probes", "ablation", "all"], default="all"
+        "--part",
+        choices=["accuracy", "bias", "speed", "stress", "probes", "floor", "ablation", "all"],
+        default="all",
     )
     parser.add_argument("--stress-frames", type=int, default=60, help="frames per stress sequence")
     parser.add_argument("--stress-seeds", type=int, default=2, help="sequences per stress condition")
@@ -514,7 +539,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=None, help="default: bench/results/<part or track>.json")
     args = parser.parse_args()
     if args.out is None:
-        stem = args.part if args.part in ("stress", "probes", "ablation") else "track"
+        stem = args.part if args.part in ("stress", "probes", "floor", "ablation") else "track"
         args.out = Path(f"bench/results/{stem}.json")
     results: dict[str, Any] = {
         "benchmark": "track",
@@ -538,6 +563,8 @@ def main() -> None:
             results["stress"] = stress(args)
         if args.part == "probes":
             results["probes"] = stress(args, probes=True)
+        if args.part == "floor":
+            results["floor"] = floor(args)
         if args.part == "ablation":
             results["ablation"] = ablation(args)
     args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -274,6 +274,7 @@ def test_cli_track_defaults_and_conflicts(case, tmp_path):
     assert "sequential" in res.output and "segment" in res.output
     meta = json.loads((seq.path / "tracks/default-masks/meta.json").read_text())
     assert meta["masks"] == str(seq.path / "masks") and meta["segmenter"]["layout"] == "video"
+    assert 0 <= meta["start_held_frames"] <= meta["frames"]
     help_text = runner.invoke(cli, ["track", "--help"]).output
     assert "--no-pipeline" in help_text and "RUNS CODE" in help_text
 

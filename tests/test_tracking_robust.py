@@ -208,6 +208,59 @@ def test_the_tracker_updates_the_edge_bias_when_only_the_joints_move(still):
     assert tracker.edge_bias.updates == 2
 
 
+def test_the_start_is_held_while_the_masks_do_not_show_the_robot_moved(still):
+    """A still robot under noisy masks, tracked from its true pose: the masks' own optimum lies centimetres
+    away (mostly in depth), and fitted to them alone every frame goes there; the held start stays near the
+    given pose, and says so."""
+    *_, q, T, _sil, masks = still
+    segs = [masks[v] for v in ("left", "right")]
+
+    def errors_mm(config):  # of the robot's centre, in the left camera frame
+        tracker = _tracker(still, T[0], config)
+        runs = [tracker.step(*segs, q) for _ in range(3)]
+        c = tracker._centre_base
+        true = T[0][:3, :3] @ c + T[0][:3, 3]
+        return [1000 * np.linalg.norm(r.T_cam_base[:3, :3] @ c + r.T_cam_base[:3, 3] - true) for r in runs], runs
+
+    held, runs = errors_mm(TRACKER_DEFAULTS)
+    free, free_runs = errors_mm(replace(TRACKER_DEFAULTS, start_sigma_m=None))
+    assert all(r.start_held for r in runs) and not any(r.start_held for r in free_runs)
+    assert max(held) < 0.5 * min(free), (held, free)
+    assert min(free) > 5.0, "the masks alone put the robot more than 5 mm off: the test needs that"
+
+
+def test_a_start_the_masks_contradict_is_dropped_in_the_first_frame(still):
+    """Exact silhouettes and a start 1 cm off sideways, or 1° off: the masks' own optimum is far beyond the
+    noise of real masks, so the first frame drops the held start and converges as without it."""
+    *_, q, T, sil, _masks = still
+    segs = [sil[v].astype(np.float64) for v in ("left", "right")]
+    sideways = T[0].copy()
+    sideways[0, 3] += 0.01
+    for start in (sideways, _moved(T[0], 0.0, 1.0, seed=2)):
+        tracker = _tracker(still, start)
+        first = tracker.step(*segs, q)
+        assert not first.start_held and tracker.start_hold is None
+        free = _tracker(still, start, replace(TRACKER_DEFAULTS, start_sigma_m=None)).step(*segs, q)
+        np.testing.assert_allclose(first.T_cam_base, free.T_cam_base, atol=1e-9)
+        assert np.linalg.norm(first.T_cam_base[:3, 3] - T[0][:3, 3]) < 0.008
+    paper = _tracker(still, T[0], PAPER)
+    assert paper.start_hold is None, "the paper's tracker has no contour alignment to hold it in"
+
+
+def test_the_cli_sets_the_held_start():
+    from robotrack_data.cli.track import tracker_config
+
+    def config(preset="robust", **options):
+        return tracker_config(preset, "adaptive", 0.5, 0.5, None, **options)
+
+    assert config().start_sigma_m == TRACKER_DEFAULTS.start_sigma_m
+    assert config(start_hold=False).start_sigma_m is None
+    assert config(start_sigma_mm=2.0, start_sigma_deg=0.5).start_sigma_m == pytest.approx(0.002)
+    assert config(start_sigma_deg=0.5).start_sigma_deg == 0.5
+    assert config("paper").start_sigma_m is None
+    assert config("paper", start_hold=True).start_sigma_m == TRACKER_DEFAULTS.start_sigma_m
+
+
 def test_thin_structures_are_opened_away_but_not_near_the_render():
     seg = np.zeros((120, 200))
     cv2.circle(seg, (60, 60), 30, 1.0, -1)
@@ -249,6 +302,9 @@ def test_bad_robust_configs_are_refused():
         {"budget_ms": 0.0},
         {"edge_bias_px": 4.0},
         {"thin_radius_px": -1},
+        {"start_sigma_m": 0.0},
+        {"start_sigma_deg": -1.0},
+        {"start_gate": 0.0},
     ):
         with pytest.raises(ValueError):
             TrackerConfig(**bad)

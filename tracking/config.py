@@ -51,7 +51,11 @@ class TrackerConfig:
     false positives (narrower than ``2 r + 1`` px) farther than ``thin_keep_px`` from the previous render are
     opened out of the masks (:mod:`tracking.thin_structures`; 0: off). ``image_shift``: when the start's fit
     shows motion, also try the start that lays its silhouette onto the masks by their image shift
-    (:mod:`tracking.image_shift`; with the contour alignment only).
+    (:mod:`tracking.image_shift`; with the contour alignment only). ``start_sigma_m`` / ``start_sigma_deg``: while
+    the masks do not show the robot moved from the start pose, a prior with these σ (the robot's centre, m; the
+    rotation, degrees) holds the contour alignment to it (:mod:`tracking.start_hold`; ``None``: every frame is
+    fitted to its masks alone); ``start_gate``: the masks' squared distance from the start (in their own
+    information) beyond which the robot moved and the prior is dropped for the rest of the run.
     """
 
     iters: int | Literal["auto"] = 1
@@ -76,6 +80,9 @@ class TrackerConfig:
     thin_radius_px: int = 3
     thin_keep_px: int = 3
     image_shift: bool = True
+    start_sigma_m: float | None = 0.005
+    start_sigma_deg: float = 0.8
+    start_gate: float = 50.0
 
     def __post_init__(self) -> None:
         least = 0 if self.contour_iters > 0 else 1  # without the contour alignment a frame needs AdamW steps
@@ -112,6 +119,11 @@ class TrackerConfig:
         for name in ("thin_radius_px", "thin_keep_px"):
             if getattr(self, name) < 0:
                 raise _bad(name, f"must not be negative, got {getattr(self, name)}")
+        if self.start_sigma_m is not None and not self.start_sigma_m > 0:
+            raise _bad("start_sigma_m", f"must be positive or None, got {self.start_sigma_m}")
+        for name in ("start_sigma_deg", "start_gate"):
+            if not getattr(self, name) > 0:
+                raise _bad(name, f"must be positive, got {getattr(self, name)}")
         if not 0.0 <= self.lost_iou < 1.0:
             raise _bad("lost_iou", f"must be in [0, 1), got {self.lost_iou}")
         if not 0.0 < self.lag_iou_drop < 1.0:
@@ -135,6 +147,7 @@ def bias_at_render_width(config: TrackerConfig, measured_width: int | None, rend
 
 
 #: the paper's tracker: 5 iterations from the previous pose, regimes from consecutive masks, no bias compensation
+#: (nor a held start)
 PAPER = TrackerConfig(
     iters=5,
     predict="none",
@@ -143,6 +156,7 @@ PAPER = TrackerConfig(
     contour_iters=0,
     thin_radius_px=0,
     image_shift=False,
+    start_sigma_m=None,
 )
 
 #: the real-time setting: the robust tracker with at most 3 contour steps and no AdamW step per frame, 30 frames/s
@@ -161,4 +175,5 @@ ABLATIONS: dict[str, TrackerConfig] = {
     "no-contour-auto-iters": replace(TRACKER_DEFAULTS, contour_iters=0, iters="auto"),
     "no-thin-suppression": replace(TRACKER_DEFAULTS, thin_radius_px=0),
     "no-image-shift": replace(TRACKER_DEFAULTS, image_shift=False),
+    "no-start-hold": replace(TRACKER_DEFAULTS, start_sigma_m=None),
 }

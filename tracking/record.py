@@ -141,6 +141,7 @@ class TrackRecord:
             "T_right_left": np.asarray(rig.T_right_left).tolist(),
             "frames": n,
             "held_frames": self.held,
+            "start_held_frames": sum(r.start_held for r in self.results),
             "quality": {**quality_thresholds(config), **quality.to_dict()},
             "edge_bias_px_final": last.edge_bias_px if last is not None else None,
             "seconds": seconds,

@@ -26,7 +26,8 @@ tracker, :data:`tracking.config.PAPER`, is steps 1, 3 without the extra starts, 
    one with the lowest Tversky loss.
 4. **Contour alignment** (``contour_iters`` > 0): Levenberg–Marquardt on the robust distances between the
    render's and the masks' edges, jointly over the pose and the edge bias left in the masks (with the
-   sequence's estimate as the prior); converges in a few steps from tens of pixels away.
+   sequence's estimate as the prior); converges in a few steps from tens of pixels away. Until the masks show
+   the robot moved from the start pose, a prior holds the alignment to it (:mod:`tracking.start_hold`).
 5. **Regime** (adaptive mode). ``regime_cue="fit"``: the frame moved if the render-vs-mask IoU of the start
    pose fell below the previous frame's converged IoU by more than three times the sequence's frame-to-frame
    IoU noise (at least 0.002), or if the previous frame was lagging: then the paper's rotation or translation
@@ -77,6 +78,7 @@ from tracking.silhouette import (
     neighbours,
     render_occluded_silhouette,
 )
+from tracking.start_hold import StartHold
 from tracking.thin_structures import suppress_thin
 
 #: a view whose segmentation has fewer pixels above 0.5 is empty
@@ -116,6 +118,7 @@ class FrameResult:
     start: str = "previous"  # the start pose: previous, constant-velocity, or held (nothing to track)
     edge_bias_px: float = 0.0  # the edge-bias estimate taken out of the frame's masks (px, > 0: dilated)
     contour_steps: int = 0  # Gauss-Newton steps of the contour alignment kept
+    start_held: bool = False  # the contour alignment held the start pose (the robot had not moved from it)
     empty_views: tuple[str, ...] = ()  # views whose segmentation was empty
 
 
@@ -218,6 +221,13 @@ class StereoTracker:
         self._prev_renders: dict[str, ViewRender] = {}
         # the contour search reaches search_px at 960 px wide, in proportion at other widths (at least 8 px)
         self._search_px = max(8, round(self.config.search_px * rig.left.width / 960))
+        cfg = self.config
+        # the start pose, held while the masks do not show the robot moved from it (tracking.start_hold)
+        self.start_hold: StartHold | None = (
+            None
+            if cfg.start_sigma_m is None or cfg.contour_iters == 0
+            else StartHold(self.T_ref.copy(), cfg.start_sigma_m, math.radians(cfg.start_sigma_deg), cfg.start_gate)
+        )
 
     # -- scene --------------------------------------------------------------------------------------
     def set_joints(self, q: np.ndarray) -> None:
@@ -421,20 +431,64 @@ class StereoTracker:
     def _contour_align(
         self, T: np.ndarray, system: ContourSystem, segs: dict[str, np.ndarray], sums: dict[str, float], t0: float
     ) -> tuple[np.ndarray, float, ContourSystem, int]:
-        """Levenberg–Marquardt on the contour distances from ``T`` (whose system is ``system``), jointly over the
-        pose and ``β``, the edge bias left in the masks after the sequence's estimate was taken out (with the
-        estimate's accumulated information as a prior on ``β = 0``; pinned at 0 when the bias is not adapted).
-        The robust scale of each view stays that of the start within a run of steps, so that costs compare; when
-        the steps converge it is re-estimated, and the steps go on while it shrinks. Stops early at the frame's
-        time budget (``t0``: its start). Returns the pose, ``β``, the final system and the steps kept."""
+        """The contour alignment of a frame from ``T`` (whose system is ``system``; :meth:`_align`). While the
+        start is held (:mod:`tracking.start_hold`): aligned with its prior, then on from there with the masks
+        alone, to their own optimum; where that lies beyond the gate from the start, in the masks' information
+        at their optimum, the robot moved: the prior is dropped for good and the frame aligned afresh from ``T``
+        without it. Returns the pose, ``β``, the final system and the steps kept."""
+        hold = self.start_hold
+        if hold is None:
+            return self._align(T, system, segs, sums, t0, None)
+        T_held, beta_held, system_held, kept_held = self._align(T, system, segs, sums, t0, hold)
+        T_own, beta_own, _, _ = self._align(T_held, system_held, segs, sums, t0, None, beta_held)
+        # the masks' information at their optimum, at the robust scale of their residuals there (the alignment's
+        # own scale was the held pose's, as wide as the motion it could not follow)
+        noise = self._contour_system(T_own, segs, sums, beta_own)
+        units = _cost_units(noise)
+        info = max(self.edge_bias.info, _BIAS_PRIOR_FLOOR) * units if self.edge_bias.adapt else 1e12
+        d2 = hold.distance(hold.residual(T_own, self._centre_base), noise.H7, info, units)
+        if d2 > hold.gate:  # the robot moved from the start: it is not held again, the frame aligned afresh
+            self.start_hold = None
+            return self._align(T, system, segs, sums, t0, None)
+        self.contour_stats = system_held.stats
+        return T_held, beta_held, system_held, kept_held
+
+    def _align(
+        self,
+        T: np.ndarray,
+        system: ContourSystem,
+        segs: dict[str, np.ndarray],
+        sums: dict[str, float],
+        t0: float,
+        hold: StartHold | None,
+        beta: float = 0.0,
+    ) -> tuple[np.ndarray, float, ContourSystem, int]:
+        """Levenberg–Marquardt on the contour distances from ``T`` (whose system is ``system``, made with the edge
+        bias ``beta`` left in the masks), jointly over the pose and ``β``, the edge bias left in the masks after
+        the sequence's estimate was taken out (with the estimate's accumulated information as a prior on
+        ``β = 0``; pinned at 0 when the bias is not adapted), and with the ``hold`` prior on the start pose when
+        one is given. The robust scale of each view stays that of the start within a run of steps, so that costs
+        compare; when the steps converge it is re-estimated, and the steps go on while it shrinks. Stops early
+        at the frame's time budget (``t0``: its start). Returns the pose, ``β``, the final system and the steps
+        kept."""
         cfg = self.config
+        units = _cost_units(system)
         # the bias prior, an information in 1/px², in the units of the robust cost (σ² · correlation per 1/px²)
-        prior = max(self.edge_bias.info, _BIAS_PRIOR_FLOOR) * _cost_units(system) if self.edge_bias.adapt else 1e12
+        prior = max(self.edge_bias.info, _BIAS_PRIOR_FLOOR) * units if self.edge_bias.adapt else 1e12
+        W = hold.information(units) if hold is not None else np.zeros((6, 6))
+
+        def held(T_c: np.ndarray) -> tuple[np.ndarray, float]:
+            """The start prior's residual at ``T_c`` and its cost."""
+            if hold is None:
+                return np.zeros(6), 0.0
+            r = hold.residual(T_c, self._centre_base)
+            return r, 0.5 * float(r @ W @ r)
+
+        res, res_cost = held(T)
         lam = 1e-3
-        beta = 0.0
         kept = rejected = rescales = 0
         scales = {v: max(st["scale_px"], 0.5) for v, st in system.stats.items()}
-        value = system.cost
+        value = system.cost + 0.5 * prior * beta * beta + res_cost
         for _ in range(cfg.contour_iters + 3):
             if kept + rejected >= cfg.contour_iters or self._over_budget(t0):
                 break
@@ -443,8 +497,10 @@ class StereoTracker:
                 break
             A = H7 + lam * np.diag(np.diag(H7)) + 1e-12 * np.trace(H7) * np.eye(7)
             A[6, 6] += prior
+            A[:6, :6] += W
             rhs = g7.copy()
             rhs[6] += prior * beta
+            rhs[:6] += W @ res
             step = -np.linalg.solve(A, rhs)
             delta = step[:6]
             if (
@@ -460,16 +516,17 @@ class StereoTracker:
                 if not all(new[v] < 0.8 * scales[v] for v in new):
                     break
                 scales, system, rescales, lam = new, fresh, rescales + 1, 1e-3
-                value = fresh.cost + 0.5 * prior * beta * beta
+                value = fresh.cost + 0.5 * prior * beta * beta + res_cost
                 continue
             P = np.eye(4)
             P[:3, 3] = T[:3, :3] @ self._centre_base + T[:3, 3]
             T_new = pose(delta, P, np.linalg.inv(P) @ T)
             beta_new = float(np.clip(beta + step[6], -_MAX_BETA_PX, _MAX_BETA_PX)) if self.edge_bias.adapt else 0.0
             trial = self._contour_system(T_new, segs, sums, beta_new, scales)
-            trial_value = trial.cost + 0.5 * prior * beta_new * beta_new
+            res_new, res_cost_new = held(T_new)
+            trial_value = trial.cost + 0.5 * prior * beta_new * beta_new + res_cost_new
             if math.isfinite(trial.loss) and trial_value < value:
-                T, beta, system, value = T_new, beta_new, trial, trial_value
+                T, beta, system, value, res, res_cost = T_new, beta_new, trial, trial_value, res_new, res_cost_new
                 kept += 1
                 lam = max(lam / 4.0, 1e-6)
             else:
@@ -616,6 +673,7 @@ class StereoTracker:
             edge_bias_px=self.edge_bias.px,
             contour_steps=contour_steps,
             empty_views=empty,
+            start_held=self.start_hold is not None and system is not None,
         )
 
     def _adam_steps(

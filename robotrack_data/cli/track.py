@@ -100,6 +100,25 @@ def tracker_options(f: Any) -> Any:
             "image shift (fast pans) [robust: on].",
         ),
         click.option(
+            "--start-hold/--no-start-hold",
+            default=None,
+            help="Hold the --init pose while the masks do not show the robot moved from it (a still start: the "
+            "masks' own optimum, off by their noise, does not replace the given pose) [robust: on, paper: off].",
+        ),
+        click.option(
+            "--start-sigma-mm",
+            type=click.FloatRange(min=0.0, min_open=True),
+            default=None,
+            help=f"How well the --init pose is known, for --start-hold: σ of the robot's centre in mm "
+            f"[{1000 * (d.start_sigma_m or 0):g}].",
+        ),
+        click.option(
+            "--start-sigma-deg",
+            type=click.FloatRange(min=0.0, min_open=True),
+            default=None,
+            help=f"σ of the --init pose's rotation in degrees, for --start-hold [{d.start_sigma_deg:g}].",
+        ),
+        click.option(
             "--regime-cue",
             type=click.Choice(["fit", "masks"]),
             default=None,
@@ -147,9 +166,18 @@ def tracker_config(
         "thin_radius": "thin_radius_px",
         "image_shift": "image_shift",
         "regime_cue": "regime_cue",
+        "start_sigma_deg": "start_sigma_deg",
     }
     base = PAPER if preset == "paper" else TRACKER_DEFAULTS
     fields: dict[str, Any] = {"mode": mode, "alpha": alpha, "beta": beta}
+    # --start-hold / --start-sigma-mm: the held start's σ of the centre (None: off)
+    start_hold, sigma_mm = overrides.pop("start_hold", None), overrides.pop("start_sigma_mm", None)
+    if start_hold is False:
+        fields["start_sigma_m"] = None
+    elif sigma_mm is not None:
+        fields["start_sigma_m"] = sigma_mm / 1000.0
+    elif start_hold and base.start_sigma_m is None:
+        fields["start_sigma_m"] = TRACKER_DEFAULTS.start_sigma_m
     if predict is not None:
         fields["predict"] = predict
     if overrides.get("edge_bias") is None and edge_bias_from_init is not None:
@@ -312,6 +340,9 @@ def track(
     adapt_edge_bias: bool | None,
     thin_radius: int | None,
     image_shift: bool | None,
+    start_hold: bool | None,
+    start_sigma_mm: float | None,
+    start_sigma_deg: float | None,
     regime_cue: str | None,
     mode: str,
     resolution: str,
@@ -392,6 +423,9 @@ def track(
         adapt_edge_bias=adapt_edge_bias,
         thin_radius=thin_radius,
         image_shift=image_shift,
+        start_hold=start_hold,
+        start_sigma_mm=start_sigma_mm,
+        start_sigma_deg=start_sigma_deg,
         regime_cue=regime_cue,
     )
     label = run_label(preset, config)

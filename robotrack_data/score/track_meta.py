@@ -49,6 +49,7 @@ class TrackMeta(TypedDict, total=False):
     T_right_left: list[list[float]]  # right camera optical <- left camera optical, m
     frames: int
     held_frames: int
+    start_held_frames: int  # frames whose contour alignment held the start pose (tracking.start_hold)
     quality: dict[str, Any]
     edge_bias_px_final: float | None  # px at render_size
     seconds: float
