@@ -209,9 +209,9 @@ def test_the_tracker_updates_the_edge_bias_when_only_the_joints_move(still):
 
 
 def test_the_start_is_held_while_the_masks_do_not_show_the_robot_moved(still):
-    """A still robot under noisy masks, tracked from its true pose: the masks' own optimum lies centimetres
-    away (mostly in depth), and fitted to them alone every frame goes there; the held start stays near the
-    given pose, and says so."""
+    """A still robot under noisy masks, tracked from its true pose: the masks' own optimum lies most of a
+    centimetre away (mostly in depth), and fitted to them alone every frame goes there; the held start stays
+    near the given pose, and says so."""
     *_, q, T, _sil, masks = still
     segs = [masks[v] for v in ("left", "right")]
 

@@ -3,7 +3,7 @@
 A tracker is given its first pose (``rtd calibrate``'s registration of the still start, or a known pose), and
 most recordings begin with the robot and the camera still. Fitted to one frame's masks alone, that pose moves
 to the masks' own optimum, which with real segmentations is not the truth: the stress suite's masks put it
-0.68 cm from the tag on average even from the true pose with the true edge bias (``bench/track.py --part
+0.69 cm from the tag on average even from the true pose with the true edge bias (``bench/track.py --part
 floor``), mostly in depth, the direction silhouettes see least. The noise of a segmenter is the same from one
 still frame to the next, so more still frames do not average it away: every frame would take the same error.
 
@@ -18,12 +18,13 @@ When the masks do show the robot moved, the prior is dropped for the rest of the
 solution the alignment goes on with the masks alone to their own optimum, whose offset ``d`` from the start
 pose (:meth:`StartHold.residual`), weighed by the masks' information about the pose there (the edge bias's
 Schur complement) in units of their robust residual scale there, ``d² = dᵀ H d`` (:meth:`StartHold.
-distance`), is a squared distance in the masks' own noise. Motion shows as a d² of hundreds or more in the
-first frame a link moves by a pixel (a pixel over ~1000 outline pairs), while the masks of a still robot give
-10-30 on the stress suite (their optimum ~1-2 cm away in depth, which the masks hardly see). Past ``gate`` the
-masks' optimum is the frame's pose. A start that the masks contradict (1 cm off sideways, 1° off) is dropped in
-the first frame; one off along what the masks hardly see (a depth error of the given start) is kept, as the
-given start is then the better estimate.
+distance`), is a squared distance in the masks' own noise. On the stress suite a still robot's masks give
+d² = 2-31 (their optimum up to 1-2 cm away in depth, which the masks hardly see); as its motion begins (the
+suite's motions start smoothly) d² climbs past the default ``gate`` of 50 within 2-4 frames (38, then 58-180),
+while the pose is still within millimetres of the start. Past ``gate`` the frame is aligned afresh from its
+start without the prior. A start that the masks contradict (1 cm off sideways, 1° off) is dropped in the first
+frame; one off along what the masks hardly see (a depth error of the given start) is kept, as the given start
+is then the better estimate.
 
 Frames: ``T_cam_base`` (4, 4) maps robot-base points into the left camera's optical frame, metres, radians.
 """
