@@ -315,6 +315,8 @@ def test_fusion_takes_the_better_direction_per_frame(tmp_path):
     assert choose_direction(("converged", "lagging"), (0.2, 0.1)) == 0, "the flag first"
     assert choose_direction(("lagging", "lagging"), (0.2, 0.1)) == 1, "then the loss"
     assert choose_direction((None, "lost"), (None, 0.5)) == 1
+    assert choose_direction(("converged", "converged"), (0.2, 0.1), (True, False)) == 0, "a held start, then the loss"
+    assert choose_direction(("lagging", "converged"), (0.2, 0.1), (True, False)) == 1, "the flag before the hold"
     seq = tmp_path / "seq"
     n = 4
     T_f = np.tile(np.eye(4), (n, 1, 1))
@@ -322,15 +324,25 @@ def test_fusion_takes_the_better_direction_per_frame(tmp_path):
     T_r[:, 0, 3] = 1.0
     quality_f = ["converged", "lagging", "converged", "lost"]
     quality_r = ["converged", "converged", "converged", "converged"]
-    loss_f, loss_r = [0.1, 0.1, 0.3, 0.1], [0.2, 0.2, 0.1, 0.9]
-    for name, T, qual, loss, rev in (("a", T_f, quality_f, loss_f, False), ("a-rev", T_r, quality_r, loss_r, True)):
-        table = poses_table(np.arange(n), np.arange(n) * 10, T, {"quality": qual, "loss": loss})
+    loss_f, loss_r = [0.3, 0.1, 0.3, 0.1], [0.2, 0.2, 0.1, 0.9]  # frame 0: the held forward pose beats a lower loss
+    held_f, held_r = [True, False, False, False], [False, False, False, True]
+    for name, T, qual, loss, held, rev in (
+        ("a", T_f, quality_f, loss_f, held_f, False),
+        ("a-rev", T_r, quality_r, loss_r, held_r, True),
+    ):
+        table = poses_table(np.arange(n), np.arange(n) * 10, T, {"quality": qual, "loss": loss, "start_held": held})
         write_track(seq / "tracks" / name, table, {"reverse": rev, "robot": {"name": "med7"}})
     result = fuse_sequence_tracks(seq, "a", "a-rev", "a-fused")
     fused = read_track(seq / "tracks" / "a-fused")
     assert fused.table.column("fused_from").to_pylist() == ["forward", "reverse", "reverse", "reverse"]
+    assert fused.table.column("start_held").to_pylist() == [True, False, False, True]
     np.testing.assert_array_equal(fused.T_cam_base[:, 0, 3], [0.0, 1.0, 1.0, 1.0])
     assert (result.from_forward, result.from_reverse) == (1, 3) and not fused.reverse
+    # the same losses without the hold: the first frame goes to the reverse run's lower loss
+    table = poses_table(np.arange(n), np.arange(n) * 10, T_f, {"quality": quality_f, "loss": [0.3, 0.1, 0.3, 0.1]})
+    write_track(seq / "tracks" / "b", table, {"reverse": False, "robot": {"name": "med7"}})
+    fuse_sequence_tracks(seq, "b", "a-rev", "b-fused")
+    assert read_track(seq / "tracks" / "b-fused").table.column("fused_from").to_pylist()[0] == "reverse"
     with pytest.raises(FusionError, match="forward track with a reverse"):
         fuse_sequence_tracks(seq, "a-rev", "a", "x")
 

@@ -5,9 +5,10 @@ reverse from the end one. The two fail differently: after a fast motion the forw
 robot, the reverse run, which meets that motion the other way round, lags ahead of it, and a run that lost
 the robot for a while is right again in the other direction. Per frame, :func:`fuse_tracks` takes the pose of
 the run that is more confident there: the better quality flag (``converged`` over ``lagging`` over ``lost``,
-:mod:`tracking.quality`), then the lower stereo Tversky loss (both runs fit the same masks, so their losses
-compare). The fused track records where each frame came from (``fused_from``) and carries that run's
-diagnostics.
+:mod:`tracking.quality`), then a pose held at its run's start (:mod:`tracking.start_hold`: a still start, where
+the given calibration is the better estimate than the masks' own optimum, which has the lower loss), then the
+lower stereo Tversky loss (both runs fit the same masks, so their losses compare). The fused track records
+where each frame came from (``fused_from``) and carries that run's diagnostics.
 """
 
 from __future__ import annotations
@@ -42,13 +43,18 @@ def _column(track: Track, name: str) -> list[Any]:
     return track.table.column(name).to_pylist() if name in track.table.column_names else [None] * len(track.frame_index)
 
 
-def choose_direction(quality: tuple[str | None, str | None], loss: tuple[float | None, float | None]) -> int:
-    """0 (forward) or 1 (reverse) for one frame: the better quality flag, then the lower loss; a missing
-    value ranks last, ties go forward."""
+def choose_direction(
+    quality: tuple[str | None, str | None],
+    loss: tuple[float | None, float | None],
+    held: tuple[bool | None, bool | None] = (None, None),
+) -> int:
+    """0 (forward) or 1 (reverse) for one frame: the better quality flag, then a held start (``held``: the
+    runs' ``start_held``), then the lower loss; a missing value ranks last, ties go forward."""
 
-    def key(k: int) -> tuple[int, float]:
+    def key(k: int) -> tuple[int, int, float]:
         q, v = quality[k], loss[k]
-        return (_RANK.get(q, 3) if q is not None else 3, v if v is not None and math.isfinite(v) else math.inf)
+        rank = _RANK.get(q, 3) if q is not None else 3
+        return (rank, 0 if held[k] else 1, v if v is not None and math.isfinite(v) else math.inf)
 
     return 0 if key(0) <= key(1) else 1
 
@@ -63,11 +69,12 @@ def fuse_tracks(forward: Track, reverse: Track) -> tuple[np.ndarray, list[str], 
         raise FusionError("the two tracks have different frame stamps (are they of the same sequence?)")
     quality = (_column(forward, "quality"), _column(reverse, "quality"))
     loss = (_column(forward, "loss"), _column(reverse, "loss"))
+    held = (_column(forward, "start_held"), _column(reverse, "start_held"))
     if all(v is None for v in loss[0] + loss[1]):
         raise FusionError("neither track has per-frame losses (imported tracks cannot be fused)")
     tracks = (forward, reverse)
     picks = [
-        choose_direction((quality[0][i], quality[1][i]), (loss[0][i], loss[1][i]))
+        choose_direction((quality[0][i], quality[1][i]), (loss[0][i], loss[1][i]), (held[0][i], held[1][i]))
         for i in range(len(forward.frame_index))
     ]
     T = np.stack([tracks[k].T_cam_base[i] for i, k in enumerate(picks)])

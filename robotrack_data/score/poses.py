@@ -59,6 +59,7 @@ DIAGNOSTICS = (
     "start",
     "edge_bias_px",
     "contour_steps",
+    "start_held",
     "fused_from",
 )
 _INDEX_RE = re.compile(r"^\d+$")
