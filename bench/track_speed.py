@@ -1,8 +1,8 @@
 """Phases of one view of the tracker's compiled objective, meshes of more triangles, and the speed plot.
 
 :func:`view_phases` times the parts of :func:`tracking._view_loss.view_loss` one by one from Python, on the
-same inputs and in the same order as the fused call, each the library's own kernel (``project_view``,
-``window_coordinates``, ``setup_triangles``, ``rasterise_window``, ``hard_coverage``, ``window_pairs``,
+same inputs and in the same order as the fused call, each the library's own kernel (``project_window``,
+``setup_triangles``, ``rasterise_window``, ``hard_coverage``, ``window_pairs``,
 ``antialias_forward``, ``tversky_sums``, ``pose_gradient``). Each phase is warmed up and its median over many
 repeats is taken; their sum is reported beside the median of the fused call, and the phases' loss and gradient
 are checked against the fused call's.
@@ -37,18 +37,16 @@ from tracking._outline import NO_OUTLINE, forget_anchor, mesh_tables, outline_wi
 from tracking._view_loss import (
     hard_coverage,
     pose_gradient,
-    project_view,
+    project_window,
     rasterise_window,
     tversky_sums,
     view_loss,
-    window_coordinates,
     window_pairs,
 )
 from tracking.silhouette import _NEAR, ROI_MARGIN_PX
 
 PHASES = (
-    ("project", "pose and project the vertices (project_view)"),
-    ("window", "ROI and the window's pixel coordinates (window_coordinates)"),
+    ("project", "pose and project the vertices, their window and its pixel coordinates (project_window)"),
     ("outline", "the face ids from the outline edges, at an anchored pose (outline_window)"),
     ("triangle_setup", "instead of the outline: cull, clip, project, orient, bound (setup_triangles)"),
     ("rasterise", "instead of the outline: z-buffer allocation and rasterising (rasterise_window)"),
@@ -97,9 +95,7 @@ def view_phases(objective: Any, M: np.ndarray, seg: np.ndarray, reps: int = 100)
     if loss_o != loss_ref or not np.array_equal(grad_o, grad_ref):
         raise AssertionError(f"the outline renderer disagrees with the z-buffer: loss {loss_o} vs {loss_ref}")
     # one pass through the phases, keeping each one's output as the next one's input
-    cam, uv_full, usable, _ = project_view(verts, M, K, _NEAR)
-    uv = np.empty_like(uv_full)
-    u0, v0, w, h = window_coordinates(cam, uv_full, uv, K, width, height, _NEAR, ROI_MARGIN_PX)
+    cam, uv, usable, _, u0, v0, w, h = project_window(verts, M, K, _NEAR, width, height, ROI_MARGIN_PX)
     fx, skew, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
     setup_args = (cam, uv, faces, fx, skew, cx - u0, fy, cy - v0, _NEAR, w, h, cull, False)
     txy, tbox, tface, tbary, n_tri = setup_triangles(*setup_args)
@@ -127,8 +123,7 @@ def view_phases(objective: Any, M: np.ndarray, seg: np.ndarray, reps: int = 100)
 
     work = blended.copy()  # the Tversky phase clamps in place: time it on a copy made outside the timed call
     calls = {
-        "project": lambda: project_view(verts, M, K, _NEAR),
-        "window": lambda: window_coordinates(cam, uv_full, uv, K, width, height, _NEAR, ROI_MARGIN_PX),
+        "project": lambda: project_window(verts, M, K, _NEAR, width, height, ROI_MARGIN_PX),
         "triangle_setup": lambda: setup_triangles(*setup_args),
         "rasterise": lambda: rasterise_window(txy, tbox, tface, tbary, n_tri, w, h),
         "outline": lambda: outline_window(*outline_args),

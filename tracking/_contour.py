@@ -31,7 +31,7 @@ import numba
 import numpy as np
 
 from tracking._outline import OutlineTables
-from tracking._view_loss import _chain_uv, _silhouette_loss, pose_gradient, project_view, render_window
+from tracking._view_loss import _chain_uv, _silhouette_loss, pose_gradient, project_window, render_window
 
 __all__ = ["CONTOUR_STATS", "view_contour"]
 
@@ -104,13 +104,11 @@ def view_contour(
     g6 = np.zeros(6)
     h6 = np.zeros(6)
     stats = np.zeros(8)
-    cam, uv, usable, finite = project_view(verts_base, M, K, near)
+    cam, uv, usable, finite, u0, v0, w, h = project_window(verts_base, M, K, near, width, height, margin)
     if not finite:
         empty = np.full((1, 1), -1, np.int32)
         return np.nan, H6, g6, h6, stats, np.zeros((1, 1)), empty, np.array([0, 0, 1, 1]), np.zeros((3, 4))
-    u0, v0, w, h, fid2, _ = render_window(
-        cam, uv, usable, M, K, width, height, faces, nbr, n_silhouette_faces, cull, near, margin, outline
-    )
+    fid2, _ = render_window(cam, uv, usable, M, K, u0, v0, w, h, faces, nbr, n_silhouette_faces, cull, near, outline)
     loss, denom, tp, mask, pix, ia, ib, dt, ok, state, pairs, tt = _silhouette_loss(
         fid2, u0, v0, n_silhouette_faces, faces, nbr, uv, usable, seg, seg_sum, alpha, beta, eps
     )

@@ -42,17 +42,13 @@ def seg_stats(seg: np.ndarray) -> tuple[float, int]:
 
 
 @numba.njit(cache=True, nogil=True)
-def _roi(uv: np.ndarray, z_min: float, near: float, width: int, height: int, margin: int) -> tuple[int, int, int, int]:
-    """The window ``(u0, v0, w, h)`` of :func:`tracking.silhouette.mesh_roi` from full-image ``uv``."""
-    if uv.shape[0] == 0 or z_min < near:
+def _roi(
+    umin: float, umax: float, vmin: float, vmax: float, empty: bool, width: int, height: int, margin: int
+) -> tuple[int, int, int, int]:
+    """The window ``(u0, v0, w, h)`` of :func:`tracking.silhouette.mesh_roi` from the full-image pixel bounds of
+    the vertices; the whole image where there are none or one is behind the near plane (``empty``)."""
+    if empty:
         return 0, 0, width, height
-    umin, umax = uv[0, 0], uv[0, 0]
-    vmin, vmax = uv[0, 1], uv[0, 1]
-    for i in range(1, uv.shape[0]):
-        umin = min(umin, uv[i, 0])
-        umax = max(umax, uv[i, 0])
-        vmin = min(vmin, uv[i, 1])
-        vmax = max(vmax, uv[i, 1])
     u0 = int(min(max(math.floor(umin) - margin, 0), width - 1))
     u1 = int(min(max(math.ceil(umax) + margin, 0), width - 1))
     v0 = int(min(max(math.floor(vmin) - margin, 0), height - 1))
@@ -61,68 +57,57 @@ def _roi(uv: np.ndarray, z_min: float, near: float, width: int, height: int, mar
 
 
 @numba.njit(cache=True, nogil=True)
-def project_view(
-    verts_base: np.ndarray, M: np.ndarray, K: np.ndarray, near: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
-    """Vertices posed into the view's camera ``(V, 3)``, their full-image pixels ``(V, 2)`` (z clamped to the
-    near plane), whether each is in front of it, and whether everything is finite."""
+def project_window(
+    verts_base: np.ndarray, M: np.ndarray, K: np.ndarray, near: float, width: int, height: int, margin: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool, int, int, int, int]:
+    """Vertices posed into the view's camera ``(V, 3)``, the robot's window ``(u0, v0, w, h)`` (:func:`_roi`) and
+    the vertices' pixel coordinates in it ``(V, 2)`` (z clamped to the near plane), whether each is in front of
+    the near plane, and whether everything is finite: ``(cam, uv, usable, finite, u0, v0, w, h)``.
+
+    One pass poses and projects (``a = fx x/z + skew y/z``, ``b = fy y/z``) and bounds them; a second adds the
+    window's principal point, ``u = a + (cx - u0)``, ``v = b + (cy - v0)``: the same operations, bit for bit, as
+    projecting with the window's intrinsics, and the bounds of ``a + cx`` are those of ``a`` plus ``cx`` (adding
+    a constant is monotonic in floating point)."""
     n_v = verts_base.shape[0]
     cam = np.empty((n_v, 3))
     uv = np.empty((n_v, 2))
     usable = np.empty(n_v, dtype=np.bool_)
     fx, skew, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
     finite = True
+    z_min = np.inf
+    a_min, a_max, b_min, b_max = np.inf, -np.inf, np.inf, -np.inf
     for i in range(n_v):
         px, py, pz = verts_base[i, 0], verts_base[i, 1], verts_base[i, 2]
-        for r in range(3):
-            cam[i, r] = M[r, 0] * px + M[r, 1] * py + M[r, 2] * pz + M[r, 3]
-        z = cam[i, 2]
+        x = M[0, 0] * px + M[0, 1] * py + M[0, 2] * pz + M[0, 3]
+        y = M[1, 0] * px + M[1, 1] * py + M[1, 2] * pz + M[1, 3]
+        z = M[2, 0] * px + M[2, 1] * py + M[2, 2] * pz + M[2, 3]
+        cam[i, 0] = x
+        cam[i, 1] = y
+        cam[i, 2] = z
         usable[i] = z >= near
         zc = max(z, near)
-        xn = cam[i, 0] / zc
-        yn = cam[i, 1] / zc
-        uv[i, 0] = fx * xn + skew * yn + cx
-        uv[i, 1] = fy * yn + cy
+        xn = x / zc
+        yn = y / zc
+        a = fx * xn + skew * yn
+        b = fy * yn
+        uv[i, 0] = a
+        uv[i, 1] = b
         # finiteness checked as it goes (no temporary arrays)
-        if not (
-            math.isfinite(cam[i, 0])
-            and math.isfinite(cam[i, 1])
-            and math.isfinite(z)
-            and math.isfinite(uv[i, 0])
-            and math.isfinite(uv[i, 1])
-        ):
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z) and math.isfinite(a) and math.isfinite(b)):
             finite = False
-    return cam, uv, usable, finite
-
-
-@numba.njit(cache=True, nogil=True)
-def window_coordinates(
-    cam: np.ndarray,
-    uv_full: np.ndarray,
-    uv: np.ndarray,
-    K: np.ndarray,
-    width: int,
-    height: int,
-    near: float,
-    margin: int,
-) -> tuple[int, int, int, int]:
-    """The robot's window ``(u0, v0, w, h)`` (:func:`_roi` of the full-image pixels ``uv_full`` ``(V, 2)``), and
-    into ``uv`` ``(V, 2)`` (which may be ``uv_full``) the window's pixel coordinates of the camera-frame
-    vertices ``cam`` ``(V, 3)``, as the window's intrinsics give them (z clamped to ``near``)."""
-    z_min = np.inf
-    for i in range(cam.shape[0]):
-        z_min = min(z_min, cam[i, 2])
-    u0, v0, w, h = _roi(uv_full, z_min, near, width, height, margin)
-    fx, skew, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
+        z_min = min(z_min, z)
+        a_min = min(a_min, a)
+        a_max = max(a_max, a)
+        b_min = min(b_min, b)
+        b_max = max(b_max, b)
+    empty = n_v == 0 or z_min < near
+    u0, v0, w, h = _roi(a_min + cx, a_max + cx, b_min + cy, b_max + cy, empty, width, height, margin)
     cxr = cx - u0
     cyr = cy - v0
-    for i in range(cam.shape[0]):
-        zc = max(cam[i, 2], near)
-        xn = cam[i, 0] / zc
-        yn = cam[i, 1] / zc
-        uv[i, 0] = fx * xn + skew * yn + cxr
-        uv[i, 1] = fy * yn + cyr
-    return u0, v0, w, h
+    for i in range(n_v):
+        uv[i, 0] = uv[i, 0] + cxr
+        uv[i, 1] = uv[i, 1] + cyr
+    return cam, uv, usable, finite, u0, v0, w, h
 
 
 @numba.njit(cache=True, nogil=True)
@@ -169,30 +154,30 @@ def render_window(
     usable: np.ndarray,
     M: np.ndarray,
     K: np.ndarray,
-    width: int,
-    height: int,
+    u0: int,
+    v0: int,
+    w: int,
+    h: int,
     faces: np.ndarray,
     nbr: np.ndarray,
     n_silhouette_faces: int,
     cull: np.ndarray,
     near: float,
-    margin: int,
     outline: OutlineTables,
-) -> tuple[int, int, int, int, np.ndarray, bool]:
-    """The robot's window ``(u0, v0, w, h)``, its face ids ``(h, w)`` int32 (-1 empty) and whether the outline
-    renderer made them; ``uv`` is changed in place to the window's pixel coordinates.
+) -> tuple[np.ndarray, bool]:
+    """The face ids ``(h, w)`` int32 (-1 empty) of the window ``(u0, v0, w, h)`` (:func:`project_window`: ``cam``,
+    ``uv`` the window's pixel coordinates, ``usable``) and whether the outline renderer made them.
 
     ``outline``: the view's :func:`tracking._outline.view_state`, or :data:`tracking._outline.NO_OUTLINE` for
     the z-buffer alone. The outline renderer (:func:`tracking._outline.outline_window`) is used where every
     vertex is in front of the near plane; its ids equal the z-buffer's wherever the objective reads them, and
     where it cannot vouch for that it hands over to the z-buffer.
     """
-    u0, v0, w, h = window_coordinates(cam, uv, uv, K, width, height, near, margin)
     if outline[0].shape[0] > 0 and outline[SIGNS_SLOT].shape[0] == n_silhouette_faces > 0 and usable.all():
         ok, fid2 = outline_window(cam, uv, M, K, u0, v0, w, h, faces, n_silhouette_faces, cull, near, *outline)
         if ok:
-            return u0, v0, w, h, fid2, True
-    return u0, v0, w, h, zbuffer_window(cam, uv, K, u0, v0, w, h, faces, cull, near), False
+            return fid2, True
+    return zbuffer_window(cam, uv, K, u0, v0, w, h, faces, cull, near), False
 
 
 @numba.njit(cache=True, nogil=True)
@@ -449,12 +434,12 @@ def view_loss(
         visible, else a robot face: the visible one on the silhouette's boundary pixels, and everywhere if not
         ``outlined``); ``roi`` ``(4,)`` int64 ``(u0, v0, w, h)``; whether the outline renderer drew it.
     """
-    cam, uv, usable, finite = project_view(verts_base, M, K, near)
+    cam, uv, usable, finite, u0, v0, w, h = project_window(verts_base, M, K, near, width, height, margin)
     if not finite:  # a non-finite pose: no render, a NaN loss
         empty = np.full((1, 1), -1, np.int32)
         return np.nan, np.zeros((3, 4)), np.zeros((1, 1)), empty, np.array([0, 0, 1, 1]), False
-    u0, v0, w, h, fid2, outlined = render_window(
-        cam, uv, usable, M, K, width, height, faces, nbr, n_silhouette_faces, cull, near, margin, outline
+    fid2, outlined = render_window(
+        cam, uv, usable, M, K, u0, v0, w, h, faces, nbr, n_silhouette_faces, cull, near, outline
     )
     loss, denom, tp, mask, pix, ia, ib, dt, ok, state, _, _ = _silhouette_loss(
         fid2, u0, v0, n_silhouette_faces, faces, nbr, uv, usable, seg, seg_sum, alpha, beta, eps
