@@ -445,13 +445,18 @@ class StereoTracker:
         # own scale was the held pose's, as wide as the motion it could not follow)
         noise = self._contour_system(T_own, segs, sums, beta_own)
         units = _cost_units(noise)
-        info = max(self.edge_bias.info, _BIAS_PRIOR_FLOOR) * units if self.edge_bias.adapt else 1e12
-        d2 = hold.distance(hold.residual(T_own, self._centre_base), noise.H7, info, units)
+        d2 = hold.distance(hold.residual(T_own, self._centre_base), noise.H7, self._bias_prior(units), units)
         if d2 > hold.gate:  # the robot moved from the start: it is not held again, the frame aligned afresh
             self.start_hold = None
             return self._align(T, system, segs, sums, t0, None)
         self.contour_stats = system_held.stats
         return T_held, beta_held, system_held, kept_held
+
+    def _bias_prior(self, units: float) -> float:
+        """The prior on a frame's edge bias left in the masks, ``β = 0``: the sequence estimate's accumulated
+        information (at least :data:`_BIAS_PRIOR_FLOOR`), an information in 1/px², in the units of the robust
+        cost (``units``: σ² · correlation per 1/px²); all but a pin when the bias is not adapted."""
+        return max(self.edge_bias.info, _BIAS_PRIOR_FLOOR) * units if self.edge_bias.adapt else 1e12
 
     def _align(
         self,
@@ -473,8 +478,7 @@ class StereoTracker:
         kept."""
         cfg = self.config
         units = _cost_units(system)
-        # the bias prior, an information in 1/px², in the units of the robust cost (σ² · correlation per 1/px²)
-        prior = max(self.edge_bias.info, _BIAS_PRIOR_FLOOR) * units if self.edge_bias.adapt else 1e12
+        prior = self._bias_prior(units)
         W = hold.information(units) if hold is not None else np.zeros((6, 6))
 
         def held(T_c: np.ndarray) -> tuple[np.ndarray, float]:
