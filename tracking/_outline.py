@@ -30,10 +30,11 @@ three, to the pixel:
   area, so that slivers are always tested). While the camera centre stays within that radius of the anchor's (and
   the window coordinates within twice their size there: the area test's rounding grows with them),
   only those faces (2-3 % of the real Med 7's) are tested again, and their edges' coefficients updated; further
-  away, for a non-rigid pose or a new culling, a full pass makes a new anchor (:func:`forget_anchor`: a new
-  scene). The face's facing value at the new pose differs from the anchor's by at most ``|n| r`` (``n`` its
-  normal, ``r`` the distance the camera centre moved), and its screen area is ``fx fy`` times the facing
-  value over the product of its vertices' depths, so both keep their signs.
+  away, or for a non-rigid pose, a full pass makes a new anchor. A new posed scene (vertices, faces or
+  culling) needs a new anchor too (:func:`forget_anchor`; the caller knows when its scene changes, and no pass
+  over the faces checks it at every call). The face's facing value at the new pose differs from the anchor's
+  by at most ``|n| r`` (``n`` its normal, ``r`` the distance the camera centre moved), and its screen area is
+  ``fx fy`` times the facing value over the product of its vertices' depths, so both keep their signs.
 
 The work that still grows with the triangle count is the vertices' projection and one pass that compares each
 face's pixel box with the summed-area table; the rest grows with the outline's length, the covered pixels and the
@@ -68,22 +69,20 @@ __all__ = [
     "view_state",
 ]
 
-#: the outline renderer's tables of one view of one scene: :func:`mesh_tables`' three arrays and the eight of
+#: the outline renderer's tables of one view of one scene: :func:`mesh_tables`' three arrays and the seven of
 #: :func:`view_state` (the anchor's pose ``[:3]`` and the window coordinates' size it vouches within ``[3, 0]``,
-#: its counts, the face signs, the faces to test again, the edges' net coefficients, the contour edges, their
-#: places in that list, and the culling the anchor was made with)
+#: its counts, the face signs, the faces to test again, the edges' net coefficients, the contour edges and their
+#: places in that list)
 OutlineTables = tuple[
     np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
-    np.ndarray, np.ndarray,
+    np.ndarray,
 ]  # fmt: skip
 
 #: where :func:`view_state`'s counts (``info``) and face signs lie in :data:`OutlineTables`
 INFO_SLOT, SIGNS_SLOT = 4, 5
 
-#: :func:`view_state`'s own eight arrays (the anchor), as the kernels that keep it take them
-AnchorState = tuple[
-    np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray
-]  # fmt: skip
+#: :func:`view_state`'s own seven arrays (the anchor), as the kernels that keep it take them
+AnchorState = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 
 #: how far (metres) a view's camera centre may move from its anchor's before a full pass makes a new anchor
 ANCHOR_RADIUS_M = 0.03
@@ -111,7 +110,6 @@ NO_OUTLINE: OutlineTables = (
     np.zeros(0, dtype=np.int64),
     np.zeros(0, dtype=np.int64),
     np.zeros(0, dtype=np.int64),
-    np.zeros(0, dtype=np.bool_),
 )
 """The tables that switch the outline renderer off (:func:`tracking._view_loss.render_window`: the z-buffer
 alone)."""
@@ -172,7 +170,8 @@ def mesh_tables(faces: np.ndarray) -> tuple[np.ndarray, ...]:
 def view_state(mesh: tuple[np.ndarray, ...], n_faces: int) -> OutlineTables:
     """The outline renderer's tables of one view of one scene: the :func:`mesh_tables` ``mesh`` and a fresh anchor
     for the robot's ``n_faces`` faces (see the module docstring), filled in by the first :func:`outline_window`.
-    The anchor belongs to one posed scene (vertices and faces): make a new one when they change."""
+    The anchor belongs to one posed scene (vertices, faces and their culling): when any of them changes, start
+    it afresh (:func:`forget_anchor`) or make a new one."""
     edges = mesh[0]
     n_e = edges.shape[0]
     return (
@@ -184,7 +183,6 @@ def view_state(mesh: tuple[np.ndarray, ...], n_faces: int) -> OutlineTables:
         np.zeros(n_e, dtype=np.int64),
         np.zeros(n_e, dtype=np.int64),
         np.full(n_e, -1, dtype=np.int64),
-        np.zeros(n_faces, dtype=np.bool_),
     )  # type: ignore[return-value]
 
 
@@ -310,7 +308,7 @@ def _anchor(
 ) -> None:
     """A full pass at the pose ``M``: every face's sign, the faces to test again while the camera centre stays
     within :data:`ANCHOR_RADIUS_M`, and every edge's net coefficient (the module docstring), into ``state``."""
-    anchor, info, sgn, retest, coef, contour, pos, anchor_cull = state
+    anchor, info, sgn, retest, coef, contour, pos = state
     radius = ANCHOR_RADIUS_M
     det = abs(K[0, 0] * K[1, 1])
     # the area test's rounding grows with the square of the window coordinates' size: the anchor vouches while
@@ -354,7 +352,6 @@ def _anchor(
             n_c += 1
     anchor[:3, :] = M
     anchor[3, 0] = coord
-    anchor_cull[:] = cull[:n_faces]
     info[_VALID] = 1
     info[_N_RETEST] = n_re
     info[_N_CONTOUR] = n_c
@@ -375,17 +372,13 @@ def _update_signs(
     state: AnchorState,
 ) -> None:
     """Bring the view's face signs and contour edges to the pose ``M``: only the anchor's faces to test again,
-    where its camera centre is near enough (and the scene's culling the anchor's); a new anchor otherwise."""
-    anchor, info, sgn, retest, coef, contour, pos, anchor_cull = state
+    where its camera centre is near enough; a new anchor otherwise. The scene (vertices, faces, culling) is the
+    anchor's (:func:`view_state`)."""
+    anchor, info, sgn, retest, coef, contour, pos = state
     rigid = _rigid_error(M) <= 1e-10
     fresh = info[_VALID] == 0 or not rigid
     if not fresh:
         fresh = _centre_shift(M, anchor) + 1e-9 > ANCHOR_RADIUS_M or _coordinate_size(uv) > anchor[3, 0]
-    if not fresh:
-        for f in range(n_faces):
-            if anchor_cull[f] != cull[f]:
-                fresh = True
-                break
     if fresh:
         _anchor(cam, uv, M, K, faces, n_faces, cull, face_edge, face_dir, state)
         if not rigid:  # an anchor at a non-rigid pose vouches for no other
@@ -606,7 +599,6 @@ def outline_window(
     coef: np.ndarray,
     contour: np.ndarray,
     pos: np.ndarray,
-    anchor_cull: np.ndarray,
 ) -> tuple[bool, np.ndarray]:
     """The window's face ids ``(h, w)`` int32 by the outline (see the module docstring): -1 empty, an occluder's
     face where it is visible, the visible robot face at the covered pixel of every boundary pair and in the
@@ -615,7 +607,7 @@ def outline_window(
     every vertex in front of the near plane; the tables: the view's :func:`view_state` (its anchor is updated).
     Returns ``(ok, fid2)``; where ``ok`` is False the caller renders with the z-buffer instead."""
     fid2 = np.full((h, w), -1, dtype=np.int32)
-    state = (anchor, info, sgn, retest, coef, contour, pos, anchor_cull)
+    state = (anchor, info, sgn, retest, coef, contour, pos)
     _update_signs(cam, uv, M, K, faces, n_silhouette_faces, cull, face_edge, face_dir, state)
     row_ptr, col, val = _row_crossings(uv, edges, contour, coef, info[_N_CONTOUR], w, h)
     if not _coverage_sweep(row_ptr, col, val, w, h, fid2):

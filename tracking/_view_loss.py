@@ -64,18 +64,16 @@ def project_window(
     the vertices' pixel coordinates in it ``(V, 2)`` (z clamped to the near plane), whether each is in front of
     the near plane, and whether everything is finite: ``(cam, uv, usable, finite, u0, v0, w, h)``.
 
-    One pass poses and projects (``a = fx x/z + skew y/z``, ``b = fy y/z``) and bounds them; a second adds the
-    window's principal point, ``u = a + (cx - u0)``, ``v = b + (cy - v0)``: the same operations, bit for bit, as
-    projecting with the window's intrinsics, and the bounds of ``a + cx`` are those of ``a`` plus ``cx`` (adding
-    a constant is monotonic in floating point)."""
+    One pass poses and projects (``a = fx x/z + skew y/z``, ``b = fy y/z``); a second bounds them and checks that
+    everything is finite (kept apart, the first pass has no reduction to carry from one vertex to the next); a
+    third adds the window's principal point, ``u = a + (cx - u0)``, ``v = b + (cy - v0)``: the same operations,
+    bit for bit, as projecting with the window's intrinsics, and the bounds of ``a + cx`` are those of ``a``
+    plus ``cx`` (adding a constant is monotonic in floating point)."""
     n_v = verts_base.shape[0]
     cam = np.empty((n_v, 3))
     uv = np.empty((n_v, 2))
     usable = np.empty(n_v, dtype=np.bool_)
     fx, skew, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
-    finite = True
-    z_min = np.inf
-    a_min, a_max, b_min, b_max = np.inf, -np.inf, np.inf, -np.inf
     for i in range(n_v):
         px, py, pz = verts_base[i, 0], verts_base[i, 1], verts_base[i, 2]
         x = M[0, 0] * px + M[0, 1] * py + M[0, 2] * pz + M[0, 3]
@@ -88,18 +86,23 @@ def project_window(
         zc = max(z, near)
         xn = x / zc
         yn = y / zc
-        a = fx * xn + skew * yn
-        b = fy * yn
-        uv[i, 0] = a
-        uv[i, 1] = b
-        # finiteness checked as it goes (no temporary arrays)
-        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z) and math.isfinite(a) and math.isfinite(b)):
-            finite = False
+        uv[i, 0] = fx * xn + skew * yn
+        uv[i, 1] = fy * yn
+    # zero times a finite value is zero, times an infinity or a NaN it is NaN: `nonfinite` stays 0 iff all are
+    nonfinite = 0.0
+    z_min = np.inf
+    a_min, a_max, b_min, b_max = np.inf, -np.inf, np.inf, -np.inf
+    for i in range(n_v):
+        a = uv[i, 0]
+        b = uv[i, 1]
+        z = cam[i, 2]
+        nonfinite += (cam[i, 0] * 0.0 + cam[i, 1] * 0.0) + (z * 0.0 + a * 0.0 + b * 0.0)
         z_min = min(z_min, z)
         a_min = min(a_min, a)
         a_max = max(a_max, a)
         b_min = min(b_min, b)
         b_max = max(b_max, b)
+    finite = nonfinite == 0.0
     empty = n_v == 0 or z_min < near
     u0, v0, w, h = _roi(a_min + cx, a_max + cx, b_min + cy, b_max + cy, empty, width, height, margin)
     cxr = cx - u0
