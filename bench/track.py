@@ -26,9 +26,9 @@ noise independent from frame to frame, clutter) x ``--stress-seeds``, cached wit
 (``probes.json``, ``probes.md``): how the defaults carry over to data they were not chosen on.
 
 Floor (``--part floor``): where each frame's masks put the robot on their own (:func:`stress.fit_floor`): every
-frame of the stress suite fitted once from its true pose with its true edge bias, no held start, by the default
-tracker otherwise: no lag and no bias to estimate, the floor under any tracker that fits each frame to its masks
-(``floor.json``, ``floor.md``).
+frame of the stress suite, then of the probes, fitted once from its true pose with its true edge bias, no held
+start, by the default tracker otherwise: no lag and no bias to estimate, the floor under any tracker that fits
+each frame to its masks (``floor.json``: ``summary`` and ``probes_summary``; ``floor.md``).
 
 Ablation (``--part ablation``): the stress suite with each part of the robust tracker switched off alone
 (``tracking.config.ABLATIONS``), and the paper's tracker (``tracking.config.PAPER``), pooled and worst
@@ -444,21 +444,28 @@ def stress(args: argparse.Namespace, *, probes: bool = False) -> dict[str, Any]:
 
 
 def floor(args: argparse.Namespace) -> dict[str, Any]:
-    """Each stress frame fitted from its truth with its true bias (:func:`stress.fit_floor`); table into floor.md."""
-    suite, robot = _stress_runs(args)
-    runs = []
-    for seq in suite:
-        run = stress_suite.fit_floor(seq, robot, TRACKER_DEFAULTS)
-        e = np.linalg.norm(run["tag_error_m"], axis=1) * 100
-        print(f"  {seq.path.name:14s} per frame: mean {e.mean():5.2f} cm, <1 cm {100 * np.mean(e < 1):5.1f} %")
-        runs.append(run)
-    summary = stress_suite.summarise(runs)
-    title = "floor (masks; each frame from its true pose, true edge bias, no held start)"
-    md = stress_suite.table_markdown(summary, title)
-    print(md, flush=True)
-    (args.out.parent / "floor.md").write_text(md)
-    config = replace(TRACKER_DEFAULTS, adapt_edge_bias=False, start_sigma_m=None)
-    return {"config": stress_suite.config_dict(config), "summary": summary}
+    """Each stress frame, and each probe frame, fitted from its truth with its true bias (:func:`stress.fit_floor`);
+    both tables into floor.md."""
+    config = replace(TRACKER_DEFAULTS, adapt_edge_bias=False, start_sigma_m=None)  # as fit_floor makes it
+    out: dict[str, Any] = {"config": stress_suite.config_dict(config)}
+    md = []
+    for key, conditions, what in (
+        ("summary", stress_suite.CONDITIONS, "the stress suite"),
+        ("probes_summary", stress_suite.PROBES, "the probes"),
+    ):
+        suite, robot = _stress_runs(args, conditions)
+        runs = []
+        for seq in suite:
+            run = stress_suite.fit_floor(seq, robot, TRACKER_DEFAULTS)
+            e = np.linalg.norm(run["tag_error_m"], axis=1) * 100
+            print(f"  {seq.path.name:14s} per frame: mean {e.mean():5.2f} cm, <1 cm {100 * np.mean(e < 1):5.1f} %")
+            runs.append(run)
+        out[key] = stress_suite.summarise(runs)
+        title = f"floor of {what} (masks; each frame from its true pose, true edge bias, no held start)"
+        md.append(stress_suite.table_markdown(out[key], title))
+        print(md[-1], flush=True)
+    (args.out.parent / "floor.md").write_text("\n".join(md))
+    return out
 
 
 ABLATION_SETTINGS = {"default": TRACKER_DEFAULTS, **ABLATIONS, "paper": PAPER}
