@@ -16,6 +16,7 @@ from robotrack_data.robot import load_robot
 from robotrack_data.synth import SynthConfig, synthesize
 from robotrack_data.tables import column_matrices, read_table
 from tracking._twist import pose, twist_gradient
+from tracking._view_loss import project_window
 from tracking.objective import StereoObjective
 from tracking.occluders import tag_plate
 from tracking.optim import AdamW, clip_grad_norm
@@ -126,6 +127,28 @@ def test_a_non_finite_pose_gives_a_nan_loss_not_an_error(scene):
     value, grad, renders = tracker.objective(T, segs)
     assert np.isnan(value) and not grad.any()
     assert not (renders["left"].mask > 0).any()
+
+
+def test_the_projection_flags_any_non_finite_vertex_or_pose():
+    """project_window's finiteness check (a pass of its own) catches an infinity or a NaN in any one vertex or
+    pose entry, and not a large finite value."""
+    rng = np.random.default_rng(3)
+    verts = rng.uniform(-0.3, 0.3, (50, 3))
+    M = np.hstack([np.eye(3), [[0.0], [0.0], [1.5]]])
+    K = zed2i_like(W, H).left.K.astype(np.float64)
+    assert project_window(verts, M, K, 0.01, W, H, 2)[3]
+    big = verts.copy()
+    big[7] = [1e150, -1e150, 1e150]  # finite, if far
+    assert project_window(big, M, K, 0.01, W, H, 2)[3]
+    for bad in (np.inf, -np.inf, np.nan):
+        for k in range(3):
+            v = verts.copy()
+            v[31, k] = bad
+            assert not project_window(v, M, K, 0.01, W, H, 2)[3], (bad, k)
+        for i, j in ((0, 3), (2, 1), (2, 3)):
+            M_bad = M.copy()
+            M_bad[i, j] = bad
+            assert not project_window(verts, M_bad, K, 0.01, W, H, 2)[3], (bad, i, j)
 
 
 def test_seg_stats_and_bad_segmentations(scene):
