@@ -108,9 +108,13 @@ def view_phases(objective: Any, M: np.ndarray, seg: np.ndarray, reps: int = 100)
         forget_anchor(fresh)
         return outline_window(cam, uv, M, K, u0, v0, w, h, faces, n_sil, cull, _NEAR, *fresh)
 
-    mask0, m_sum, tp, s_hidden = hard_coverage(fid2, u0, v0, n_sil, seg)
+    # the outline renderer's face ids and covered runs feed the phases after it, as in the fused call
+    outlined_now, fid2, runs = outline_window(*outline_args)
+    if not outlined_now:
+        raise AssertionError("the outline renderer handed this view over to the z-buffer")
+    mask0, m_sum, tp, s_hidden = hard_coverage(fid2, u0, v0, n_sil, seg, runs)
     fid = fid2.reshape(-1)
-    pairs = window_pairs(fid2)
+    pairs = window_pairs(fid2, runs)
     mask = mask0.copy()
     pix, ia, ib, _, dt, ok = antialias_forward(mask, fid, w, pairs, faces, nbr, uv, usable)
     blended = mask.copy()
@@ -127,8 +131,8 @@ def view_phases(objective: Any, M: np.ndarray, seg: np.ndarray, reps: int = 100)
         "triangle_setup": lambda: setup_triangles(*setup_args),
         "rasterise": lambda: rasterise_window(txy, tbox, tface, tbary, n_tri, w, h),
         "outline": lambda: outline_window(*outline_args),
-        "coverage_sums": lambda: hard_coverage(fid2, u0, v0, n_sil, seg),
-        "boundary_pairs": lambda: window_pairs(fid2),
+        "coverage_sums": lambda: hard_coverage(fid2, u0, v0, n_sil, seg, runs),
+        "boundary_pairs": lambda: window_pairs(fid2, runs),
         # antialias_forward only adds to the image (no branch on it): repeats cost the same
         "antialias": lambda: antialias_forward(mask0, fid, w, pairs, faces, nbr, uv, usable),
         "tversky": lambda: tversky_sums(

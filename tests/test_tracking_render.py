@@ -13,7 +13,8 @@ from robotrack_data.geometry.se3_torch import se3_exp
 from robotrack_data.render.raster import rasterize
 from robotrack_data.robot import load_robot
 from tracking._edges import boundary_pairs, face_neighbours
-from tracking._view_loss import window_pairs
+from tracking._outline import _needed_table
+from tracking._view_loss import all_rows, hard_coverage, window_pairs
 from tracking.losses import tversky_loss
 from tracking.silhouette import closed_outward, mesh_roi, neighbours, render_silhouette, supersampled_coverage
 
@@ -249,7 +250,75 @@ def test_window_pairs_are_the_boundary_pairs():
         h, w = (int(x) for x in rng.integers(1, 60, 2))
         covered = rng.random((h, w)) < rng.random()
         fid2 = np.where(covered, rng.integers(0, 5, (h, w)), -1 - rng.integers(0, 2, (h, w))).astype(np.int32)
-        np.testing.assert_array_equal(window_pairs(fid2), boundary_pairs(covered))
+        np.testing.assert_array_equal(window_pairs(fid2, all_rows(h)), boundary_pairs(covered))
+
+
+def _runs(covered: np.ndarray, split: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """The maximal runs of ``covered`` ``(h, w)`` as ``CoverageRuns``' ``(run_ptr, runs)``."""
+    ptr, runs = [0], []
+    for row in covered:
+        padded = np.concatenate([[False], row, [False]]).astype(np.int8)
+        d = np.diff(padded)
+        runs += list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1) - 1, strict=True))
+        ptr.append(len(runs))
+    return np.array(ptr, dtype=np.int64), np.array(runs, dtype=np.int64).reshape(-1, 2)
+
+
+def test_covered_runs_give_the_pixels_pairs_and_sums():
+    """``window_pairs`` and ``hard_coverage`` from the outline renderer's covered runs (the rows they hold; the
+    others, where occluders may be visible, read from the face ids) equal the same from the face ids alone, pair for
+    pair and bit for bit, on random images with runs at the window's edges, one-pixel runs and gaps, and
+    occluder faces in the rows read from the face ids."""
+    rng = np.random.default_rng(1)
+    n_sil = 5
+    for trial in range(300):
+        h, w = (int(x) for x in rng.integers(1, 50, 2))
+        covered = rng.random((h, w)) < rng.random()
+        if trial % 3 == 0:  # long runs, as a silhouette's
+            covered = np.cumsum(rng.random((h, w)) < 0.1, axis=1) % 2 == 1
+        fid2 = np.where(covered, rng.integers(0, n_sil, (h, w)), -1).astype(np.int32)
+        d0, d1 = sorted(int(x) for x in rng.integers(0, h, 2)) if trial % 2 else (1, 0)
+        if d0 <= d1:  # occluders (faces >= n_sil) only in the rows read from the face ids
+            rows = fid2[d0 : d1 + 1]
+            rows[rng.random(rows.shape) < 0.2] = n_sil + 1
+        runs_cov = covered.copy()
+        runs_cov[d0 : d1 + 1] = False  # what the runs say there does not matter: it is read from the ids
+        ptr, ab = _runs(runs_cov)
+        seg = rng.random((h + 7, w + 9))
+        ref_fid = fid2.copy()
+        ref = hard_coverage(ref_fid, 3, 4, n_sil, seg, all_rows(h))
+        new_fid = fid2.copy()
+        new = hard_coverage(new_fid, 3, 4, n_sil, seg, (ptr, ab, d0, d1))
+        np.testing.assert_array_equal(new[0], ref[0])
+        assert new[1:] == ref[1:]
+        np.testing.assert_array_equal(new_fid, ref_fid)
+        np.testing.assert_array_equal(window_pairs(new_fid, (ptr, ab, d0, d1)), window_pairs(ref_fid, all_rows(h)))
+
+
+def test_the_needed_pixels_from_the_runs():
+    """The outline renderer's needed pixels, found from the covered runs, are the covered pixels with an uncovered
+    4-neighbour in the window and every pixel of the box, in raster order, and its summed-area table counts them."""
+    rng = np.random.default_rng(2)
+    for trial in range(300):
+        h, w = (int(x) for x in rng.integers(1, 50, 2))
+        covered = rng.random((h, w)) < rng.random()
+        if trial % 3 == 0:
+            covered = np.cumsum(rng.random((h, w)) < 0.1, axis=1) % 2 == 1
+        box = (1, 0, 1, 0)
+        if trial % 2:
+            bu0, bu1 = sorted(int(x) for x in rng.integers(0, w, 2))
+            bv0, bv1 = sorted(int(x) for x in rng.integers(0, h, 2))
+            box = (bu0, bu1, bv0, bv1)
+        ptr, ab = _runs(covered)
+        sat, where, n = _needed_table(ptr, ab, w, h, box)
+        pad = np.pad(covered, 1, constant_values=True)  # beyond the window is not "uncovered"
+        open_side = ~pad[:-2, 1:-1] | ~pad[2:, 1:-1] | ~pad[1:-1, :-2] | ~pad[1:-1, 2:]
+        need = covered & open_side
+        need[box[2] : box[3] + 1, box[0] : box[1] + 1] = True
+        np.testing.assert_array_equal(where[:n], np.flatnonzero(need.ravel()))
+        expected = np.zeros((h + 1, w + 1), dtype=np.int64)
+        expected[1:, 1:] = need.cumsum(0).cumsum(1)
+        np.testing.assert_array_equal(sat, expected)
 
 
 def test_face_neighbours_and_prepared_topology():

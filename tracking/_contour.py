@@ -108,9 +108,11 @@ def view_contour(
     if not finite:
         empty = np.full((1, 1), -1, np.int32)
         return np.nan, H6, g6, h6, stats, np.zeros((1, 1)), empty, np.array([0, 0, 1, 1]), np.zeros((3, 4))
-    fid2, _ = render_window(cam, uv, usable, M, K, u0, v0, w, h, faces, nbr, n_silhouette_faces, cull, near, outline)
+    fid2, _, runs = render_window(
+        cam, uv, usable, M, K, u0, v0, w, h, faces, nbr, n_silhouette_faces, cull, near, outline
+    )
     loss, denom, tp, mask, pix, ia, ib, dt, ok, state, pairs, tt = _silhouette_loss(
-        fid2, u0, v0, n_silhouette_faces, faces, nbr, uv, usable, seg, seg_sum, alpha, beta, eps
+        fid2, runs, u0, v0, n_silhouette_faces, faces, nbr, uv, usable, seg, seg_sum, alpha, beta, eps
     )
     if pix.shape[0]:  # the Tversky gradient, as view_loss gives it: the tracker's AdamW step reads it
         grad = pose_gradient(verts_base, cam, K, w, u0, v0, seg, pix, ia, ib, dt, ok, state, denom, tp, alpha, beta)

@@ -14,10 +14,14 @@ three, to the pixel:
   screen cancels, so only the edges with a nonzero *net coefficient* ``Σ sgn(f) · dir(f, e)`` over their faces
   remain: the contour edges between a face drawn and one culled or turned away, and the mesh's open borders.
   Per row, these crossings (found with the z-buffer's own canonical edge functions, so they agree with it bit
-  for bit) are sorted and swept from the right: ``N`` for every pixel, covered iff ``N > 0``.
+  for bit) are sorted and swept from the right: ``N`` for every pixel, covered iff ``N > 0``. The sweep also
+  returns the covered pixels as maximal runs per row (:data:`CoverageRuns`), from which the pixels below and
+  the objective's coverage sums and boundary pairs (:func:`tracking._view_loss.hard_coverage`,
+  :func:`tracking._view_loss.window_pairs`) are found without visiting every pixel of the window.
 * **The faces where they are read, by a z-buffer of few triangles.** The pixels whose face the objective reads
-  (the covered pixel of every boundary pair, and the occluders' pixel box, one pixel wider) are marked in a
-  summed-area table; every live robot face whose pixel box meets one of them, and the occluders' faces, are
+  (the covered pixel of every boundary pair, and the occluders' pixel box, one pixel wider) are found from the
+  runs (their ends, and their columns the row above or below does not cover) and counted in a summed-area
+  table; every live robot face whose pixel box meets one of them, and the occluders' faces, are
   z-buffered in face order. Every triangle that contains such a pixel is among them, so there the depth test
   sees what the full z-buffer sees and keeps the same face (the first of equal depths). Off the silhouette and
   the plate, that is about one triangle in seven of those on screen.
@@ -61,6 +65,7 @@ __all__ = [
     "INFO_SLOT",
     "NO_OUTLINE",
     "SIGNS_SLOT",
+    "CoverageRuns",
     "OutlineTables",
     "edge_table",
     "forget_anchor",
@@ -77,6 +82,12 @@ OutlineTables = tuple[
     np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
     np.ndarray,
 ]  # fmt: skip
+
+#: the covered pixels of a window ``(h, w)`` as runs: ``(run_ptr (h + 1,), runs (n, 2), d0, d1)``, row ``v``'s
+#: maximal runs of covered columns ``[a, b]`` (inclusive, left to right) in ``runs[run_ptr[v]:run_ptr[v + 1]]``,
+#: except the rows ``d0 … d1`` (none if ``d0 > d1``), which are read from the face ids; with an empty ``run_ptr``
+#: every row is (``d0 = 0``, ``d1 = h - 1``)
+CoverageRuns = tuple[np.ndarray, np.ndarray, int, int]
 
 #: where :func:`view_state`'s counts (``info``) and face signs lie in :data:`OutlineTables`
 INFO_SLOT, SIGNS_SLOT = 4, 5
@@ -469,28 +480,44 @@ def _row_crossings(
 
 
 @numba.njit(cache=True, nogil=True)
-def _coverage_sweep(row_ptr: np.ndarray, col: np.ndarray, val: np.ndarray, w: int, h: int, fid2: np.ndarray) -> bool:
-    """Mark into ``fid2`` (all -1) the pixels with ``N > 0`` as 0, sweeping each row's crossings from the right;
-    False where a count goes negative or a row's crossings do not sum to zero (the window does not hold the whole
-    outline, or the count cannot be explained)."""
+def _coverage_sweep(
+    row_ptr: np.ndarray, col: np.ndarray, val: np.ndarray, w: int, h: int, fid2: np.ndarray
+) -> tuple[bool, np.ndarray, np.ndarray]:
+    """Mark into ``fid2`` (all -1) the pixels with ``N > 0`` as 0, sweeping each row's crossings from the right,
+    and return them as runs: ``(ok, run_ptr (h + 1,), runs (n, 2))``, row ``v``'s maximal runs of covered
+    columns ``[a, b]`` (inclusive) in ``runs[run_ptr[v]:run_ptr[v + 1]]``, left to right. ``ok`` is False where a
+    count goes negative or a row's crossings do not sum to zero (the window does not hold the whole outline, or
+    the count cannot be explained)."""
+    run_ptr = np.zeros(h + 1, dtype=np.int64)
+    runs = np.empty((max(row_ptr[h], 1), 2), dtype=np.int64)  # a row has fewer runs than crossings
+    n_runs = 0
     for v in range(h):
+        first = n_runs
         k = row_ptr[v + 1] - 1
         n = 0
         u_hi = w - 1
         while k >= row_ptr[v]:
             c = col[k]
             if n < 0:
-                return False
-            if n > 0:
+                return False, run_ptr, runs
+            if n > 0 and c + 1 <= u_hi:
                 for u in range(c + 1, u_hi + 1):
                     fid2[v, u] = 0
+                if n_runs > first and runs[n_runs - 1, 0] == u_hi + 1:  # touches the run to its right
+                    runs[n_runs - 1, 0] = c + 1
+                else:
+                    runs[n_runs, 0] = c + 1
+                    runs[n_runs, 1] = u_hi
+                    n_runs += 1
             while k >= row_ptr[v] and col[k] == c:
                 n += val[k]
                 k -= 1
             u_hi = c
         if n != 0:
-            return False
-    return True
+            return False, run_ptr, runs
+        runs[first:n_runs] = runs[first:n_runs][::-1].copy()  # found right to left
+        run_ptr[v + 1] = n_runs
+    return True, run_ptr, runs[:n_runs]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -519,31 +546,105 @@ def _occluder_box(
 
 
 @numba.njit(cache=True, nogil=True)
-def _needed_table(fid2: np.ndarray, box: tuple[int, int, int, int]) -> tuple[np.ndarray, np.ndarray, int]:
-    """The pixels whose face the objective reads: the covered pixel of every boundary pair of ``fid2``'s coverage
-    (0 covered, -1 not) and every pixel of ``box``. Returns their ``(h + 1, w + 1)`` int32 summed-area table, and
-    their flat indices ``(n,)`` in raster order."""
-    h, w = fid2.shape
+def _difference(ab: np.ndarray, r0: int, r1: int, s0: int, s1: int, iv: np.ndarray, m: int) -> int:
+    """Append to ``iv`` (from row ``m``) the intervals ``[lo, hi]`` of the columns in the runs ``ab[r0:r1]`` and
+    in none of ``ab[s0:s1]`` (both sorted, disjoint); returns the new count."""
+    j = s0
+    for r in range(r0, r1):
+        x = ab[r, 0]
+        b = ab[r, 1]
+        while j < s1 and ab[j, 1] < x:
+            j += 1
+        k = j
+        while x <= b:
+            if k < s1 and ab[k, 0] <= x:  # x lies in the other run k: go past it
+                x = ab[k, 1] + 1
+                k += 1
+                continue
+            end = b if k >= s1 else min(b, ab[k, 0] - 1)
+            iv[m, 0] = x
+            iv[m, 1] = end
+            m += 1
+            x = end + 1
+    return m
+
+
+@numba.njit(cache=True, nogil=True)
+def _needed_table(
+    run_ptr: np.ndarray, ab: np.ndarray, w: int, h: int, box: tuple[int, int, int, int]
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """The pixels whose face the objective reads: the covered pixel of every boundary pair of the coverage given
+    by its maximal runs (:func:`_coverage_sweep`: a covered pixel with an uncovered 4-neighbour in the window) and
+    every pixel of ``box``. Returns their ``(h + 1, w + 1)`` int32 summed-area table, and their flat indices
+    ``(n,)`` in raster order. Per row the needed pixels are the runs' ends, the runs' columns the row above or
+    below does not cover, and the box's: found from the runs, not from every pixel."""
     bu0, bu1, bv0, bv1 = box
-    sat = np.zeros((h + 1, w + 1), dtype=np.int32)
-    where = np.empty(h * w, dtype=np.int64)
+    sat = np.empty((h + 1, w + 1), dtype=np.int32)  # every entry is written below
+    sat[0, :] = 0
+    widest = 0  # the most runs in a row
+    for v in range(h):
+        widest = max(widest, run_ptr[v + 1] - run_ptr[v])
+    iv = np.empty((8 * widest + 1, 2), dtype=np.int64)  # a row's candidate intervals (ends, differences, box)
+    where = np.empty(max(4 * (h + w), 16), dtype=np.int64)
     n = 0
     for v in range(h):
+        r0, r1 = run_ptr[v], run_ptr[v + 1]
+        m = 0
+        for r in range(r0, r1):
+            a, b = ab[r, 0], ab[r, 1]
+            if a > 0:
+                iv[m, 0] = iv[m, 1] = a
+                m += 1
+            if b < w - 1:
+                iv[m, 0] = iv[m, 1] = b
+                m += 1
+        if v > 0:
+            m = _difference(ab, r0, r1, run_ptr[v - 1], run_ptr[v], iv, m)
+        if v < h - 1:
+            m = _difference(ab, r0, r1, run_ptr[v + 1], run_ptr[v + 2], iv, m)
+        if bv0 <= v <= bv1 and bu0 <= bu1:
+            iv[m, 0] = bu0
+            iv[m, 1] = bu1
+            m += 1
+        for i in range(1, m):  # by start (insertion: a row has few)
+            lo, hi = iv[i, 0], iv[i, 1]
+            k = i
+            while k > 0 and iv[k - 1, 0] > lo:
+                iv[k, 0] = iv[k - 1, 0]
+                iv[k, 1] = iv[k - 1, 1]
+                k -= 1
+            iv[k, 0] = lo
+            iv[k, 1] = hi
+        # the row of the table: the row above plus this row's running count, over the merged intervals
+        prev = sat[v]
+        cur = sat[v + 1]
+        cur[0] = 0
         run = 0
-        for u in range(w):
-            need = bv0 <= v <= bv1 and bu0 <= u <= bu1
-            if not need and fid2[v, u] >= 0:
-                need = (
-                    (u > 0 and fid2[v, u - 1] < 0)
-                    or (u < w - 1 and fid2[v, u + 1] < 0)
-                    or (v > 0 and fid2[v - 1, u] < 0)
-                    or (v < h - 1 and fid2[v + 1, u] < 0)
-                )
-            if need:
+        x = 0  # columns below x are done
+        i = 0
+        while i < m:
+            lo, hi = iv[i, 0], iv[i, 1]
+            i += 1
+            while i < m and iv[i, 0] <= hi + 1:  # overlapping or touching: one interval
+                hi = max(hi, iv[i, 1])
+                i += 1
+            lo = max(lo, x)
+            if lo > hi:
+                continue
+            for u in range(x, lo):
+                cur[u + 1] = prev[u + 1] + run
+            if where.shape[0] - n < hi - lo + 1:
+                grown = np.empty(2 * where.shape[0] + hi - lo + 1, dtype=np.int64)
+                grown[:n] = where[:n]
+                where = grown
+            for u in range(lo, hi + 1):
                 run += 1
+                cur[u + 1] = prev[u + 1] + run
                 where[n] = v * w + u
                 n += 1
-            sat[v + 1, u + 1] = sat[v, u + 1] + run
+            x = hi + 1
+        for u in range(x, w):
+            cur[u + 1] = prev[u + 1] + run
     return sat, where, n
 
 
@@ -599,23 +700,27 @@ def outline_window(
     coef: np.ndarray,
     contour: np.ndarray,
     pos: np.ndarray,
-) -> tuple[bool, np.ndarray]:
+) -> tuple[bool, np.ndarray, CoverageRuns]:
     """The window's face ids ``(h, w)`` int32 by the outline (see the module docstring): -1 empty, an occluder's
     face where it is visible, the visible robot face at the covered pixel of every boundary pair and in the
     occluders' box, and 0 at the other covered pixels (their face is not needed). ``cam``: the camera-frame
     vertices at the pose ``M`` ``(3, 4)``, ``uv`` the window's pixel coordinates (window ``(u0, v0, w, h)``),
     every vertex in front of the near plane; the tables: the view's :func:`view_state` (its anchor is updated).
-    Returns ``(ok, fid2)``; where ``ok`` is False the caller renders with the z-buffer instead."""
+    Returns ``(ok, fid2, runs)``: ``runs`` (:data:`CoverageRuns`) the covered pixels as runs, but for the rows
+    of the occluders' box (they hold the occluders' pixels: read them from ``fid2``). Where ``ok`` is False the
+    caller renders with the z-buffer instead."""
     fid2 = np.full((h, w), -1, dtype=np.int32)
+    no_runs = (np.zeros(0, dtype=np.int64), np.zeros((0, 2), dtype=np.int64), 0, h - 1)
     state = (anchor, info, sgn, retest, coef, contour, pos)
     _update_signs(cam, uv, M, K, faces, n_silhouette_faces, cull, face_edge, face_dir, state)
     row_ptr, col, val = _row_crossings(uv, edges, contour, coef, info[_N_CONTOUR], w, h)
-    if not _coverage_sweep(row_ptr, col, val, w, h, fid2):
-        return False, fid2
+    swept, run_ptr, runs = _coverage_sweep(row_ptr, col, val, w, h, fid2)
+    if not swept:
+        return False, fid2, no_runs
     box = (1, 0, 1, 0)
     if faces.shape[0] > n_silhouette_faces:
         box = _occluder_box(cam, uv, faces, n_silhouette_faces, cull, w, h)
-    sat, where, n_need = _needed_table(fid2, box)
+    sat, where, n_need = _needed_table(run_ptr, runs, w, h, box)
     pick, n = _selected_faces(uv, faces, sgn, n_silhouette_faces, sat)
     sub = np.empty((n, 3), dtype=np.int64)
     sub_cull = np.empty(n, dtype=np.bool_)
@@ -644,8 +749,8 @@ def outline_window(
         z = zfid_flat[p]
         if box[2] <= p // w <= box[3] and box[0] <= p % w <= box[1]:
             if z < n_silhouette_faces and (fid[p] >= 0) != (z >= 0):
-                return False, fid2
+                return False, fid2, no_runs
         elif not 0 <= z < n_silhouette_faces:
-            return False, fid2
+            return False, fid2, no_runs
         fid[p] = z
-    return True, fid2
+    return True, fid2, (run_ptr, runs, box[2], box[3])

@@ -21,7 +21,7 @@ import numpy as np
 
 from robotrack_data.render.kernels import raster_band, setup_triangles
 from tracking._edges import antialias_forward
-from tracking._outline import SIGNS_SLOT, OutlineTables, outline_window
+from tracking._outline import SIGNS_SLOT, CoverageRuns, OutlineTables, outline_window
 
 __all__ = ["seg_stats", "view_loss"]
 
@@ -151,6 +151,12 @@ def zbuffer_window(
 
 
 @numba.njit(cache=True, nogil=True)
+def all_rows(h: int) -> CoverageRuns:
+    """:data:`tracking._outline.CoverageRuns` that read every row of an ``h``-row window from its face ids."""
+    return np.zeros(0, dtype=np.int64), np.zeros((0, 2), dtype=np.int64), 0, h - 1
+
+
+@numba.njit(cache=True, nogil=True)
 def render_window(
     cam: np.ndarray,
     uv: np.ndarray,
@@ -167,9 +173,10 @@ def render_window(
     cull: np.ndarray,
     near: float,
     outline: OutlineTables,
-) -> tuple[np.ndarray, bool]:
+) -> tuple[np.ndarray, bool, CoverageRuns]:
     """The face ids ``(h, w)`` int32 (-1 empty) of the window ``(u0, v0, w, h)`` (:func:`project_window`: ``cam``,
-    ``uv`` the window's pixel coordinates, ``usable``) and whether the outline renderer made them.
+    ``uv`` the window's pixel coordinates, ``usable``), whether the outline renderer made them, and the covered
+    pixels as runs where it did (:data:`tracking._outline.CoverageRuns`; else :func:`all_rows`).
 
     ``outline``: the view's :func:`tracking._outline.view_state`, or :data:`tracking._outline.NO_OUTLINE` for
     the z-buffer alone. The outline renderer (:func:`tracking._outline.outline_window`) is used where every
@@ -177,10 +184,10 @@ def render_window(
     where it cannot vouch for that it hands over to the z-buffer.
     """
     if outline[0].shape[0] > 0 and outline[SIGNS_SLOT].shape[0] == n_silhouette_faces > 0 and usable.all():
-        ok, fid2 = outline_window(cam, uv, M, K, u0, v0, w, h, faces, n_silhouette_faces, cull, near, *outline)
+        ok, fid2, runs = outline_window(cam, uv, M, K, u0, v0, w, h, faces, n_silhouette_faces, cull, near, *outline)
         if ok:
-            return fid2, True
-    return zbuffer_window(cam, uv, K, u0, v0, w, h, faces, cull, near), False
+            return fid2, True, runs
+    return zbuffer_window(cam, uv, K, u0, v0, w, h, faces, cull, near), False, all_rows(h)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -195,18 +202,28 @@ def _chain_uv(
 
 @numba.njit(cache=True, nogil=True)
 def hard_coverage(
-    fid2: np.ndarray, u0: int, v0: int, n_silhouette_faces: int, seg: np.ndarray
+    fid2: np.ndarray, u0: int, v0: int, n_silhouette_faces: int, seg: np.ndarray, runs: CoverageRuns
 ) -> tuple[np.ndarray, float, float, float]:
     """The hard coverage of a window render ``fid2`` ``(h, w)`` (modified: occluder pixels become -2): the
     ``(h * w,)`` mask (1 where a silhouette face is visible), ``|M|``, ``|M S|`` and the segmentation that the
-    occluders hide (out of the loss)."""
+    occluders hide (out of the loss). ``runs`` (:data:`tracking._outline.CoverageRuns`): the covered pixels of
+    the rows it holds, where no occluder is visible (:func:`all_rows`: read every row from ``fid2``); the sums
+    run over the same pixels in the same (raster) order either way."""
     h, w = fid2.shape
+    run_ptr, ab, d0, d1 = runs
     fid = fid2.reshape(-1)
     mask = np.zeros(h * w)
     m_sum = 0.0
     tp = 0.0
     s_hidden = 0.0
     for v in range(h):
+        if run_ptr.shape[0] and not d0 <= v <= d1:
+            for r in range(run_ptr[v], run_ptr[v + 1]):
+                for u in range(ab[r, 0], ab[r, 1] + 1):
+                    mask[v * w + u] = 1.0
+                    m_sum += 1.0
+                    tp += seg[v0 + v, u0 + u]
+            continue
         for u in range(w):
             p = v * w + u
             f = fid[p]
@@ -240,10 +257,66 @@ def _row_pairs(fid: np.ndarray, v: int, w: int, last: bool, out: np.ndarray, n: 
 
 
 @numba.njit(cache=True, nogil=True)
-def window_pairs(fid2: np.ndarray) -> np.ndarray:
+def _toggle(ab: np.ndarray, r0: int, k: int) -> int:
+    """The ``k``-th column where the coverage of the maximal runs ``ab[r0:]`` changes: ``a`` of a run (covered
+    from there), then ``b + 1`` (uncovered from there), of each run in turn."""
+    r = r0 + k // 2
+    return int(ab[r, 0]) if k % 2 == 0 else int(ab[r, 1]) + 1
+
+
+@numba.njit(cache=True, nogil=True)
+def _run_pairs(
+    v: int, w: int, last: bool, ab: np.ndarray, r0: int, r1: int, s0: int, s1: int, out: np.ndarray, n: int
+) -> int:
+    """:func:`_row_pairs` of row ``v`` from its maximal covered runs ``ab[r0:r1]`` and those of the row below,
+    ``ab[s0:s1]`` (unless ``last``): the same pairs in the same order, from the columns where either row's
+    coverage changes instead of from every pixel. Between two such columns both rows' coverage is constant, so
+    the only horizontal pair is at the stretch's last column (where this row's coverage changes next), and a
+    vertical pair is at each of its columns or at none."""
+    base = v * w
+    n_a = 2 * (r1 - r0)
+    n_b = 0 if last else 2 * (s1 - s0)
+    k_a = k_b = 0
+    c_a = c_b = False  # this row's and the row below's coverage on the stretch from x
+    x = 0
+    while x < w:
+        t_a = _toggle(ab, r0, k_a) if k_a < n_a else w
+        t_b = _toggle(ab, s0, k_b) if k_b < n_b else w
+        y = min(t_a, t_b, w)
+        flips = y < w and t_a == y  # this row's coverage changes between y - 1 and y
+        vertical = not last and c_a != c_b
+        if vertical:
+            for u in range(x, y):
+                p = base + u
+                if flips and u == y - 1:
+                    out[n, 0], out[n, 1] = (p, p + 1) if c_a else (p + 1, p)
+                    out[n, 2] = 0
+                    n += 1
+                out[n, 0], out[n, 1] = (p, p + w) if c_a else (p + w, p)
+                out[n, 2] = 1
+                n += 1
+        elif flips and y > x:
+            p = base + y - 1
+            out[n, 0], out[n, 1] = (p, p + 1) if c_a else (p + 1, p)
+            out[n, 2] = 0
+            n += 1
+        if t_a == y:
+            c_a = not c_a
+            k_a += 1
+        if t_b == y:
+            c_b = not c_b
+            k_b += 1
+        x = y
+    return n
+
+
+@numba.njit(cache=True, nogil=True)
+def window_pairs(fid2: np.ndarray, runs: CoverageRuns) -> np.ndarray:
     """The boundary pairs of the covered pixels of ``fid2`` in raster order (:func:`tracking._edges.boundary_pairs`,
-    in one pass)."""
+    in one pass); ``runs`` (:data:`tracking._outline.CoverageRuns`) gives the covered pixels of the rows it holds
+    (:func:`all_rows`: read every row from ``fid2``)."""
     h, w = fid2.shape
+    run_ptr, ab, d0, d1 = runs
     fid = fid2.reshape(-1)
     out = np.empty((4 * (h + w) + 2 * w, 3), dtype=np.int64)
     n = 0
@@ -252,7 +325,14 @@ def window_pairs(fid2: np.ndarray) -> np.ndarray:
             grown = np.empty((2 * out.shape[0] + 2 * w, 3), dtype=np.int64)
             grown[:n] = out[:n]
             out = grown
-        n = _row_pairs(fid, v, w, v + 1 == h, out, n)
+        last = v + 1 == h
+        # a pair of row v reads row v + 1 too: both must be in the runs
+        if run_ptr.shape[0] and not d0 <= v <= d1 and (last or not d0 <= v + 1 <= d1):
+            s0 = run_ptr[v + 1]
+            s1 = run_ptr[v + 2] if not last else s0
+            n = _run_pairs(v, w, last, ab, run_ptr[v], run_ptr[v + 1], s0, s1, out, n)
+        else:
+            n = _row_pairs(fid, v, w, last, out, n)
     return out[:n]
 
 
@@ -303,6 +383,7 @@ SilhouetteLoss = tuple[float, float, float, _A, _A, _A, _A, _A, _A, _A, _A, _A]
 @numba.njit(cache=True, nogil=True)
 def _silhouette_loss(
     fid2: np.ndarray,
+    runs: CoverageRuns,
     u0: int,
     v0: int,
     n_silhouette_faces: int,
@@ -316,16 +397,16 @@ def _silhouette_loss(
     beta: float,
     eps: float,
 ) -> SilhouetteLoss:
-    """Coverage, boundary blending and the Tversky loss of one window render ``fid2`` (modified: occluder
-    pixels become -2). Returns ``(loss, denom, tp, mask, pix, ia, ib, dt, ok, state, pairs, t)``: the loss, its
-    denominator and true positives, the blended ``(h * w,)`` mask, the blended pairs of
-    :func:`tracking._edges.antialias_forward`, each pixel's state (0 untouched, 1 blended, 2 clamped), and the
-    boundary pairs (:func:`window_pairs`) with their crossings ``t``."""
+    """Coverage, boundary blending and the Tversky loss of one window render ``fid2`` (modified: occluder pixels
+    become -2) and its covered ``runs`` (:func:`render_window`). Returns ``(loss, denom, tp, mask, pix, ia, ib, dt,
+    ok, state, pairs, t)``: the loss, its denominator and true positives, the blended ``(h * w,)`` mask, the
+    blended pairs of :func:`tracking._edges.antialias_forward`, each pixel's state (0 untouched, 1 blended, 2
+    clamped), and the boundary pairs (:func:`window_pairs`) with their crossings ``t``."""
     w = fid2.shape[1]
-    mask, m_sum, tp, s_hidden = hard_coverage(fid2, u0, v0, n_silhouette_faces, seg)
+    mask, m_sum, tp, s_hidden = hard_coverage(fid2, u0, v0, n_silhouette_faces, seg, runs)
     fid = fid2.reshape(-1)
     # boundary pairs in raster order, each blended by its crossing
-    pairs = window_pairs(fid2)
+    pairs = window_pairs(fid2, runs)
     pix, ia, ib, t, dt, ok = antialias_forward(mask, fid, w, pairs, faces, nbr, uv, usable)
     loss, denom, tp, state = tversky_sums(
         mask, fid, w, u0, v0, pix, ok, seg, seg_sum, m_sum, tp, s_hidden, alpha, beta, eps
@@ -441,11 +522,11 @@ def view_loss(
     if not finite:  # a non-finite pose: no render, a NaN loss
         empty = np.full((1, 1), -1, np.int32)
         return np.nan, np.zeros((3, 4)), np.zeros((1, 1)), empty, np.array([0, 0, 1, 1]), False
-    fid2, outlined = render_window(
+    fid2, outlined, runs = render_window(
         cam, uv, usable, M, K, u0, v0, w, h, faces, nbr, n_silhouette_faces, cull, near, outline
     )
     loss, denom, tp, mask, pix, ia, ib, dt, ok, state, _, _ = _silhouette_loss(
-        fid2, u0, v0, n_silhouette_faces, faces, nbr, uv, usable, seg, seg_sum, alpha, beta, eps
+        fid2, runs, u0, v0, n_silhouette_faces, faces, nbr, uv, usable, seg, seg_sum, alpha, beta, eps
     )
     if want_grad and pix.shape[0]:
         grad = pose_gradient(verts_base, cam, K, w, u0, v0, seg, pix, ia, ib, dt, ok, state, denom, tp, alpha, beta)
