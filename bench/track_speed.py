@@ -99,7 +99,6 @@ def view_phases(objective: Any, M: np.ndarray, seg: np.ndarray, reps: int = 100)
     fx, skew, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
     setup_args = (cam, uv, faces, fx, skew, cx - u0, fy, cy - v0, _NEAR, w, h, cull, False)
     txy, tbox, tface, tbary, n_tri = setup_triangles(*setup_args)
-    fid2 = rasterise_window(txy, tbox, tface, tbary, n_tri, w, h)
     outline_args = (cam, uv, M, K, u0, v0, w, h, faces, n_sil, cull, _NEAR, *outline)
 
     fresh = view_state(mesh, n_sil)

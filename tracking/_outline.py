@@ -67,6 +67,7 @@ __all__ = [
     "SIGNS_SLOT",
     "CoverageRuns",
     "OutlineTables",
+    "all_rows",
     "edge_table",
     "forget_anchor",
     "mesh_tables",
@@ -124,6 +125,12 @@ NO_OUTLINE: OutlineTables = (
 )
 """The tables that switch the outline renderer off (:func:`tracking._view_loss.render_window`: the z-buffer
 alone)."""
+
+
+@numba.njit(cache=True, nogil=True)
+def all_rows(h: int) -> CoverageRuns:
+    """:data:`CoverageRuns` that read every row of an ``h``-row window from its face ids."""
+    return np.zeros(0, dtype=np.int64), np.zeros((0, 2), dtype=np.int64), 0, h - 1
 
 
 def edge_table(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -710,13 +717,12 @@ def outline_window(
     of the occluders' box (they hold the occluders' pixels: read them from ``fid2``). Where ``ok`` is False the
     caller renders with the z-buffer instead."""
     fid2 = np.full((h, w), -1, dtype=np.int32)
-    no_runs = (np.zeros(0, dtype=np.int64), np.zeros((0, 2), dtype=np.int64), 0, h - 1)
     state = (anchor, info, sgn, retest, coef, contour, pos)
     _update_signs(cam, uv, M, K, faces, n_silhouette_faces, cull, face_edge, face_dir, state)
     row_ptr, col, val = _row_crossings(uv, edges, contour, coef, info[_N_CONTOUR], w, h)
     swept, run_ptr, runs = _coverage_sweep(row_ptr, col, val, w, h, fid2)
     if not swept:
-        return False, fid2, no_runs
+        return False, fid2, all_rows(h)
     box = (1, 0, 1, 0)
     if faces.shape[0] > n_silhouette_faces:
         box = _occluder_box(cam, uv, faces, n_silhouette_faces, cull, w, h)
@@ -749,8 +755,8 @@ def outline_window(
         z = zfid_flat[p]
         if box[2] <= p // w <= box[3] and box[0] <= p % w <= box[1]:
             if z < n_silhouette_faces and (fid[p] >= 0) != (z >= 0):
-                return False, fid2, no_runs
+                return False, fid2, all_rows(h)
         elif not 0 <= z < n_silhouette_faces:
-            return False, fid2, no_runs
+            return False, fid2, all_rows(h)
         fid[p] = z
     return True, fid2, (run_ptr, runs, box[2], box[3])

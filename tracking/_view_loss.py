@@ -21,7 +21,7 @@ import numpy as np
 
 from robotrack_data.render.kernels import raster_band, setup_triangles
 from tracking._edges import antialias_forward
-from tracking._outline import SIGNS_SLOT, CoverageRuns, OutlineTables, outline_window
+from tracking._outline import SIGNS_SLOT, CoverageRuns, OutlineTables, all_rows, outline_window
 
 __all__ = ["seg_stats", "view_loss"]
 
@@ -148,12 +148,6 @@ def zbuffer_window(
         cam, uv, faces, fx, skew, cx - u0, fy, cy - v0, near, w, h, cull, False
     )
     return rasterise_window(txy, tbox, tface, tbary, n_tri, w, h)
-
-
-@numba.njit(cache=True, nogil=True)
-def all_rows(h: int) -> CoverageRuns:
-    """:data:`tracking._outline.CoverageRuns` that read every row of an ``h``-row window from its face ids."""
-    return np.zeros(0, dtype=np.int64), np.zeros((0, 2), dtype=np.int64), 0, h - 1
 
 
 @numba.njit(cache=True, nogil=True)
