@@ -192,6 +192,20 @@ def test_tracked_poses_are_the_zbuffers():
         np.testing.assert_array_equal(a, b)
 
 
+def _assert_lists_agree(tables: tuple[np.ndarray, ...], faces: np.ndarray, cull: np.ndarray) -> None:
+    """The anchor's lists that the kernels read in order agree with the mesh's tables: each contour edge's ends
+    and net coefficient, each face to test again's vertices and culling."""
+    edges, coef, contour, ends = tables[0], tables[7], tables[8], tables[10]
+    info, retest = tables[INFO_SLOT], tables[6]
+    idx = contour[: info[2]]
+    assert np.count_nonzero(coef) == len(idx) and np.all(coef[idx] != 0)
+    np.testing.assert_array_equal(ends[: len(idx), :2], edges[idx])
+    np.testing.assert_array_equal(ends[: len(idx), 2], coef[idx])
+    rows = retest[: info[1]]
+    np.testing.assert_array_equal(rows[:, 1:4], faces[rows[:, 0]])
+    np.testing.assert_array_equal(rows[:, 4], cull[rows[:, 0]])
+
+
 @pytest.mark.parametrize("model", ["real", "builtin"])
 def test_the_anchor_retests_few_faces_and_stays_exact_along_a_walk(model):
     """Small steps of the camera (the iterations of a frame): after the first full pass, only the faces near
@@ -231,6 +245,7 @@ def test_the_anchor_retests_few_faces_and_stays_exact_along_a_walk(model):
         pairs = boundary_pairs(ref[3] >= 0)
         np.testing.assert_array_equal(ref[3].reshape(-1)[pairs[:, 0]], new[3].reshape(-1)[pairs[:, 0]])
         assert new[0] == ref[0] and np.array_equal(new[1], ref[1])
+        _assert_lists_agree(obj._outline["left"], obj._topology.faces, tracker.cull_faces)
         if step > 0 and info[3] == anchors:
             flips += int((obj._outline["left"][SIGNS_SLOT] != sgn_before).sum())
         anchors = int(info[3])

@@ -75,13 +75,14 @@ __all__ = [
     "view_state",
 ]
 
-#: the outline renderer's tables of one view of one scene: :func:`mesh_tables`' three arrays and the seven of
+#: the outline renderer's tables of one view of one scene: :func:`mesh_tables`' three arrays and the eight of
 #: :func:`view_state` (the anchor's pose ``[:3]`` and the window coordinates' size it vouches within ``[3, 0]``,
-#: its counts, the face signs, the faces to test again, the edges' net coefficients, the contour edges and their
-#: places in that list)
+#: its counts, the face signs, the faces to test again with their vertices and culling, the edges' net
+#: coefficients, the contour edges, their places in that list, and that list's end vertices and coefficients:
+#: the kernels of every call read these lists in order, not the mesh's tables at random)
 OutlineTables = tuple[
     np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
-    np.ndarray,
+    np.ndarray, np.ndarray,
 ]  # fmt: skip
 
 #: the covered pixels of a window ``(h, w)`` as runs: ``(run_ptr (h + 1,), runs (n, 2), d0, d1)``, row ``v``'s
@@ -93,8 +94,8 @@ CoverageRuns = tuple[np.ndarray, np.ndarray, int, int]
 #: where :func:`view_state`'s counts (``info``) and face signs lie in :data:`OutlineTables`
 INFO_SLOT, SIGNS_SLOT = 4, 5
 
-#: :func:`view_state`'s own seven arrays (the anchor), as the kernels that keep it take them
-AnchorState = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+#: :func:`view_state`'s own eight arrays (the anchor), as the kernels that keep it take them
+AnchorState = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 
 #: how far (metres) a view's camera centre may move from its anchor's before a full pass makes a new anchor
 ANCHOR_RADIUS_M = 0.03
@@ -118,10 +119,11 @@ NO_OUTLINE: OutlineTables = (
     np.zeros((4, 4)),
     np.zeros(4, dtype=np.int64),
     np.zeros(0, dtype=np.int8),
+    np.zeros((0, 5), dtype=np.int32),
     np.zeros(0, dtype=np.int64),
     np.zeros(0, dtype=np.int64),
     np.zeros(0, dtype=np.int64),
-    np.zeros(0, dtype=np.int64),
+    np.zeros((0, 3), dtype=np.int32),
 )
 """The tables that switch the outline renderer off (:func:`tracking._view_loss.render_window`: the z-buffer
 alone)."""
@@ -192,15 +194,18 @@ def view_state(mesh: tuple[np.ndarray, ...], n_faces: int) -> OutlineTables:
     it afresh (:func:`forget_anchor`) or make a new one."""
     edges = mesh[0]
     n_e = edges.shape[0]
+    if n_e and int(edges.max()) > np.iinfo(np.int32).max:  # the lists below hold vertex indices as int32
+        raise ValueError(f"the outline renderer takes meshes of fewer than 2**31 vertices, not {int(edges.max()) + 1}")
     return (
         *mesh,
         np.zeros((4, 4)),
         np.zeros(4, dtype=np.int64),
         np.zeros(n_faces, dtype=np.int8),
-        np.zeros(n_faces, dtype=np.int64),
+        np.zeros((n_faces, 5), dtype=np.int32),
         np.zeros(n_e, dtype=np.int64),
         np.zeros(n_e, dtype=np.int64),
         np.full(n_e, -1, dtype=np.int64),
+        np.zeros((n_e, 3), dtype=np.int32),
     )  # type: ignore[return-value]
 
 
@@ -215,9 +220,12 @@ def _facing(cam: np.ndarray, faces: np.ndarray, f: int) -> tuple[float, float, f
     """Face ``f``'s facing value as :func:`~robotrack_data.render.kernels.setup_triangles`' back-face test computes
     it (same operations: culled where it is >= 0); the squared length of its normal; the L1 lengths (bounds on
     the lengths) of its edges from vertex 0, summed, and their product."""
-    i0 = faces[f, 0]
-    i1 = faces[f, 1]
-    i2 = faces[f, 2]
+    return _facing_of(cam, faces[f, 0], faces[f, 1], faces[f, 2])
+
+
+@numba.njit(cache=True, nogil=True)
+def _facing_of(cam: np.ndarray, i0: int, i1: int, i2: int) -> tuple[float, float, float, float]:
+    """:func:`_facing` of the triangle of vertices ``i0``, ``i1``, ``i2``."""
     z0 = cam[i0, 2]
     ex = cam[i1, 0] - cam[i0, 0]
     ey = cam[i1, 1] - cam[i0, 1]
@@ -237,20 +245,24 @@ def _facing(cam: np.ndarray, faces: np.ndarray, f: int) -> tuple[float, float, f
 @numba.njit(cache=True, nogil=True)
 def _area_sign(uv: np.ndarray, faces: np.ndarray, f: int) -> int:
     """+1 / -1 by the sign of face ``f``'s screen area as the z-buffer computes it, 0 where it is degenerate."""
-    i0 = faces[f, 0]
-    i1 = faces[f, 1]
-    i2 = faces[f, 2]
+    return _area_sign_of(uv, faces[f, 0], faces[f, 1], faces[f, 2])
+
+
+@numba.njit(cache=True, nogil=True)
+def _area_sign_of(uv: np.ndarray, i0: int, i1: int, i2: int) -> int:
+    """:func:`_area_sign` of the triangle of vertices ``i0``, ``i1``, ``i2``."""
     area = _signed_area(uv[i0, 0], uv[i0, 1], uv[i1, 0], uv[i1, 1], uv[i2, 0], uv[i2, 1])
     return 1 if area > 0.0 else (-1 if area < 0.0 else 0)
 
 
 @numba.njit(cache=True, nogil=True)
-def _face_sign(cam: np.ndarray, uv: np.ndarray, faces: np.ndarray, f: int, cull: np.ndarray) -> int:
-    """:func:`_area_sign`, 0 where the z-buffer skips the face (culled as facing away, or degenerate). Every vertex
-    is in front of the near plane."""
-    if cull[f] and _facing(cam, faces, f)[0] >= 0.0:
+def _face_sign(cam: np.ndarray, uv: np.ndarray, row: np.ndarray) -> int:
+    """:func:`_area_sign` of a face to test again (a row of :func:`view_state`'s list of them: the face, its
+    three vertices, whether it is culled when facing away), 0 where the z-buffer skips the face (culled as facing
+    away, or degenerate). Every vertex is in front of the near plane."""
+    if row[4] != 0 and _facing_of(cam, row[1], row[2], row[3])[0] >= 0.0:
         return 0
-    return _area_sign(uv, faces, f)
+    return _area_sign_of(uv, row[1], row[2], row[3])
 
 
 @numba.njit(cache=True, nogil=True)
@@ -293,21 +305,39 @@ def _centre_shift(M: np.ndarray, anchor: np.ndarray) -> float:
 
 
 @numba.njit(cache=True, nogil=True)
-def _set_coefficient(e: int, value: int, coef: np.ndarray, contour: np.ndarray, pos: np.ndarray, n_c: int) -> int:
+def _set_coefficient(
+    e: int,
+    value: int,
+    edges: np.ndarray,
+    coef: np.ndarray,
+    contour: np.ndarray,
+    pos: np.ndarray,
+    ends: np.ndarray,
+    n_c: int,
+) -> int:
     """Set edge ``e``'s net coefficient, keeping ``contour[:n_c]`` the edges whose coefficient is nonzero
-    (``pos``: each one's place in it, -1 for the others); returns the new ``n_c``."""
+    (``pos``: each one's place in it, -1 for the others; ``ends``: in the same places, each one's vertices and
+    coefficient); returns the new ``n_c``."""
     old = coef[e]
     coef[e] = value
     if old == 0 and value != 0:
         contour[n_c] = e
         pos[e] = n_c
+        ends[n_c, 0] = edges[e, 0]
+        ends[n_c, 1] = edges[e, 1]
+        ends[n_c, 2] = value
         return n_c + 1
     if old != 0 and value == 0:
         last = contour[n_c - 1]
-        contour[pos[e]] = last
-        pos[last] = pos[e]
+        at = pos[e]
+        contour[at] = last
+        pos[last] = at
         pos[e] = -1
+        for k in range(3):
+            ends[at, k] = ends[n_c - 1, k]
         return n_c - 1
+    if value != 0:
+        ends[pos[e], 2] = value
     return n_c
 
 
@@ -320,13 +350,14 @@ def _anchor(
     faces: np.ndarray,
     n_faces: int,
     cull: np.ndarray,
+    edges: np.ndarray,
     face_edge: np.ndarray,
     face_dir: np.ndarray,
     state: AnchorState,
 ) -> None:
     """A full pass at the pose ``M``: every face's sign, the faces to test again while the camera centre stays
     within :data:`ANCHOR_RADIUS_M`, and every edge's net coefficient (the module docstring), into ``state``."""
-    anchor, info, sgn, retest, coef, contour, pos = state
+    anchor, info, sgn, retest, coef, contour, pos, ends = state
     radius = ANCHOR_RADIUS_M
     det = abs(K[0, 0] * K[1, 1])
     # the area test's rounding grows with the square of the window coordinates' size: the anchor vouches while
@@ -353,7 +384,11 @@ def _anchor(
         )
         margin = abs(facing) - 2.0 * tau
         if not (margin > 0.0 and margin * margin > n2 * (radius * radius) * (1.0 + 1e-8)):
-            retest[n_re] = f
+            retest[n_re, 0] = f
+            retest[n_re, 1] = i0
+            retest[n_re, 2] = i1
+            retest[n_re, 3] = i2
+            retest[n_re, 4] = 1 if cull[f] else 0
             n_re += 1
     coef[:] = 0
     pos[:] = -1
@@ -367,6 +402,9 @@ def _anchor(
         if coef[e] != 0:
             contour[n_c] = e
             pos[e] = n_c
+            ends[n_c, 0] = edges[e, 0]
+            ends[n_c, 1] = edges[e, 1]
+            ends[n_c, 2] = coef[e]
             n_c += 1
     anchor[:3, :] = M
     anchor[3, 0] = coord
@@ -385,6 +423,7 @@ def _update_signs(
     faces: np.ndarray,
     n_faces: int,
     cull: np.ndarray,
+    edges: np.ndarray,
     face_edge: np.ndarray,
     face_dir: np.ndarray,
     state: AnchorState,
@@ -392,26 +431,26 @@ def _update_signs(
     """Bring the view's face signs and contour edges to the pose ``M``: only the anchor's faces to test again,
     where its camera centre is near enough; a new anchor otherwise. The scene (vertices, faces, culling) is the
     anchor's (:func:`view_state`)."""
-    anchor, info, sgn, retest, coef, contour, pos = state
+    anchor, info, sgn, retest, coef, contour, pos, ends = state
     rigid = _rigid_error(M) <= 1e-10
     fresh = info[_VALID] == 0 or not rigid
     if not fresh:
         fresh = _centre_shift(M, anchor) + 1e-9 > ANCHOR_RADIUS_M or _coordinate_size(uv) > anchor[3, 0]
     if fresh:
-        _anchor(cam, uv, M, K, faces, n_faces, cull, face_edge, face_dir, state)
+        _anchor(cam, uv, M, K, faces, n_faces, cull, edges, face_edge, face_dir, state)
         if not rigid:  # an anchor at a non-rigid pose vouches for no other
             info[_VALID] = 0
         return
     n_c = info[_N_CONTOUR]
     for j in range(info[_N_RETEST]):
-        f = retest[j]
-        s = _face_sign(cam, uv, faces, f, cull)
+        f = retest[j, 0]
+        s = _face_sign(cam, uv, retest[j])
         d = s - sgn[f]
         if d != 0:
             sgn[f] = s
             for k in range(3):
                 e = face_edge[f, k]
-                n_c = _set_coefficient(e, coef[e] + d * face_dir[f, k], coef, contour, pos, n_c)
+                n_c = _set_coefficient(e, coef[e] + d * face_dir[f, k], edges, coef, contour, pos, ends, n_c)
     info[_N_CONTOUR] = n_c
 
 
@@ -423,14 +462,14 @@ def _left_of(px: float, py: float, dxc: float, dyc: float, x: float, y: float) -
 
 
 @numba.njit(cache=True, nogil=True)
-def _crossing_offsets(uv: np.ndarray, edges: np.ndarray, idx: np.ndarray, n_c: int, h: int) -> np.ndarray:
-    """``(h + 1,)`` offsets of the crossings of the contour edges ``idx[:n_c]`` with the pixel rows ``0 … h - 1``,
-    grouped by row: an edge crosses the rows ``ceil(min y) … ceil(max y) - 1`` of its end points."""
+def _crossing_offsets(uv: np.ndarray, ends: np.ndarray, n_c: int, h: int) -> np.ndarray:
+    """``(h + 1,)`` offsets of the crossings of the contour edges ``ends[:n_c]`` (their end vertices in columns 0
+    and 1) with the pixel rows ``0 … h - 1``, grouped by row: an edge crosses the rows ``ceil(min y) …
+    ceil(max y) - 1`` of its end points."""
     count = np.zeros(h + 1, dtype=np.int64)
     for i in range(n_c):
-        e = idx[i]
-        a = uv[edges[e, 0], 1]
-        b = uv[edges[e, 1], 1]
+        a = uv[ends[i, 0], 1]
+        b = uv[ends[i, 1], 1]
         lo = max(math.ceil(min(a, b)), 0)
         hi = min(math.ceil(max(a, b)) - 1, h - 1)
         for k in range(lo, hi + 1):
@@ -442,26 +481,27 @@ def _crossing_offsets(uv: np.ndarray, edges: np.ndarray, idx: np.ndarray, n_c: i
 
 @numba.njit(cache=True, nogil=True)
 def _row_crossings(
-    uv: np.ndarray, edges: np.ndarray, idx: np.ndarray, coef: np.ndarray, n_c: int, w: int, h: int
+    uv: np.ndarray, ends: np.ndarray, n_c: int, w: int, h: int
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Every crossing of a contour edge ``idx[:n_c]`` (net coefficients ``coef`` per edge) with a pixel row, as
+    """Every crossing of a contour edge ``ends[:n_c]`` (end vertices ``a``, ``b`` and net coefficient, from
+    :func:`view_state`'s list kept side by side with the edges', so that no edge table is read) with a pixel row, as
     ``(row_ptr (h + 1,), col, value)`` sorted by row and, within a row, by column: ``col`` is the last column
     whose centre lies left of the crossing (the pair ``(col, col + 1)`` straddles it; -1 if none in the window),
     ``value`` what it adds to ``N`` of the pixels ``u <= col`` of the row."""
-    count = _crossing_offsets(uv, edges, idx, n_c, h)
+    count = _crossing_offsets(uv, ends, n_c, h)
     n = count[h]
     col = np.empty(n, dtype=np.int64)
     val = np.empty(n, dtype=np.int64)
     fill = count[:h].copy()
     for i in range(n_c):
-        e = idx[i]
-        a = edges[e, 0]
-        b = edges[e, 1]
+        a = ends[i, 0]
+        b = ends[i, 1]
         ax, ay, bx, by = uv[a, 0], uv[a, 1], uv[b, 0], uv[b, 1]
         if ay == by:
             continue
         px, py, dxc, dyc, _, _ = _edge_setup(ax, ay, bx, by)
-        value = coef[e] if by > ay else -coef[e]
+        c = ends[i, 2]
+        value = c if by > ay else -c
         r0 = max(math.ceil(min(ay, by)), 0)
         r1 = min(math.ceil(max(ay, by)) - 1, h - 1)
         slope = (bx - ax) / (by - ay)
@@ -707,6 +747,7 @@ def outline_window(
     coef: np.ndarray,
     contour: np.ndarray,
     pos: np.ndarray,
+    ends: np.ndarray,
 ) -> tuple[bool, np.ndarray, CoverageRuns]:
     """The window's face ids ``(h, w)`` int32 by the outline (see the module docstring): -1 empty, an occluder's
     face where it is visible, the visible robot face at the covered pixel of every boundary pair and in the
@@ -717,9 +758,9 @@ def outline_window(
     of the occluders' box (they hold the occluders' pixels: read them from ``fid2``). Where ``ok`` is False the
     caller renders with the z-buffer instead."""
     fid2 = np.full((h, w), -1, dtype=np.int32)
-    state = (anchor, info, sgn, retest, coef, contour, pos)
-    _update_signs(cam, uv, M, K, faces, n_silhouette_faces, cull, face_edge, face_dir, state)
-    row_ptr, col, val = _row_crossings(uv, edges, contour, coef, info[_N_CONTOUR], w, h)
+    state = (anchor, info, sgn, retest, coef, contour, pos, ends)
+    _update_signs(cam, uv, M, K, faces, n_silhouette_faces, cull, edges, face_edge, face_dir, state)
+    row_ptr, col, val = _row_crossings(uv, ends, info[_N_CONTOUR], w, h)
     swept, run_ptr, runs = _coverage_sweep(row_ptr, col, val, w, h, fid2)
     if not swept:
         return False, fid2, all_rows(h)
