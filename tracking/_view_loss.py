@@ -23,7 +23,7 @@ from robotrack_data.render.kernels import raster_band, setup_triangles
 from tracking._edges import antialias_forward
 from tracking._outline import SIGNS_SLOT, CoverageRuns, OutlineTables, all_rows, outline_window
 
-__all__ = ["seg_stats", "view_loss"]
+__all__ = ["hard_overlap", "seg_stats", "view_loss"]
 
 
 @numba.njit(cache=True, nogil=True, fastmath={"reassoc"})
@@ -39,6 +39,22 @@ def seg_stats(seg: np.ndarray) -> tuple[float, int]:
             if s > 0.5:
                 above += 1
     return total, above
+
+
+@numba.njit(cache=True, nogil=True)
+def hard_overlap(mask: np.ndarray, seg: np.ndarray, u0: int, v0: int) -> tuple[int, int]:
+    """``(|mask > 0.5|, |mask > 0.5 and seg > 0.5|)`` of a window render ``mask`` ``(h, w)`` whose window starts
+    at ``(u0, v0)`` of the full-image segmentation ``seg``, in one pass (no thresholded copies)."""
+    h, w = mask.shape
+    n_mask = 0
+    inter = 0
+    for v in range(h):
+        for u in range(w):
+            if mask[v, u] > 0.5:
+                n_mask += 1
+                if seg[v0 + v, u0 + u] > 0.5:
+                    inter += 1
+    return n_mask, inter
 
 
 @numba.njit(cache=True, nogil=True)

@@ -144,8 +144,9 @@ def motion_cues(prev_seg: np.ndarray, seg: np.ndarray, roi: np.ndarray, *, diago
     The three may be the same window of larger images (the cues do not depend on the window's offset); pass
     the full images' ``diagonal`` ``sqrt(W² + H²)`` then (default: that of these arrays).
     """
-    prev_seg = np.ascontiguousarray(prev_seg, dtype=np.float64)
-    seg = np.ascontiguousarray(seg, dtype=np.float64)
+    # windows of larger images are read where they lie (a copy of each cost more than the sums at 1080p)
+    prev_seg = np.asarray(prev_seg, dtype=np.float64)
+    seg = np.asarray(seg, dtype=np.float64)
     h, w = seg.shape
     diagonal = math.hypot(w, h) if diagonal is None else float(diagonal)
     s = _cue_sums(prev_seg, seg, np.ascontiguousarray(roi, dtype=np.bool_))

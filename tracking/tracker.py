@@ -60,6 +60,7 @@ from robotrack_data.camera import StereoRig
 from robotrack_data.progress import VIEWS
 from robotrack_data.robot import RobotModel
 from tracking._twist import pose, twist_gradient
+from tracking._view_loss import hard_overlap
 from tracking.config import TrackerConfig as TrackerConfig  # re-exported: callers import it from here
 from tracking.edge_bias import MAX_BIAS_PX, EdgeBias, EdgeResidual, edge_residual, shift_edges
 from tracking.errors import TrackConfigError
@@ -311,9 +312,8 @@ class StereoTracker:
     @staticmethod
     def _hard_iou(render: ViewRender, seg: np.ndarray, n_seg: int) -> float:
         """IoU of ``render > 0.5`` and ``seg > 0.5`` (``n_seg`` pixels in the whole image), from the window."""
-        a = render.mask > 0.5
-        inter = np.count_nonzero(a & (crop(seg, render.roi) > 0.5))
-        union = np.count_nonzero(a) + n_seg - inter
+        n_mask, inter = hard_overlap(render.mask, seg, render.roi.u0, render.roi.v0)
+        union = n_mask + n_seg - inter
         return float(inter / union) if union else 1.0
 
     # -- tracking -----------------------------------------------------------------------------------
@@ -323,8 +323,9 @@ class StereoTracker:
         cam = self.rig.left
         roi = stale_left.roi
         w = _window(roi, cam.width, cam.height, ROI_PAD_PX)  # the dilated render lies inside
-        stale = np.zeros((w.height, w.width))
-        stale[roi.v0 - w.v0 : roi.v0 - w.v0 + roi.height, roi.u0 - w.u0 : roi.u0 - w.u0 + roi.width] = stale_left.mask
+        stale = np.zeros((w.height, w.width), dtype=np.uint8)  # the render's hard silhouette: all dilated_roi reads
+        rows, cols = slice(roi.v0 - w.v0, roi.v0 - w.v0 + roi.height), slice(roi.u0 - w.u0, roi.u0 - w.u0 + roi.width)
+        stale[rows, cols] = stale_left.mask > 0.5
         diagonal = math.hypot(cam.width, cam.height)
         assert self._prev_seg is not None
         return motion_cues(crop(self._prev_seg, w), crop(seg_left, w), dilated_roi(stale), diagonal=diagonal)
