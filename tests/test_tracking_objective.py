@@ -16,7 +16,7 @@ from robotrack_data.robot import load_robot
 from robotrack_data.synth import SynthConfig, synthesize
 from robotrack_data.tables import column_matrices, read_table
 from tracking._twist import pose, twist_gradient
-from tracking._view_loss import project_window
+from tracking._view_loss import hard_overlap, project_window
 from tracking.objective import StereoObjective
 from tracking.occluders import tag_plate
 from tracking.optim import AdamW, clip_grad_norm
@@ -206,3 +206,14 @@ def test_adamw_and_clipping_follow_torch():
     assert np.abs(x).max() > 1e-3
     with pytest.raises(ValueError, match="float64 vector"):
         AdamW(np.zeros(6, dtype=np.float32), lr=1e-3)
+
+
+def test_hard_overlap_counts_the_window_render_against_the_full_segmentation():
+    rng = np.random.default_rng(5)
+    seg = rng.random((40, 60))
+    for u0, v0, w, h in ((0, 0, 60, 40), (7, 3, 20, 11), (59, 39, 1, 1)):
+        mask = rng.random((h, w))
+        mask[0, 0] = 0.5  # the thresholds are strict: 0.5 is out
+        window = seg[v0 : v0 + h, u0 : u0 + w]
+        a = mask > 0.5
+        assert hard_overlap(mask, seg, u0, v0) == (np.count_nonzero(a), np.count_nonzero(a & (window > 0.5)))
