@@ -75,6 +75,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from robotrack_data.allocator import keep_freed_memory  # noqa: E402
 from robotrack_data.camera import zed2i_like  # noqa: E402
 from robotrack_data.geometry import axis_angle_to_matrix, make_T, rotation_angle_deg  # noqa: E402
 from robotrack_data.masks import open_masks  # noqa: E402
@@ -552,6 +553,8 @@ def main() -> None:
         "benchmark": "track",
         "cpu_count": os.cpu_count(),
         "torch_threads": __import__("torch").get_num_threads(),
+        # as the rtd command line does for its own process (robotrack_data.allocator)
+        "keep_freed_memory": keep_freed_memory(),
         "args": {k: str(v) for k, v in vars(args).items()},
     }
     with tempfile.TemporaryDirectory() as tmp:

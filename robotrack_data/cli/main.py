@@ -10,6 +10,7 @@ import sys
 import click
 
 from robotrack_data import __version__
+from robotrack_data.allocator import keep_freed_memory
 from robotrack_data.cli.calibrate import calibrate
 from robotrack_data.cli.export import export
 from robotrack_data.cli.fuse import fuse
@@ -69,6 +70,7 @@ def cli() -> None:
     Conventions: T_a_b maps points in frame b into frame a; cameras are OpenCV optical frames; data in
     SI units (m, rad, ns).
     """
+    keep_freed_memory()  # this process's large per-frame arrays reuse freed memory (robotrack_data.allocator)
 
 
 cli.add_command(synth)
