@@ -178,7 +178,7 @@ class StereoObjective:
 
     def segs_stats(self, segs: dict[str, np.ndarray]) -> dict[str, tuple[float, int]]:
         """:meth:`seg_stats` of both views (concurrently, like the views' evaluations)."""
-        left, right = self._both_views(self.seg_stats, {v: (segs[v],) for v in VIEWS})
+        left, right = self.both_views(self.seg_stats, {v: (segs[v],) for v in VIEWS})
         return {"left": left, "right": right}
 
     def _threads(self) -> int:
@@ -225,9 +225,10 @@ class StereoObjective:
         T = np.asarray(T_cam_base, dtype=np.float64)
         return {"left": np.ascontiguousarray(T[:3, :]), "right": np.ascontiguousarray((self._T_right_left @ T)[:3, :])}
 
-    def _both_views(self, fn: Callable[..., _R], args: Mapping[str, tuple[Any, ...]]) -> tuple[_R, _R]:
-        """``fn(*args[view])`` for the left and the right view: concurrently when numba has two threads (the
-        kernels release the GIL), else one after the other."""
+    def both_views(self, fn: Callable[..., _R], args: Mapping[str, tuple[Any, ...]]) -> tuple[_R, _R]:
+        """``fn(*args[view])`` for the left and the right view: concurrently when numba has two threads, else one
+        after the other (``fn`` should spend its time with the GIL released, as the compiled kernels, OpenCV and
+        large numpy operations do)."""
         if self._threads() >= 2:
             future = _view_pool().submit(fn, *args["right"])
             left = fn(*args["left"])
@@ -293,7 +294,7 @@ class StereoObjective:
         pivots = {"left": np.asarray(pivot_left, dtype=np.float64), "right": T_rl[:3, :3] @ pivot_left + T_rl[:3, 3]}
         options = (min_scale_px, tukey_c, bias_px, scale_px or {})
         args = {v: (v, M[v], segs[v], seg_sums[v], pivots[v], search_px, options) for v in VIEWS}
-        left, right = self._both_views(self._one_contour, args)
+        left, right = self.both_views(self._one_contour, args)
         # the right view's twist is the left one's rotated: v_r = R v, w_r = R w (B = diag(R, R))
         B = np.zeros((6, 6))
         B[:3, :3] = B[3:, 3:] = T_rl[:3, :3]
@@ -333,7 +334,7 @@ class StereoObjective:
             raise RuntimeError("StereoObjective.set_scene was not called")
         M = self._view_matrices(T_cam_base)
         sums = {v: float(segs[v].sum()) for v in VIEWS} if seg_sums is None else seg_sums
-        left, right = self._both_views(self._one, {v: (v, M[v], segs[v], sums[v], want_grad) for v in VIEWS})
+        left, right = self.both_views(self._one, {v: (v, M[v], segs[v], sums[v], want_grad) for v in VIEWS})
         grad = np.zeros((4, 4))
         grad[:3, :] = left[1] + self._T_right_left[:3, :3].T @ right[1]  # M_right = R_rl M_left + [0 | t_rl]
         renders = {

@@ -553,6 +553,11 @@ class StereoTracker:
         self.optimizer.lr, self.optimizer.betas, self.optimizer.weight_decay = hp.lr, hp.betas, hp.weight_decay
         self._grad_clip = hp.grad_clip
 
+    def _prepare_views(self, raw: dict[str, np.ndarray], bias_px: float) -> dict[str, np.ndarray]:
+        """:meth:`_prepare` of both views, concurrently as the objective evaluates them (each view's own arrays)."""
+        left, right = self.objective.both_views(self._prepare, {v: (v, raw[v], bias_px) for v in VIEWS})
+        return {"left": left, "right": right}
+
     def _prepare(self, view: str, seg: np.ndarray, bias_px: float) -> np.ndarray:
         """One view's probabilities as the frame is fitted to them: ``bias_px`` taken out, thin false positives
         away from the previous render removed."""
@@ -602,7 +607,7 @@ class StereoTracker:
         if len(empty) == len(VIEWS):
             self._prev_seg = raw["left"]
             return self._lost(raw, raw_stats, t0, empty)
-        segs = {v: self._prepare(v, raw[v], self.edge_bias.px) for v in VIEWS}
+        segs = self._prepare_views(raw, self.edge_bias.px)
         stats = raw_stats if all(segs[v] is raw[v] for v in VIEWS) else self.objective.segs_stats(segs)
         sums = {view: stat[0] for view, stat in stats.items()}
         present = [v for v in VIEWS if v not in empty]
@@ -633,7 +638,7 @@ class StereoTracker:
             grad_T: np.ndarray | ContourSystem | None = None
             if abs(beta) > 0.02:  # the bias left in the masks: taken out before the Tversky steps and the flags
                 total = float(np.clip(self.edge_bias.px + beta, -MAX_BIAS_PX, MAX_BIAS_PX))
-                segs = {v: self._prepare(v, raw[v], total) for v in VIEWS}
+                segs = self._prepare_views(raw, total)
                 stats = self.objective.segs_stats(segs)
                 sums = {view: stat[0] for view, stat in stats.items()}
                 value, grad_T, views = self.objective(self.T_ref, segs, sums, want_grad=cfg.cap > 0)
