@@ -6,7 +6,9 @@ Numpy arrays come from ``malloc``, so a loop that makes and drops a few large ar
 makes full-image float64 masks each frame, 4 MB each at 960×540) gets new pages, faulted in and zeroed by the
 kernel, every time: about 1,100 page faults a frame, and 8-11 % of the default tracker's frame rate on the real
 LBR Med 7 (``bench/track.py``'s stress sequences, measured on 2026-12-24). :func:`keep_freed_memory` raises both
-thresholds so that freed memory stays in the process and is reused.
+thresholds so that freed memory stays in the process and is reused; the price is that the process's memory
+stays near its peak instead of shrinking between frames (``rtd track`` of the demo's ``robot_fast``: 666 MB
+at peak against 648 MB).
 
 It is process-wide, so the library never calls it on its own: the ``rtd`` command line does, for its own
 process, and the benchmarks do, to measure what the command line gives. A program that uses rtd as a library can
