@@ -253,7 +253,7 @@ def test_window_pairs_are_the_boundary_pairs():
         np.testing.assert_array_equal(window_pairs(fid2, all_rows(h)), boundary_pairs(covered))
 
 
-def _runs(covered: np.ndarray, split: bool = False) -> tuple[np.ndarray, np.ndarray]:
+def _runs(covered: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The maximal runs of ``covered`` ``(h, w)`` as ``CoverageRuns``' ``(run_ptr, runs)``."""
     ptr, runs = [0], []
     for row in covered:
